@@ -1,0 +1,257 @@
+"""Motor-controller text protocols: framed lines -> :class:`WheelSpeeds`.
+
+Two protocols, chosen by ``[odometry] protocol`` in the config:
+
+``odom`` (default)
+    ``$ODOM,<t_ms>,<v_left>,<v_right>*hh`` — ``t_ms`` is the controller's millisecond
+    counter (uint32, wraps at 2**32), the speeds are wheel surface speeds in m/s, ``hh``
+    is the NMEA-style XOR of the characters between ``$`` and ``*`` (two hex digits).
+    dt is taken from the controller's counter, so serial jitter does not enter the
+    integration.
+
+``csv``
+    ``<v_left>,<v_right>`` — no controller time; dt comes from receive times.
+
+Both decoders take one framed line (no terminator) per call and return zero or one
+:class:`WheelSpeeds`. Every call increments exactly one key of ``decoder.tally``. A
+sample whose interval cannot be trusted (the first one, a gap beyond ``max_dt``, time
+going backwards) carries ``dt=None``: the estimator re-anchors instead of integrating
+blindly. Nothing here raises on input; only bad constructor arguments raise.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+from msd700d.messages import WheelSpeeds
+from msd700d.protocol.tally import Tally
+
+__all__ = [
+    "DECODERS",
+    "CsvOdomDecoder",
+    "OdomDecoder",
+    "encode_csv",
+    "encode_odom",
+    "nmea_checksum",
+]
+
+_U32 = 1 << 32
+_TRAILING_WS = b" \t\r\n"
+# A number as the controller prints it. nan/inf are syntactically accepted so they can be
+# rejected for what they are (non-finite) rather than as a syntax error. Python's float()
+# alone would also accept "1_0" and inner whitespace, which no controller sends.
+_NUMBER = re.compile(
+    rb"[-+]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|nan|inf|infinity)", re.IGNORECASE
+)
+_UINT = re.compile(rb"\d{1,10}")
+_HEX2 = re.compile(rb"[0-9A-Fa-f]{2}")
+_NAME = re.compile(rb"[A-Z][A-Z0-9]{1,9}")
+
+
+def nmea_checksum(body: bytes) -> int:
+    """XOR of all bytes of ``body`` (the characters between ``$`` and ``*``)."""
+    c = 0
+    for b in body:
+        c ^= b
+    return c
+
+
+def encode_odom(t_ms: int, v_left: float, v_right: float) -> bytes:
+    """One ``$ODOM`` line without terminator, with checksum.
+
+    ``t_ms`` is reduced modulo 2**32, as the controller's counter wraps; speeds are
+    written with 4 decimals (0.1 mm/s). Non-finite speeds are written as ``nan``/``inf``
+    so fakes can exercise the decoder's rejection.
+    """
+    body = b"ODOM,%d,%.4f,%.4f" % (t_ms % _U32, v_left, v_right)
+    return b"$%s*%02X" % (body, nmea_checksum(body))
+
+
+def encode_csv(v_left: float, v_right: float) -> bytes:
+    """One ``csv`` protocol line without terminator."""
+    return b"%.4f,%.4f" % (v_left, v_right)
+
+
+def _check_limits(max_dt: float, max_wheel_speed: float) -> None:
+    if not (math.isfinite(max_dt) and max_dt > 0):
+        raise ValueError(f"max_dt must be a positive number of seconds, got {max_dt!r}")
+    if not (math.isfinite(max_wheel_speed) and max_wheel_speed > 0):
+        raise ValueError(f"max_wheel_speed must be a positive m/s value, got {max_wheel_speed!r}")
+
+
+def _speeds(
+    tally: Tally, f_left: bytes, f_right: bytes, limit: float
+) -> tuple[float, float] | None:
+    """Parse and range-check two speed fields; count and return None when bad."""
+    if _NUMBER.fullmatch(f_left) is None or _NUMBER.fullmatch(f_right) is None:
+        tally.rejected("syntax")
+        return None
+    v_left = float(f_left)
+    v_right = float(f_right)
+    if not (math.isfinite(v_left) and math.isfinite(v_right)):
+        tally.rejected("non_finite")
+        return None
+    if abs(v_left) > limit or abs(v_right) > limit:
+        tally.rejected("range")
+        return None
+    return v_left, v_right
+
+
+class OdomDecoder:
+    """Decoder for the ``odom`` protocol (``$ODOM,<t_ms>,<v_left>,<v_right>*hh``).
+
+    Tally keys: ``used``; ``ignored:empty``, ``ignored:sentence`` (another ``$XXX``
+    sentence with a valid checksum: not for us); ``rejected:syntax``,
+    ``rejected:checksum``, ``rejected:no_checksum``, ``rejected:non_finite``,
+    ``rejected:range``, ``rejected:duplicate`` (same ``t_ms`` as the previous sample).
+
+    dt = (t_ms - previous t_ms) mod 2**32 / 1000 against the last *accepted* sample, so a
+    rejected line's interval is covered by the next good sample instead of being lost.
+    The first sample, or a difference beyond ``max_dt`` (lost lines, or a controller
+    restart whose counter jumped back to 0), gives ``dt=None``.
+    """
+
+    def __init__(
+        self,
+        *,
+        max_dt: float = 0.5,
+        max_wheel_speed: float = 5.0,
+        require_checksum: bool = True,
+    ) -> None:
+        _check_limits(max_dt, max_wheel_speed)
+        self.max_dt = max_dt
+        self.max_wheel_speed = max_wheel_speed
+        self.require_checksum = require_checksum
+        self.tally = Tally()
+        self._last_ms: int | None = None
+        self._max_ms = max_dt * 1000.0  # compared with integer millisecond differences
+
+    def reset(self) -> None:
+        """Forget the time anchor (e.g. after a reconnect): the next sample has dt=None."""
+        self._last_ms = None
+
+    def decode(self, t: float, line: bytes) -> list[WheelSpeeds]:
+        """Decode one framed line received at ``t`` (seconds, monotonic)."""
+        tally = self.tally
+        line = line.rstrip(_TRAILING_WS)
+        if not line:
+            tally.ignored("empty")
+            return []
+        # The last '$' starts the sentence: leading garbage (a torn first line after the
+        # port opens) is skipped, and the checksum still vouches for what follows.
+        start = line.rfind(b"$")
+        if start < 0:
+            tally.rejected("syntax")
+            return []
+        star = line.rfind(b"*")
+        if star > start:
+            body = line[start + 1 : star]
+            hh = line[star + 1 :]
+            if _HEX2.fullmatch(hh) is None:
+                tally.rejected("syntax")
+                return []
+            if int(hh, 16) != nmea_checksum(body):
+                tally.rejected("checksum")
+                return []
+        else:
+            body = line[start + 1 :]
+            if self.require_checksum:
+                tally.rejected("no_checksum")
+                return []
+        fields = body.split(b",")
+        if fields[0] != b"ODOM":
+            if _NAME.fullmatch(fields[0]) is not None:
+                tally.ignored("sentence")
+            else:
+                tally.rejected("syntax")
+            return []
+        if len(fields) != 4 or _UINT.fullmatch(fields[1]) is None:
+            tally.rejected("syntax")
+            return []
+        t_ms = int(fields[1])
+        if t_ms >= _U32:
+            tally.rejected("range")
+            return []
+        speeds = _speeds(tally, fields[2], fields[3], self.max_wheel_speed)
+        if speeds is None:
+            return []
+        last = self._last_ms
+        dt: float | None = None
+        if last is not None:
+            diff = (t_ms - last) % _U32
+            if diff == 0:
+                tally.rejected("duplicate")
+                return []
+            if diff <= self._max_ms:
+                dt = diff / 1000.0
+        self._last_ms = t_ms
+        tally.used()
+        return [WheelSpeeds(t, speeds[0], speeds[1], dt)]
+
+
+class CsvOdomDecoder:
+    """Decoder for the ``csv`` protocol (``<v_left>,<v_right>``), dt from receive times.
+
+    Tally keys: ``used``; ``ignored:empty``; ``rejected:syntax``, ``rejected:non_finite``,
+    ``rejected:range``. The first sample, a receive-time gap beyond ``max_dt`` or time
+    going backwards gives ``dt=None``. Two lines stamped with the same receive time (read
+    in one chunk) are both used, the second with ``dt=0.0``: the text cannot tell a
+    duplicate from a new sample, and the total integrated time stays right.
+
+    ``require_checksum`` is accepted for a uniform interface; the protocol has none.
+    """
+
+    def __init__(
+        self,
+        *,
+        max_dt: float = 0.5,
+        max_wheel_speed: float = 5.0,
+        require_checksum: bool = True,
+    ) -> None:
+        _check_limits(max_dt, max_wheel_speed)
+        self.max_dt = max_dt
+        self.max_wheel_speed = max_wheel_speed
+        self.require_checksum = require_checksum
+        self.tally = Tally()
+        self._last_t: float | None = None
+
+    def reset(self) -> None:
+        """Forget the time anchor: the next sample has dt=None."""
+        self._last_t = None
+
+    def decode(self, t: float, line: bytes) -> list[WheelSpeeds]:
+        """Decode one framed line received at ``t`` (seconds, monotonic)."""
+        tally = self.tally
+        line = line.strip(_TRAILING_WS)
+        if not line:
+            tally.ignored("empty")
+            return []
+        fields = line.split(b",")
+        if len(fields) != 2:
+            tally.rejected("syntax")
+            return []
+        speeds = _speeds(
+            tally,
+            fields[0].strip(_TRAILING_WS),
+            fields[1].strip(_TRAILING_WS),
+            self.max_wheel_speed,
+        )
+        if speeds is None:
+            return []
+        last = self._last_t
+        dt: float | None = None
+        if last is not None:
+            diff = t - last  # NaN compares false below: no dt
+            if 0.0 <= diff <= self.max_dt:
+                dt = diff
+        self._last_t = t
+        tally.used()
+        return [WheelSpeeds(t, speeds[0], speeds[1], dt)]
+
+
+#: Protocol name (config ``[odometry] protocol``) -> decoder class.
+DECODERS: dict[str, type[OdomDecoder] | type[CsvOdomDecoder]] = {
+    "odom": OdomDecoder,
+    "csv": CsvOdomDecoder,
+}
