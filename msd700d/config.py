@@ -1,0 +1,530 @@
+"""Configuration: frozen dataclasses, loaded from TOML and validated.
+
+Every key is declared once, here, with its unit, default and meaning; the documented
+``config/msd700d.toml`` is rendered from these declarations (``render_toml``) and a test
+keeps the two identical. The defaults work without a file. Errors name the key, the bad
+value and what was expected; unknown keys are errors (a typo must not silently fall back
+to a default on a robot).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import textwrap
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin, get_type_hints
+
+
+class ConfigError(ValueError):
+    """A configuration value is wrong; the message names the key, value and expectation."""
+
+
+def _key(
+    default: Any, doc: str, unit: str = "", check: Callable[[Any], str | None] | None = None
+) -> Any:
+    meta = {"doc": doc, "unit": unit, "check": check}
+    if isinstance(default, list):
+        return field(default_factory=lambda: list(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _positive(v: Any) -> str | None:
+    return None if v > 0 else "a number > 0"
+
+
+def _non_negative(v: Any) -> str | None:
+    return None if v >= 0 else "a number >= 0"
+
+
+def _unit_interval(v: Any) -> str | None:
+    return None if 0 <= v <= 1 else "a number from 0 to 1"
+
+
+def _latitude(v: Any) -> str | None:
+    return None if -90 <= v <= 90 else "a latitude in degrees from -90 to 90"
+
+
+def _longitude(v: Any) -> str | None:
+    return None if -180 <= v <= 180 else "a longitude in degrees from -180 to 180"
+
+
+def _baud(v: Any) -> str | None:
+    if v == "auto" or (isinstance(v, int) and not isinstance(v, bool) and v > 0):
+        return None
+    return 'a baud rate (a positive integer) or "auto"'
+
+
+def _host_port(v: Any) -> str | None:
+    for item in v:
+        host, sep, port = item.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            return f'a list of "host:port" strings (bad item {item!r})'
+    return None
+
+
+# -- sections -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Geometry of the robot."""
+
+    wheel_base_m: float = _key(
+        0.325,
+        "Distance between the left and right wheels (L2 in the research document).",
+        "m",
+        _positive,
+    )
+    gps_offset_m: float = _key(
+        0.0,
+        "GPS antenna position ahead of the axle centre (L1); negative = behind.",
+        "m",
+    )
+
+
+@dataclass(frozen=True)
+class DatumConfig:
+    """Origin of the local east/north frame. Absent: the first valid fix becomes the datum."""
+
+    lat: float | None = _key(None, "Datum latitude (WGS84).", "deg", _latitude)
+    lon: float | None = _key(None, "Datum longitude (WGS84).", "deg", _longitude)
+    alt: float | None = _key(None, "Datum height above the ellipsoid (absent: 0).", "m")
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """The estimator."""
+
+    process_noise: Literal["wheel", "document"] = _key(
+        "wheel",
+        '"wheel": Q from per-wheel speed noise propagated through the arc motion, '
+        'growing with dt. "document": the research document\'s fixed Q (its heading '
+        "term does not scale with dt; kept for comparison).",
+    )
+    initial_heading_deg: float = _key(
+        0.0,
+        "Heading assumed at start, clockwise from true north, until calibrated.",
+        "deg",
+    )
+    initial_heading_sigma_deg: float = _key(
+        100.0,
+        "1-sigma of the initial heading (large: it is a guess).",
+        "deg",
+        _positive,
+    )
+    max_dt_s: float = _key(
+        0.5,
+        "Longest odometry step integrated; a longer gap re-anchors time without moving.",
+        "s",
+        _positive,
+    )
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """One set of standard deviations (the document keeps two: before/after calibration)."""
+
+    gps_sigma_m: float = _key(1.5, "GPS position error, 1-sigma per axis.", "m", _positive)
+    wheel_sigma_mps: float = _key(
+        0.03,
+        "Wheel speed error averaged over 1 s, constant part, per wheel.",
+        "m/s",
+        _non_negative,
+    )
+    wheel_sigma_frac: float = _key(
+        0.05,
+        "Wheel speed error, part proportional to the wheel's speed.",
+        "",
+        _non_negative,
+    )
+    yaw_rate_density: float = _key(
+        0.0005,
+        "Extra yaw-rate noise for skid: variance growth of the heading per second.",
+        "rad^2/s",
+        _non_negative,
+    )
+    document_sigma: float = _key(
+        0.1,
+        'Odometry sigma of the document\'s Q (used when process_noise = "document").',
+        "m/s",
+        _positive,
+    )
+
+
+def _noise_before() -> NoiseConfig:
+    # Before calibration the heading is a guess: trust GPS, distrust odometry (document).
+    return NoiseConfig(
+        gps_sigma_m=0.8,
+        wheel_sigma_mps=0.1,
+        wheel_sigma_frac=0.2,
+        yaw_rate_density=0.01,
+        document_sigma=1.0,
+    )
+
+
+@dataclass(frozen=True)
+class NoiseSets:
+    """Two noise sets: ``before`` is used until the heading is calibrated, then ``after``."""
+
+    before: NoiseConfig = field(default_factory=_noise_before)
+    after: NoiseConfig = field(default_factory=NoiseConfig)
+
+
+@dataclass(frozen=True)
+class BandpassConfig:
+    """The document's pseudo band-pass on the odometry yaw rate ω."""
+
+    enabled: bool = _key(True, "Apply it.")
+    low_rad_s: float = _key(0.6, "|ω| below this is scaled by gain.", "rad/s", _non_negative)
+    high_rad_s: float = _key(2.36, "|ω| above this is scaled by gain.", "rad/s", _positive)
+    gain: float = _key(0.3, "Scale applied outside the band.", "", _unit_interval)
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    """A→B heading calibration."""
+
+    min_fixes: int = _key(5, "Fixes needed at A and at B.", "", _positive)
+    min_baseline_m: float = _key(5.0, "Shortest accepted distance A→B.", "m", _positive)
+    dyaw_sigma_frac: float = _key(
+        0.1,
+        "1-sigma of the odometry turn A→B as a fraction of the turn.",
+        "",
+        _non_negative,
+    )
+    set_heading_sigma_deg: float = _key(
+        3.0,
+        "1-sigma given to a heading set by hand (set_heading).",
+        "deg",
+        _positive,
+    )
+
+
+@dataclass(frozen=True)
+class GpsConfig:
+    """The GNSS receiver port."""
+
+    device: str = _key("/dev/msd700-gps", "Serial device (a symlink is fine).")
+    baud: int | Literal["auto"] = _key(
+        "auto",
+        'Baud rate, or "auto" to try 4800…115200 until checksummed NMEA arrives.',
+        "",
+        _baud,
+    )
+    require_checksum: bool = _key(True, "Reject NMEA sentences without a *hh checksum.")
+    timeout_s: float = _key(3.0, "No fix for this long: status reports GPS silent.", "s", _positive)
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    """The motor controller port."""
+
+    device: str = _key("/dev/msd700-motor", "Serial device (a symlink is fine).")
+    baud: int = _key(115200, "Baud rate (ignored by USB CDC devices).", "", _positive)
+    protocol: Literal["odom", "csv"] = _key(
+        "odom",
+        '"odom": $ODOM,<t_ms>,<v_left>,<v_right>*hh lines; "csv": <v_left>,<v_right> lines.',
+    )
+    require_checksum: bool = _key(True, "Reject $ODOM lines without a *hh checksum.")
+    max_wheel_speed_mps: float = _key(
+        5.0,
+        "Wheel speeds beyond this are rejected as absurd.",
+        "m/s",
+        _positive,
+    )
+    timeout_s: float = _key(
+        1.0,
+        "No odometry for this long: status reports it silent.",
+        "s",
+        _positive,
+    )
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    """Where fused poses go."""
+
+    udp: list[str] = _key(
+        [], 'Pose JSON datagrams to these "host:port" destinations.', "", _host_port
+    )
+    rate_hz: float = _key(
+        0.0,
+        "Pose datagram rate; 0 = one per odometry sample.",
+        "Hz",
+        _non_negative,
+    )
+    nmea_udp: list[str] = _key(
+        [], 'Fused NMEA (GGA, RMC, HDT, GST) to these "host:port".', "", _host_port
+    )
+    nmea_serial: str = _key("", "Fused NMEA to this serial device; empty = off.")
+    nmea_baud: int = _key(115200, "Baud rate of nmea_serial.", "", _positive)
+    nmea_rate_hz: float = _key(10.0, "Fused NMEA rate.", "Hz", _positive)
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """The local control socket (msd700ctl)."""
+
+    socket: str = _key("/run/msd700d/control.sock", "Unix socket path, created 0660.")
+    group: str = _key("", "Group owning the socket; empty = the daemon's group.")
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    """Raw logs of every input frame (replayable with msd700d replay)."""
+
+    dir: str = _key("", "Directory for raw logs; empty = recording off.")
+    max_bytes: int = _key(64 * 1024 * 1024, "Rotate a log file at this size.", "bytes", _positive)
+    max_total_bytes: int = _key(
+        1024 * 1024 * 1024,
+        "Delete the oldest logs beyond this total.",
+        "bytes",
+        _positive,
+    )
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    """The daemon's own log."""
+
+    level: Literal["debug", "info", "warning", "error"] = _key("info", "Lowest level logged.")
+    format: Literal["auto", "json", "console"] = _key(
+        "auto",
+        '"auto": console on a TTY, JSON lines otherwise (journald).',
+    )
+
+
+@dataclass(frozen=True)
+class Config:
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    datum: DatumConfig = field(default_factory=DatumConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    noise: NoiseSets = field(default_factory=NoiseSets)
+    bandpass: BandpassConfig = field(default_factory=BandpassConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    gps: GpsConfig = field(default_factory=GpsConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    record: RecordConfig = field(default_factory=RecordConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+
+# -- loading --------------------------------------------------------------------------------
+
+# Keys holding filesystem paths: relative values resolve against the config file's folder.
+PATH_KEYS = {
+    ("gps", "device"),
+    ("odometry", "device"),
+    ("output", "nmea_serial"),
+    ("control", "socket"),
+    ("record", "dir"),
+}
+
+
+def load(path: str | Path | None) -> Config:
+    """Load and validate a config file; ``None`` gives the defaults."""
+    if path is None:
+        return Config()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except OSError as e:
+        raise ConfigError(f"cannot read config file {str(p)!r}: {e.strerror}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"config file {str(p)!r} is not valid TOML: {e}") from None
+    return from_dict(data, base_dir=p.resolve().parent)
+
+
+def from_dict(data: dict[str, Any], base_dir: Path | None = None) -> Config:
+    cfg = _build(Config(), data, "")
+    if base_dir is not None:
+        cfg = _resolve_paths(cfg, base_dir)
+    _check_cross(cfg)
+    return cfg
+
+
+def _build(defaults: Any, data: Any, prefix: str) -> Any:
+    """``defaults`` with the keys in ``data`` replaced (nested tables recursively)."""
+    cls = type(defaults)
+    where = f"[{prefix}]" if prefix else "the top level"
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where} must be a table, got {data!r}")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"unknown key {_name(prefix, unknown[0])!r} in {where}; "
+            f"known keys: {', '.join(sorted(fields))}"
+        )
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        f = fields[name]
+        typ = hints[name]
+        full = _name(prefix, name)
+        if dataclasses.is_dataclass(typ):
+            kwargs[name] = _build(getattr(defaults, name), value, full)
+            continue
+        kwargs[name] = _convert(full, value, typ)
+        check = f.metadata.get("check")
+        if check is not None:
+            problem = check(kwargs[name])
+            if problem:
+                raise ConfigError(f"{full} = {_show(value)}: expected {problem}")
+    return dataclasses.replace(defaults, **kwargs)
+
+
+def _convert(full: str, value: Any, typ: Any) -> Any:
+    origin = get_origin(typ)
+    args = get_args(typ)
+    if origin is Literal:
+        if value in args:
+            return value
+        raise ConfigError(f"{full} = {_show(value)}: expected one of {_choices(args)}")
+    if origin is list:
+        if isinstance(value, list) and all(isinstance(v, str) for v in value):
+            return list(value)
+        raise ConfigError(f"{full} = {_show(value)}: expected a list of strings")
+    if args:  # a union such as float | None or int | Literal["auto"]
+        for alt in args:
+            if alt is type(None):
+                continue
+            try:
+                return _convert(full, value, alt)
+            except ConfigError:
+                pass
+        raise ConfigError(f"{full} = {_show(value)}: expected {_describe(typ)}")
+    if typ is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{full} = {_show(value)}: expected true or false")
+    if typ is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise ConfigError(f"{full} = {_show(value)}: expected an integer")
+    if typ is float:
+        if isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value):
+            return float(value)
+        raise ConfigError(f"{full} = {_show(value)}: expected a finite number")
+    if typ is str:
+        if isinstance(value, str):
+            return value
+        raise ConfigError(f"{full} = {_show(value)}: expected a string")
+    raise ConfigError(f"{full}: unsupported type {typ!r}")  # pragma: no cover
+
+
+def _check_cross(cfg: Config) -> None:
+    d = cfg.datum
+    given = [k for k in ("lat", "lon") if getattr(d, k) is not None]
+    if len(given) == 1:
+        missing = "lon" if given == ["lat"] else "lat"
+        raise ConfigError(f"datum.{missing} is missing: give both datum.lat and datum.lon")
+    if d.alt is not None and not given:
+        raise ConfigError("datum.alt is set without datum.lat and datum.lon")
+    b = cfg.bandpass
+    if b.low_rad_s >= b.high_rad_s:
+        raise ConfigError(
+            f"bandpass.low_rad_s = {b.low_rad_s} must be below bandpass.high_rad_s = {b.high_rad_s}"
+        )
+
+
+def _resolve_paths(cfg: Config, base: Path) -> Config:
+    sections: dict[str, Any] = {}
+    for section, key in sorted(PATH_KEYS):
+        sec = sections.get(section, getattr(cfg, section))
+        value = getattr(sec, key)
+        if value and not Path(value).is_absolute():
+            sections[section] = dataclasses.replace(sec, **{key: str(base / value)})
+    return dataclasses.replace(cfg, **sections) if sections else cfg
+
+
+def _name(prefix: str, name: str) -> str:
+    return f"{prefix}.{name}" if prefix else name
+
+
+def _show(value: Any) -> str:
+    return repr(value) if not isinstance(value, str) else f'"{value}"'
+
+
+def _choices(args: tuple[Any, ...]) -> str:
+    return ", ".join(f'"{a}"' for a in args)
+
+
+def _describe(typ: Any) -> str:
+    parts = []
+    for alt in get_args(typ):
+        if alt is type(None):
+            continue
+        if get_origin(alt) is Literal:
+            parts.append(_choices(get_args(alt)))
+        else:
+            parts.append({int: "an integer", float: "a number", str: "a string"}.get(alt, str(alt)))
+    return " or ".join(parts)
+
+
+# -- the documented config file -----------------------------------------------------------
+
+
+def iter_keys(cls: type = Config, prefix: str = "") -> list[tuple[str, dataclasses.Field[Any]]]:
+    """Every leaf key as (dotted name, field), in declaration order."""
+    out: list[tuple[str, dataclasses.Field[Any]]] = []
+    hints = get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        typ = hints[f.name]
+        if dataclasses.is_dataclass(typ):
+            out.extend(iter_keys(typ, _name(prefix, f.name)))  # type: ignore[arg-type]
+        else:
+            out.append((_name(prefix, f.name), f))
+    return out
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)
+
+
+def render_toml() -> str:
+    """The documented default config (what ``config/msd700d.toml`` must contain)."""
+    lines = [
+        "# msd700d configuration. Every key is shown with its default; a missing key takes",
+        "# its default, an unknown key is an error. Relative paths resolve against this",
+        "# file's folder. Units are in brackets.",
+    ]
+    defaults = Config()
+
+    def section(cls: type, obj: Any, prefix: str) -> None:
+        hints = get_type_hints(cls)
+        doc = (cls.__doc__ or "").strip()
+        leaves = [f for f in dataclasses.fields(cls) if not dataclasses.is_dataclass(hints[f.name])]
+        lines.append("")
+        if leaves:
+            lines.append(f"[{prefix}]")
+            lines.append(f"# {doc}")
+        else:
+            lines.append(f"# [{prefix}.*] {doc}")
+        for f in dataclasses.fields(cls):
+            value = getattr(obj, f.name)
+            if dataclasses.is_dataclass(hints[f.name]):
+                section(hints[f.name], value, _name(prefix, f.name))
+                continue
+            unit = f.metadata.get("unit", "")
+            text = f.metadata.get("doc", "") + (f" [{unit}]" if unit else "")
+            lines.extend(textwrap.wrap(text, 88, initial_indent="# ", subsequent_indent="# "))
+            if value is None:
+                lines.append(f"# {f.name} =   (absent by default)")
+            else:
+                lines.append(f"{f.name} = {_toml_value(value)}")
+
+    for f in dataclasses.fields(Config):
+        section(get_type_hints(Config)[f.name], getattr(defaults, f.name), f.name)
+    return "\n".join(lines) + "\n"

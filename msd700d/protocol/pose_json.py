@@ -1,0 +1,48 @@
+"""The pose object on the wire (UDP datagrams, ``msd700d replay --out``).
+
+    {"t": …, "lat": …, "lon": …, "x": …, "y": …, "yaw": …, "heading": …,
+     "cov": [9 numbers], "calibrated": true|false, "fix_age": seconds | null}
+
+Keys in this order; numbers at fixed precision (t µs, lat/lon 1e-9° ≈ 0.1 mm, x/y 0.1 mm,
+yaw µrad, heading 1e-4°, cov 6 significant digits, fix_age ms), so the same input gives
+byte-identical output and a datagram stays near 300 bytes.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from ..messages import Pose
+
+KEYS = ("t", "lat", "lon", "x", "y", "yaw", "heading", "cov", "calibrated", "fix_age")
+
+
+def encode_pose(p: Pose) -> bytes:
+    c = p.cov
+    cov = ", ".join(["%.6g" % v for v in c])  # noqa: UP031 - %-format is fastest here
+    fix_age = "null" if p.fix_age is None else "%.3f" % p.fix_age  # noqa: UP031
+    return (
+        '{"t": %.6f, "lat": %.9f, "lon": %.9f, "x": %.4f, "y": %.4f, "yaw": %.6f, '  # noqa: UP031
+        '"heading": %.4f, "cov": [%s], "calibrated": %s, "fix_age": %s}'
+        % (
+            p.t,
+            p.lat,
+            p.lon,
+            p.x,
+            p.y,
+            p.yaw,
+            p.heading,
+            cov,
+            "true" if p.calibrated else "false",
+            fix_age,
+        )
+    ).encode()
+
+
+def decode_pose(data: bytes | str) -> dict[str, Any]:
+    """Parse a pose object (for consumers and tests); checks the keys."""
+    obj = json.loads(data)
+    if not isinstance(obj, dict) or tuple(obj) != KEYS:
+        raise ValueError(f"not a pose object: keys {list(obj) if isinstance(obj, dict) else obj}")
+    return obj
