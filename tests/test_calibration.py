@@ -20,16 +20,20 @@ def _drive(cal, yaw_a, dyaw, length, l1=0.0, noise=0.0, n=10, seed=0):
     yaw_b = yaw_a + dyaw
     cal.step("a")
     for _ in range(n):
-        cal.on_fix(ax + l1 * math.cos(yaw_a) + rng.normal(0, noise),
-                   ay + l1 * math.sin(yaw_a) + rng.normal(0, noise))
+        cal.on_fix(
+            ax + l1 * math.cos(yaw_a) + rng.normal(0, noise),
+            ay + l1 * math.sin(yaw_a) + rng.normal(0, noise),
+        )
     cal.step("move")
     for _ in range(100):
         cal.on_motion(dyaw / 100, length / 100)
         cal.on_fix(0.0, 0.0)  # fixes while moving are not collected
     cal.step("b")
     for _ in range(n):
-        cal.on_fix(bx + l1 * math.cos(yaw_b) + rng.normal(0, noise),
-                   by + l1 * math.sin(yaw_b) + rng.normal(0, noise))
+        cal.on_fix(
+            bx + l1 * math.cos(yaw_b) + rng.normal(0, noise),
+            by + l1 * math.sin(yaw_b) + rng.normal(0, noise),
+        )
     return yaw_b
 
 

@@ -60,7 +60,12 @@ def test_core_matches_filterpy(document_noise):
         else:
             g = np.array(motion.input_jacobian(yaw, v, w, dt))
             sv, svw, sw = motion.wheel_input_covariance(
-                wl, wr, L2, dt, NOISE.wheel_sigma_mps, NOISE.wheel_sigma_frac,
+                wl,
+                wr,
+                L2,
+                dt,
+                NOISE.wheel_sigma_mps,
+                NOISE.wheel_sigma_frac,
                 NOISE.yaw_rate_density,
             )
             ref.Q = g @ np.array([[sv, svw], [svw, sw]]) @ g.T

@@ -81,8 +81,11 @@ def _fd_jacobian(fun, args, idx, eps=1e-6):
 
 
 states = st.tuples(
-    st.floats(-50, 50), st.floats(-50, 50), st.floats(-3.1, 3.1),
-    st.floats(-2, 2), st.one_of(st.floats(-4, 4), st.just(0.0), st.floats(-1e-7, 1e-7)),
+    st.floats(-50, 50),
+    st.floats(-50, 50),
+    st.floats(-3.1, 3.1),
+    st.floats(-2, 2),
+    st.one_of(st.floats(-4, 4), st.just(0.0), st.floats(-1e-7, 1e-7)),
     st.floats(0.005, 0.5),
 )
 
@@ -92,8 +95,9 @@ states = st.tuples(
 def test_state_jacobian_matches_finite_differences(s):
     x, y, yaw, v, w, dt = s
     f = motion.state_jacobian(yaw, v, w, dt)
-    fd = _fd_jacobian(lambda a, b, c: motion.predict_state(a, b, c, v, w, dt), (x, y, yaw),
-                      (0, 1, 2))
+    fd = _fd_jacobian(
+        lambda a, b, c: motion.predict_state(a, b, c, v, w, dt), (x, y, yaw), (0, 1, 2)
+    )
     for i in range(3):
         for j in range(3):
             assert f[i][j] == pytest.approx(fd[i][j], abs=1e-6)
@@ -122,8 +126,10 @@ def _reference_predict(e_state, p, vl, vr, dt, noise):
     sig = [[sv, svw], [svw, sw]]
 
     def mm(a, b):
-        return [[sum(a[i][k] * b[k][j] for k in range(len(b))) for j in range(len(b[0]))]
-                for i in range(len(a))]
+        return [
+            [sum(a[i][k] * b[k][j] for k in range(len(b))) for j in range(len(b[0]))]
+            for i in range(len(a))
+        ]
 
     def tr(a):
         return [list(r) for r in zip(*a, strict=True)]

@@ -1,0 +1,159 @@
+"""``msd700d`` command line: run, sim, replay, decode, check-config, default-config."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from typing import IO
+
+from . import __version__
+from . import config as config_mod
+
+
+def _load_config(path: str | None, err: IO[str]) -> config_mod.Config | None:
+    try:
+        return config_mod.load(path)
+    except config_mod.ConfigError as e:
+        err.write(f"msd700d: config error: {e}\n")
+        return None
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from .recording.rawlog import LogFormatError
+    from .recording.replay import replay_file, summary
+
+    cfg = _load_config(args.config, sys.stderr)
+    if cfg is None:
+        return 2
+    pacer = None
+    if args.realtime:
+        from .transport.pacer import Pacer
+
+        pacer = Pacer(args.speed)
+    out: IO[bytes] | None = None
+    try:
+        if args.out == "-":
+            out = sys.stdout.buffer
+        elif args.out:
+            out = open(args.out, "wb")  # noqa: SIM115 - closed below
+        res = replay_file(
+            args.log,
+            cfg,
+            out,
+            keep=bool(args.plot),
+            progress=sys.stderr.isatty() and not args.quiet,
+            pacer=pacer,
+        )
+    except OSError as e:
+        sys.stderr.write(f"msd700d: cannot replay {args.log!r}: {e.strerror or e}\n")
+        return 2
+    except LogFormatError as e:
+        sys.stderr.write(f"msd700d: {args.log}: {e}\n")
+        return 2
+    finally:
+        if out is not None and out is not sys.stdout.buffer:
+            out.close()
+    if not args.quiet:
+        sys.stderr.write(summary(res) + "\n")
+    if args.plot:
+        from .plot import plot_replay
+
+        plot_replay(res, args.plot, truth_csv=args.truth)
+        sys.stderr.write(f"plot written to {args.plot}\n")
+    return 0
+
+
+def _cmd_decode(args: argparse.Namespace) -> int:
+    from .decode import run_decode
+
+    return run_decode(args.file, csv=args.csv, out=sys.stdout, err=sys.stderr)
+
+
+def _cmd_check_config(args: argparse.Namespace) -> int:
+    cfg = _load_config(args.file, sys.stderr)
+    if cfg is None:
+        return 2
+    print(f"{args.file}: OK")
+    return 0
+
+
+def _cmd_default_config(args: argparse.Namespace) -> int:
+    sys.stdout.write(config_mod.render_toml())
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .daemon import run_daemon
+
+    cfg = _load_config(args.config, sys.stderr)
+    if cfg is None:
+        return 2
+    return run_daemon(cfg)
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from .simrun import run_sim
+
+    return run_sim(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="msd700d",
+        description="GPS + wheel-odometry EKF position daemon for the MSD700 robot.",
+    )
+    p.add_argument("--version", action="version", version=f"msd700d {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("run", help="run the daemon on the configured serial ports")
+    r.add_argument("--config", "-c", help="TOML config file (default: built-in defaults)")
+    r.set_defaults(func=_cmd_run)
+
+    try:
+        from .simrun import add_sim_arguments
+    except ImportError:  # pragma: no cover - until the simulator lands
+        add_sim_arguments = None
+    if add_sim_arguments is not None:
+        s = sub.add_parser("sim", help="run the daemon against a simulated robot on ptys")
+        add_sim_arguments(s)
+        s.set_defaults(func=_cmd_sim)
+
+    rp = sub.add_parser("replay", help="replay a raw log through the estimator")
+    rp.add_argument("log", help="raw log file (# msd700d-log 1)")
+    rp.add_argument("--config", "-c", help="TOML config file")
+    rp.add_argument("--out", "-o", help="write poses as JSON lines to this file ('-': stdout)")
+    rp.add_argument("--realtime", action="store_true", help="pace frames by their log times")
+    rp.add_argument("--speed", type=float, default=1.0, help="with --realtime: speed factor")
+    rp.add_argument("--plot", metavar="FILE.png", help="plot the replay (needs matplotlib)")
+    rp.add_argument("--truth", metavar="CSV", help="with --plot: ground truth t,x,y,yaw CSV")
+    rp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")
+    rp.set_defaults(func=_cmd_replay)
+
+    d = sub.add_parser("decode", help="decode an NMEA capture or raw log, one row per epoch")
+    d.add_argument("file")
+    d.add_argument("--csv", action="store_true", help="CSV output")
+    d.set_defaults(func=_cmd_decode)
+
+    c = sub.add_parser("check-config", help="validate a config file")
+    c.add_argument("file")
+    c.set_defaults(func=_cmd_check_config)
+
+    dc = sub.add_parser("default-config", help="print the documented default config")
+    dc.set_defaults(func=_cmd_default_config)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+def entry() -> None:
+    sys.exit(main())

@@ -1,0 +1,89 @@
+"""The one path from frames to poses, shared by the daemon and ``msd700d replay``.
+
+    Frame(t, stream, payload) ──Decoders.decode──▶ messages ──Estimator.handle──▶ Pose
+
+The daemon's port tasks call :meth:`Decoders.decode` as frames arrive and queue the
+messages; its EKF task calls :meth:`Estimator.handle` on them in order. Replay calls
+:meth:`Pipeline.feed` frame by frame. Both run the very same decoder and estimator
+objects built from the same config, which is why a recorded live run replays to
+byte-identical poses.
+"""
+
+from __future__ import annotations
+
+from .config import Config
+from .fusion.estimator import Estimator
+from .messages import Command, Frame, Message, Pose
+from .protocol.control import RequestError, parse_request
+from .protocol.nmea import NmeaDecoder
+from .protocol.odom import CsvOdomDecoder, OdomDecoder
+from .protocol.tally import Tally
+
+
+class ControlDecoder:
+    """``ctl`` frames (recorded control requests) → :class:`Command`."""
+
+    def __init__(self) -> None:
+        self.tally = Tally()
+
+    def decode(self, t: float, payload: bytes) -> list[Message]:
+        try:
+            body = parse_request(payload)
+        except RequestError as e:
+            self.tally.rejected(str(e).split(":")[0][:40])
+            return []
+        self.tally.used()
+        return [Command(t, body)]
+
+
+def make_odometry_decoder(cfg: Config) -> OdomDecoder | CsvOdomDecoder:
+    o = cfg.odometry
+    cls = OdomDecoder if o.protocol == "odom" else CsvOdomDecoder
+    if cls is CsvOdomDecoder:
+        return CsvOdomDecoder(max_dt=cfg.filter.max_dt_s, max_wheel_speed=o.max_wheel_speed_mps)
+    return OdomDecoder(
+        max_dt=cfg.filter.max_dt_s,
+        max_wheel_speed=o.max_wheel_speed_mps,
+        require_checksum=o.require_checksum,
+    )
+
+
+class Decoders:
+    """One decoder per stream, each with its tally."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.gps = NmeaDecoder(require_checksum=cfg.gps.require_checksum)
+        self.odo = make_odometry_decoder(cfg)
+        self.ctl = ControlDecoder()
+
+    def decode(self, frame: Frame) -> list[Message]:
+        if frame.stream == "odo":
+            return list(self.odo.decode(frame.t, frame.payload))
+        if frame.stream == "gps":
+            return self.gps.decode(frame.t, frame.payload)
+        return self.ctl.decode(frame.t, frame.payload)
+
+    def flush(self, t: float) -> list[Message]:
+        return self.gps.flush(t)
+
+    def tallies(self) -> dict[str, Tally]:
+        return {"gps": self.gps.tally, "odo": self.odo.tally, "ctl": self.ctl.tally}
+
+
+class Pipeline:
+    def __init__(self, cfg: Config) -> None:
+        self.decoders = Decoders(cfg)
+        self.estimator = Estimator(cfg)
+
+    def feed(self, frame: Frame) -> list[Pose]:
+        poses = []
+        handle = self.estimator.handle
+        for msg in self.decoders.decode(frame):
+            pose = handle(msg)
+            if pose is not None:
+                poses.append(pose)
+        return poses
+
+    def finish(self, t: float) -> None:
+        for msg in self.decoders.flush(t):
+            self.estimator.handle(msg)

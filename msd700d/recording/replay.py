@@ -1,0 +1,142 @@
+"""``msd700d replay``: a raw log through exactly the daemon's decoders and estimator.
+
+One pose per odometry sample (once the first fix has set the position) as JSON lines;
+the same log and config always give byte-identical output. ``--realtime`` paces the
+frames by their log times (the pacer lives at the edge, in transport/).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import IO, Any
+
+from ..config import Config
+from ..messages import Frame, Pose
+from ..pipeline import Pipeline
+from ..protocol.pose_json import encode_pose
+from ..protocol.tally import Tally
+from .rawlog import LogStats, parse_lines
+
+
+@dataclass
+class ReplayResult:
+    poses: list[Pose] = field(default_factory=list)
+    frames: int = 0
+    n_poses: int = 0
+    log: LogStats = field(default_factory=LogStats)
+    tallies: dict[str, Tally] = field(default_factory=dict)
+    estimator: dict[str, Any] = field(default_factory=dict)
+    pipeline: Pipeline | None = None
+
+
+def _lines_with_progress(f: IO[bytes], total: int, err: IO[str]) -> Iterator[bytes]:
+    done = 0
+    step = max(total // 100, 1)
+    mark = step
+    for line in f:
+        done += len(line)
+        if done >= mark:
+            mark += step
+            pct = min(100, done * 100 // max(total, 1))
+            bar = "#" * (pct // 4)
+            err.write(f"\rreplay [{bar:<25}] {pct:3d}%")
+            err.flush()
+        yield line
+    err.write("\r" + " " * 40 + "\r")
+
+
+def replay_frames(
+    frames: Iterator[Frame] | list[Frame],
+    cfg: Config,
+    out: IO[bytes] | None = None,
+    keep: bool = False,
+    pacer: Any = None,
+) -> ReplayResult:
+    """Run frames through a fresh pipeline; write pose lines to ``out``, keep them if asked."""
+    pipe = Pipeline(cfg)
+    res = ReplayResult(pipeline=pipe)
+    feed = pipe.feed
+    write = out.write if out is not None else None
+    last_t = 0.0
+    n = 0
+    for frame in frames:
+        n += 1
+        if pacer is not None:
+            pacer.wait_until(frame.t)
+        last_t = frame.t
+        for pose in feed(frame):
+            res.n_poses += 1
+            if write is not None:
+                write(encode_pose(pose) + b"\n")
+            if keep:
+                res.poses.append(pose)
+    pipe.finish(last_t)
+    res.frames = n
+    res.tallies = pipe.decoders.tallies()
+    res.estimator = pipe.estimator.status()
+    return res
+
+
+def replay_file(
+    path: str,
+    cfg: Config,
+    out: IO[bytes] | None = None,
+    *,
+    keep: bool = False,
+    progress: bool = False,
+    pacer: Any = None,
+    err: IO[str] = sys.stderr,
+) -> ReplayResult:
+    stats = LogStats()
+    with open(path, "rb") as f:
+        lines: Iterator[bytes] | IO[bytes] = f
+        if progress:
+            lines = _lines_with_progress(f, os.fstat(f.fileno()).st_size, err)
+        res = replay_frames(parse_lines(lines, stats), cfg, out, keep, pacer)
+    res.log = stats
+    return res
+
+
+def summary(res: ReplayResult) -> str:
+    """A human-readable account of where every frame went."""
+    lines = [
+        f"frames read: {res.frames} ({res.log.lines} lines, {res.log.comments} comments); "
+        f"poses written: {res.n_poses}"
+    ]
+    if res.log.bad or res.log.torn:
+        bad = ", ".join(f"{k} {v}" for k, v in sorted(res.log.bad.items())) or "none"
+        lines.append(f"log lines skipped: {bad}; torn last line: {res.log.torn}")
+    for stream, tally in res.tallies.items():
+        if not tally:
+            continue
+        parts = [f"used {tally['used']}"]
+        for kind in ("ignored", "rejected"):
+            reasons = tally.by_kind(kind)
+            if reasons:
+                parts.append(
+                    f"{kind} {sum(reasons.values())} ("
+                    + ", ".join(f"{k} {v}" for k, v in reasons.items())
+                    + ")"
+                )
+        lines.append(f"{stream}: {tally.frames} frames: " + "; ".join(parts))
+    est = res.estimator
+    c = est.get("counters", {})
+    lines.append(
+        f"fixes used: {c.get('fixes_used', 0)}, rejected: {c.get('fixes_rejected', 0)}; "
+        f"odometry integrated: {c.get('odometry_integrated', 0)}, "
+        f"gaps: {c.get('odometry_gaps', 0)}, "
+        f"before first fix: {c.get('odometry_before_first_fix', 0)}"
+    )
+    cal = est.get("calibration", {}).get("result")
+    if cal:
+        lines.append(
+            f"calibration: heading {cal['heading_deg']:.2f}° ± {cal['sigma_deg']:.2f}° "
+            f"(baseline {cal['baseline_m']:.1f} m, Δyaw {cal['dyaw_deg']:.1f}°, "
+            f"{cal['n_a']}+{cal['n_b']} fixes)"
+        )
+    else:
+        lines.append(f"calibration: none (calibrated: {est.get('calibrated', False)})")
+    return "\n".join(lines)
