@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from msd700d.fusion.calibration import CalibrationError, Calibration, CalState
+from msd700d.fusion.calibration import Calibration, CalibrationError, CalState
 from msd700d.fusion.motion import wrap_angle
 
 

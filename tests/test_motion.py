@@ -143,7 +143,7 @@ def _reference_predict(e_state, p, vl, vr, dt, noise):
 @settings(max_examples=200, deadline=None)
 @given(states, st.floats(-1.5, 1.5))
 def test_fast_predict_equals_readable_model(s, dv):
-    x, y, yaw, v, w, dt = s
+    x, y, yaw, v, _w, dt = s
     vl, vr = v - dv, v + dv
     noise = NoiseParams(0.03, 0.05, 0.001, 0.1)
     e = Ekf(L2, 0.0, noise, document_noise=False)
