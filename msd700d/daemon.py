@@ -1,0 +1,371 @@
+"""``msd700d run``: builds the tasks from the config and runs them until a signal.
+
+    gps port ─┐  PortSource: read → stamp → frame → record → decode ─┐
+    odo port ─┤                                                     ├─▶ queue ─▶ EKF task
+    control ──┘  ControlServer: request → record (ctl) → Command ───┘      │
+                                                                           ▼
+                                               PoseOutput: JSON/NMEA → UDP, serial
+
+The EKF task is the only consumer of the queue and the only caller of the estimator; it
+also sends the systemd watchdog ping, so a stalled filter gets the daemon restarted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import os
+import re
+import signal
+import time
+from collections import Counter
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from typing import Any
+
+from . import __version__, logs
+from .config import Config
+from .messages import Command, Frame
+from .pipeline import Pipeline
+from .protocol.control import encode
+from .protocol.nmea_encode import checksum
+from .recording.rawlog import LogWriter
+from .sinks import PoseOutput
+from .sources import PortSource
+from .systemd import Notifier
+from .transport.clock import stamp
+from .transport.control_socket import ControlServer, Peer
+from .transport.serial import SerialPort
+
+QUEUE_SIZE = 4096
+_NMEA = re.compile(rb"\$([A-Z][A-Z0-9]{2,9},[\x20-\x7e]*?)\*([0-9A-Fa-f]{2})")
+
+
+def looks_like_nmea(data: bytes) -> bool:
+    """True if ``data`` holds a complete checksummed NMEA sentence (baud probing)."""
+    return any(checksum(m.group(1)) == int(m.group(2), 16) for m in _NMEA.finditer(data))
+
+
+class _Tick:
+    """Queue marker: the EKF loop is alive (watchdog), time to refresh the status."""
+
+
+class _Stop:
+    """Queue marker: drain what is before me, then stop."""
+
+
+@dataclass(slots=True)
+class _Request:
+    command: Command
+    reply: asyncio.Future[dict[str, Any]]
+
+
+class Daemon:
+    def __init__(self, cfg: Config, notifier: Notifier | None = None) -> None:
+        self.cfg = cfg
+        self.log = logs.get("msd700d")
+        self.notifier = notifier or Notifier()
+        self.pipeline = Pipeline(cfg)
+        self.queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=QUEUE_SIZE)
+        self.started = stamp()
+        self.counts: Counter[str] = Counter()
+        self.recorder: LogWriter | None = None
+        self._record_warned = False
+        self._serial_out: asyncio.Queue[bytes] | None = (
+            asyncio.Queue(maxsize=32) if cfg.output.nmea_serial else None
+        )
+        self.output = PoseOutput(cfg, self._serial_out)
+        dec = self.pipeline.decoders
+        gps_port = SerialPort(
+            cfg.gps.device,
+            cfg.gps.baud,
+            on_state=lambda o, n: self._port_state("gps", o, n),
+            probe=looks_like_nmea,
+        )
+        odo_port = SerialPort(
+            cfg.odometry.device,
+            cfg.odometry.baud,
+            on_state=lambda o, n: self._port_state("odo", o, n),
+        )
+        self.sources = {
+            "gps": PortSource("gps", gps_port, dec.gps.decode, self.record, self.queue),
+            "odo": PortSource("odo", odo_port, dec.odo.decode, self.record, self.queue),
+        }
+        self.control = ControlServer(cfg.control.socket, self.handle_request, cfg.control.group)
+        self._stop = asyncio.Event()
+
+    # -- recording ------------------------------------------------------------------------
+
+    def open_recorder(self) -> None:
+        r = self.cfg.record
+        if not r.dir:
+            return
+        try:
+            os.makedirs(r.dir, mode=0o750, exist_ok=True)
+        except OSError as e:
+            self.log.warning("recording disabled: cannot create directory", dir=r.dir, error=str(e))
+            return
+        self.recorder = LogWriter(
+            r.dir,
+            datetime.now(UTC),
+            max_bytes=r.max_bytes,
+            max_total_bytes=max(r.max_total_bytes, r.max_bytes),
+        )
+        self._check_recorder()
+
+    def record(self, frame: Frame) -> None:
+        rec = self.recorder
+        if rec is not None and not rec.write(frame) and not self._record_warned:
+            self._check_recorder()
+
+    def _check_recorder(self) -> None:
+        rec = self.recorder
+        if rec is None:
+            return
+        if rec.error is not None and not self._record_warned:
+            self._record_warned = True
+            self.log.warning(
+                "recording stopped; the filter keeps running",
+                error=str(rec.error),
+                dir=self.cfg.record.dir,
+            )
+        elif rec.active and self._record_warned:
+            self._record_warned = False
+            self.log.info("recording resumed", path=str(rec.path))
+        elif rec.active and rec.path is not None and rec.frames_written == 0:
+            self.log.info("recording", path=str(rec.path))
+
+    # -- ports and control -------------------------------------------------------------------
+
+    def _port_state(self, name: str, old: str, new: str) -> None:
+        src = self.sources.get(name) if hasattr(self, "sources") else None
+        if src is not None:
+            src.on_state(old, new)
+        level = "info" if new in ("open", "waiting", "probing") else "warning"
+        getattr(self.log, level)("port state", port=name, state=new, previous=old)
+
+    async def handle_request(self, req: dict[str, Any], peer: Peer) -> dict[str, Any]:
+        if req["cmd"] == "status":
+            return {"ok": True, **self.status()}
+        t = stamp()
+        self.record(Frame(t, "ctl", encode(req)))
+        self.log.info("control command", request=req, peer=peer.as_dict())
+        fut: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
+        try:
+            self.queue.put_nowait(_Request(Command(t, req), fut))
+        except asyncio.QueueFull:
+            return {"ok": False, "error": "daemon busy (queue full), try again"}
+        return await asyncio.wait_for(fut, 5.0)
+
+    # -- the EKF task -----------------------------------------------------------------------
+
+    async def ekf_loop(self) -> None:
+        est = self.pipeline.estimator
+        handle = est.handle
+        publish = self.output.publish
+        get = self.queue.get
+        while True:
+            item = await get()
+            cls = type(item)
+            if cls is _Tick:
+                self.notifier.watchdog()
+                self.notifier.status(self.status_line())
+                continue
+            if cls is _Stop:
+                return
+            try:
+                if cls is _Request:
+                    reply = est.on_command(item.command)
+                    if not item.reply.done():
+                        item.reply.set_result(reply)
+                    continue
+                pose = handle(item)
+                if pose is not None:
+                    publish(pose, est.last_fix)
+            except Exception:
+                # A bug must not take the robot's position away: count, log once per kind.
+                key = f"internal_error:{type(item).__name__}"
+                self.counts[key] += 1
+                if self.counts[key] == 1:
+                    self.log.exception("error handling message", message=repr(item)[:200])
+
+    async def tick_loop(self) -> None:
+        interval = min(self.notifier.watchdog_interval_s or 1.0, 1.0)
+        while True:
+            await asyncio.sleep(interval)
+            with contextlib.suppress(asyncio.QueueFull):
+                self.queue.put_nowait(_Tick())
+            rec = self.recorder
+            if rec is not None:
+                rec.flush()
+                if rec.error is not None:
+                    self._check_recorder()
+                    self.counts["record_retry"] += 1
+                    if self.counts["record_retry"] % 30 == 0 and rec.retry():
+                        self._check_recorder()
+
+    async def serial_out_loop(self) -> None:
+        assert self._serial_out is not None
+        port = SerialPort(
+            self.cfg.output.nmea_serial,
+            self.cfg.output.nmea_baud,
+            on_state=lambda o, n: self.log.info("port state", port="nmea_out", state=n),
+        )
+        while True:
+            data = await self._serial_out.get()
+            await port.write(data)
+
+    # -- status ---------------------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        now = stamp()
+        est = self.pipeline.estimator
+        pose = est.last_pose
+        fix = est.last_fix
+        tallies = self.pipeline.decoders.tallies()
+        ports = {}
+        for name, src in self.sources.items():
+            info = src.status(now)
+            tally = tallies[name]
+            info["decoded"] = {
+                "used": tally["used"],
+                "ignored": tally.by_kind("ignored"),
+                "rejected": tally.by_kind("rejected"),
+            }
+            timeout = self.cfg.gps.timeout_s if name == "gps" else self.cfg.odometry.timeout_s
+            age = info["last_frame_age_s"]
+            info["silent"] = age is None or age > timeout
+            ports[name] = info
+        fix_age = None if est.last_fix_t is None else round(now - est.last_fix_t, 3)
+        rec = self.recorder
+        return {
+            "version": __version__,
+            "uptime_s": round(now - self.started, 3),
+            "ports": ports,
+            "fix": None
+            if fix is None
+            else {
+                "age_s": fix_age,
+                "quality": fix.quality,
+                "satellites": fix.satellites,
+                "hdop": fix.hdop,
+                "lat": fix.lat,
+                "lon": fix.lon,
+            },
+            "gps_silent": fix_age is None or fix_age > self.cfg.gps.timeout_s,
+            "estimator": est.status(),
+            "pose": None
+            if pose is None
+            else {
+                "t": pose.t,
+                "lat": round(pose.lat, 9),
+                "lon": round(pose.lon, 9),
+                "x": round(pose.x, 4),
+                "y": round(pose.y, 4),
+                "heading": round(pose.heading, 3),
+                "sigma_x_m": round(math.sqrt(max(pose.cov[0], 0.0)), 4),
+                "sigma_y_m": round(math.sqrt(max(pose.cov[4], 0.0)), 4),
+                "sigma_heading_deg": round(math.degrees(math.sqrt(max(pose.cov[8], 0.0))), 3),
+                "calibrated": pose.calibrated,
+                "fix_age": None if pose.fix_age is None else round(pose.fix_age, 3),
+            },
+            "queue_depth": self.queue.qsize(),
+            "outputs": self.output.stats(),
+            "control": dict(self.control.counts) | {"clients": self.control.clients},
+            "recording": None
+            if rec is None
+            else {
+                "active": rec.active,
+                "path": str(rec.path) if rec.path else None,
+                "frames_written": rec.frames_written,
+                "frames_dropped": rec.frames_dropped,
+                "error": None if rec.error is None else str(rec.error),
+            },
+            "internal_errors": {k: v for k, v in self.counts.items() if k.startswith("internal")},
+        }
+
+    def status_line(self) -> str:
+        est = self.pipeline.estimator
+        now = stamp()
+        parts = []
+        if est.last_fix_t is None:
+            parts.append("no fix yet")
+        else:
+            parts.append(f"fix {now - est.last_fix_t:.1f}s ago")
+        for name, src in self.sources.items():
+            parts.append(f"{name} {src.state}")
+        parts.append("calibrated" if est.calibrated else "heading not calibrated")
+        return ", ".join(parts)
+
+    # -- lifecycle ------------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        self._stop.set()
+
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, self.request_stop)
+        self.open_recorder()
+        await self.control.start()
+        ekf = asyncio.create_task(self.ekf_loop(), name="ekf")
+        inputs = [
+            asyncio.create_task(src.run(), name=f"source-{name}")
+            for name, src in self.sources.items()
+        ]
+        helpers = [asyncio.create_task(self.tick_loop(), name="tick")]
+        if self._serial_out is not None:
+            helpers.append(asyncio.create_task(self.serial_out_loop(), name="nmea-serial"))
+        self.notifier.ready(self.status_line())
+        self.log.info(
+            "started",
+            version=__version__,
+            gps=self.cfg.gps.device,
+            odometry=self.cfg.odometry.device,
+            control=self.cfg.control.socket,
+            udp=self.cfg.output.udp,
+        )
+        stop_wait = asyncio.create_task(self._stop.wait(), name="stop")
+        done, _ = await asyncio.wait(
+            [stop_wait, ekf, *inputs, *helpers], return_when=asyncio.FIRST_COMPLETED
+        )
+        failed = [t for t in done if t is not stop_wait and not t.cancelled() and t.exception()]
+        for t in failed:
+            self.log.error("task failed", task=t.get_name(), error=repr(t.exception()))
+        # Shut down: stop reading, drain the queue, flush and close the log.
+        self.notifier.stopping()
+        t0 = time.monotonic()
+        for t in inputs:
+            t.cancel()
+        await asyncio.gather(*inputs, return_exceptions=True)
+        await self.control.close()
+        if not ekf.done():
+            await self._put_stop()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.shield(ekf), 1.0)
+        for t in [*helpers, ekf, stop_wait]:
+            t.cancel()
+        await asyncio.gather(*helpers, ekf, stop_wait, return_exceptions=True)
+        if self.recorder is not None:
+            self.recorder.close()
+        self.output.close()
+        self.log.info("stopped", shutdown_s=round(time.monotonic() - t0, 3))
+        self.notifier.close()
+        return 1 if failed else 0
+
+    async def _put_stop(self) -> None:
+        try:
+            self.queue.put_nowait(_Stop())
+        except asyncio.QueueFull:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.queue.put(_Stop()), 0.5)
+
+
+def run_daemon(cfg: Config) -> int:
+    logs.configure(cfg.log.level, cfg.log.format)
+
+    async def main() -> int:
+        return await Daemon(cfg).run()
+
+    return asyncio.run(main())

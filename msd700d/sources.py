@@ -1,0 +1,76 @@
+"""Input ports: read → stamp (the one clock read) → frame → record → decode → queue.
+
+All of it happens synchronously between two reads, so the order frames are recorded in
+is the order their messages reach the EKF task: the raw log replays to the same poses.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+from .messages import Frame, Message, Stream
+from .protocol.framing import LineFramer
+from .transport.clock import stamp
+
+
+class PortSource:
+    """One serial input (gps or odo) feeding the EKF queue."""
+
+    def __init__(
+        self,
+        stream: Stream,
+        port: Any,
+        decode: Callable[[float, bytes], list[Message]],
+        record: Callable[[Frame], Any],
+        queue: asyncio.Queue[Any],
+        max_line: int = 4096,
+    ) -> None:
+        self.stream = stream
+        self.port = port
+        self.decode = decode
+        self.record = record
+        self.queue = queue
+        self.framer = LineFramer(max_line=max_line)
+        self.counts: Counter[str] = Counter()
+        self.last_frame_t: float | None = None
+        self.state = "starting"
+
+    def on_state(self, old: str, new: str) -> None:
+        self.state = new
+
+    async def run(self) -> None:
+        stream = self.stream
+        framer = self.framer
+        decode = self.decode
+        record = self.record
+        put = self.queue.put_nowait
+        counts = self.counts
+        async for chunk in self.port.chunks():
+            t = stamp()
+            counts["bytes"] += len(chunk)
+            for line in framer.feed(chunk):
+                frame = Frame(t, stream, line)
+                record(frame)
+                counts["frames"] += 1
+                self.last_frame_t = t
+                for msg in decode(t, line):
+                    try:
+                        put(msg)
+                    except asyncio.QueueFull:
+                        # The EKF loop is far behind (it never should be): count the loss.
+                        counts["dropped:queue_full"] += 1
+
+    def status(self, now: float) -> dict[str, Any]:
+        age = None if self.last_frame_t is None else round(now - self.last_frame_t, 3)
+        framing = self.framer.tally
+        return {
+            "state": self.state,
+            "last_frame_age_s": age,
+            "bytes": self.counts["bytes"],
+            "frames": self.counts["frames"],
+            "framing": dict(framing),
+            "dropped": {k: v for k, v in self.counts.items() if k.startswith("dropped")},
+        }
