@@ -1,0 +1,337 @@
+"""A serial port that survives unplugging: raw byte chunks in, bytes out. No formats.
+
+:class:`SerialPort` keeps a device open for as long as it is iterated: a missing device
+is waited for, a read error / zero-length read / hang-up (pyserial reports all three as
+``SerialException``) closes the port and reopens it with a capped exponential backoff,
+and with ``baud="auto"`` each (re)open tries the rates in turn until the caller's probe
+accepts what arrives. State changes (``idle``, ``waiting``, ``probing``, ``open``,
+``closed``) are reported once each through ``on_state(old, new)``, never per retry.
+
+Built on pyserial-asyncio-fast: opening and closing run in an executor, and a reopen
+waits for the old transport's ``connection_lost`` (the fd is really closed by then).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import AsyncIterator, Callable, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import serial
+import serial_asyncio_fast
+
+__all__ = ["DEFAULT_BAUDS", "PortCounters", "SerialPort"]
+
+DEFAULT_BAUDS: tuple[int, ...] = (4800, 9600, 19200, 38400, 57600, 115200)
+
+# Flow control towards a slow consumer: pause reading above this many queued chunks (each
+# at most 1 KiB from the transport), resume below the low mark.
+_HIGH_CHUNKS = 256
+_LOW_CHUNKS = 64
+_PROBE_KEEP = 4096  # bytes of probe input kept (a few NMEA sentences)
+
+
+@dataclass(slots=True)
+class PortCounters:
+    """Cumulative counters, for the status command."""
+
+    opens: int = 0  # successful opens
+    open_failures: int = 0  # failed open attempts (device missing, busy, …)
+    reconnects: int = 0  # opens after the first
+    read_errors: int = 0  # links lost to an error (unplug, hang-up, zero-length read)
+    bytes_in: int = 0
+    bytes_out: int = 0
+    writes_dropped: int = 0  # write() calls dropped: port absent or output buffer full
+    probe_rounds_failed: int = 0  # full passes over the baud list without a valid probe
+
+
+class _Link(asyncio.Protocol):
+    """One open of the device: queues what the transport delivers."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, rate: int) -> None:
+        self.rate = rate  # the baud rate the device is set to
+        self.queue: asyncio.Queue[bytes | None] = asyncio.Queue()
+        self.lost: asyncio.Future[Exception | None] = loop.create_future()
+        self.transport: serial_asyncio_fast.SerialTransport | None = None
+        self.paused = False
+        self.got_data = False
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def data_received(self, data: bytes) -> None:
+        self.queue.put_nowait(data)
+        if not self.paused and self.queue.qsize() > _HIGH_CHUNKS and self.transport is not None:
+            self.paused = True
+            self.transport.pause_reading()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if not self.lost.done():
+            self.lost.set_result(exc)
+        self.queue.put_nowait(None)  # end of this link, after any data still queued
+
+    async def next_chunk(self, timeout: float | None = None) -> bytes | None:
+        """The next chunk; None when the link is gone; TimeoutError after ``timeout``."""
+        if timeout is None:
+            data = await self.queue.get()
+        else:
+            async with asyncio.timeout(timeout):
+                data = await self.queue.get()
+        if self.paused and self.queue.qsize() < _LOW_CHUNKS and self.transport is not None:
+            self.paused = False
+            self.transport.resume_reading()
+        return data
+
+    def drain(self) -> None:
+        """Forget queued data (received at a baud rate we are leaving)."""
+        while self.queue.qsize():
+            if self.queue.get_nowait() is None:
+                self.queue.put_nowait(None)  # keep the end marker
+                return
+
+    def abort(self) -> None:
+        if self.transport is not None and not self.transport.is_closing():
+            self.transport.abort()
+
+
+class SerialPort:
+    """A device path kept open across unplugs, read as raw chunks (see module docstring).
+
+    ``device`` may be a symlink (udev name, pty link); it is resolved at every open.
+    ``baud="auto"`` requires ``probe``: a function of the bytes received so far (at most
+    the last 4 KiB) that says whether they look valid at the current rate; each rate gets
+    ``probe_timeout`` seconds. The first rate tried is the last one that passed.
+
+    Silence is not an error here (a port may legitimately be quiet); the caller tracks
+    the age of the last frame. Iterate with ``contextlib.aclosing`` or call
+    :meth:`close` so the device is released when the consumer stops early.
+    """
+
+    def __init__(
+        self,
+        device: str,
+        baud: int | Literal["auto"],
+        *,
+        on_state: Callable[[str, str], None] | None = None,
+        backoff_initial: float = 0.1,
+        backoff_max: float = 2.0,
+        probe: Callable[[bytes], bool] | None = None,
+        bauds: Sequence[int] = DEFAULT_BAUDS,
+        probe_timeout: float = 2.5,
+        max_write_buffer: int = 16384,
+    ) -> None:
+        if baud == "auto":
+            if probe is None:
+                raise ValueError('baud="auto" needs a probe function')
+            if not bauds:
+                raise ValueError('baud="auto" needs a non-empty list of rates')
+        elif not isinstance(baud, int) or isinstance(baud, bool) or baud <= 0:
+            raise ValueError(f'baud must be a positive integer or "auto", got {baud!r}')
+        if not 0 < backoff_initial <= backoff_max:
+            raise ValueError("need 0 < backoff_initial <= backoff_max")
+        self.device = device
+        self.auto = baud == "auto"
+        self.bauds = tuple(bauds)
+        #: The rate in use, or last found by probing (None until then).
+        self.baud: int | None = None if baud == "auto" else baud
+        self.on_state = on_state
+        self.backoff_initial = backoff_initial
+        self.backoff_max = backoff_max
+        self.probe = probe
+        self.probe_timeout = probe_timeout
+        self.max_write_buffer = max_write_buffer
+        self.counters = PortCounters()
+        #: The most recent open/read/probe error (kept after recovery, for the status).
+        self.last_error: str | None = None
+        self._state = "idle"
+        self._link: _Link | None = None
+        self._closed = False
+        self._iterating = False
+        self._wake = asyncio.Event()
+        self._serve_task: asyncio.Task[None] | None = None
+
+    # -- public -----------------------------------------------------------------------
+
+    @property
+    def state(self) -> str:
+        return self._state
+
+    async def chunks(self) -> AsyncIterator[bytes]:
+        """Raw byte chunks from the device, across unplugs, until :meth:`close`."""
+        if self._iterating:
+            raise RuntimeError(f"{self.device}: chunks() is already being iterated")
+        self._iterating = True
+        backoff = self.backoff_initial
+        try:
+            while not self._closed:
+                link = await self._open()
+                if link is not None and self._closed:  # close() came during the open
+                    await self._drop(link)
+                    break
+                if link is None:
+                    self._set_state("waiting")
+                    await self._pause(backoff)
+                    backoff = min(backoff * 2, self.backoff_max)
+                    continue
+                try:
+                    readable = True
+                    if self.auto:
+                        self._set_state("probing")
+                        first = await self._find_baud(link)
+                        readable = first is not None  # else lost or closed while probing
+                        if first is not None:
+                            self._set_state("open")
+                            yield first
+                    else:
+                        self._set_state("open")
+                    while readable:
+                        data = await link.next_chunk()
+                        if data is None:
+                            break  # link lost (or closed by us)
+                        link.got_data = True
+                        self.counters.bytes_in += len(data)
+                        yield data
+                finally:
+                    await self._drop(link)
+                if self._closed:
+                    break
+                self._set_state("waiting")
+                if link.got_data:
+                    backoff = self.backoff_initial  # it worked: reopen at once
+                else:
+                    # Opens but yields nothing: do not spin on it.
+                    await self._pause(backoff)
+                    backoff = min(backoff * 2, self.backoff_max)
+        finally:
+            self._iterating = False
+            self._set_state("closed" if self._closed else "idle")
+
+    async def write(self, data: bytes) -> bool:
+        """Queue ``data`` for the device without waiting for it to go out.
+
+        Dropped (counted in ``writes_dropped``, returns False) while the port is not open
+        or when more than ``max_write_buffer`` bytes are already waiting. If nobody
+        iterates :meth:`chunks`, the first call starts a task that keeps the port open
+        (discarding its input).
+        """
+        if not self._iterating and self._serve_task is None and not self._closed:
+            self._serve_task = asyncio.get_running_loop().create_task(self._serve())
+        link = self._link
+        tr = link.transport if link is not None else None
+        if (
+            tr is None
+            or self._state != "open"
+            or tr.is_closing()
+            or tr.get_write_buffer_size() + len(data) > self.max_write_buffer
+        ):
+            self.counters.writes_dropped += 1
+            return False
+        tr.write(data)
+        self.counters.bytes_out += len(data)
+        return True
+
+    def close(self) -> None:
+        """Stop: the open link is aborted and :meth:`chunks` ends. Idempotent."""
+        self._closed = True
+        self._wake.set()
+        if self._link is not None:
+            self._link.abort()
+        if not self._iterating:
+            self._set_state("closed")
+
+    async def wait_closed(self) -> None:
+        """After :meth:`close`: wait until the device fd is closed and iteration ended."""
+        link = self._link
+        if link is not None:
+            await link.lost
+        if self._serve_task is not None:
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._serve_task
+
+    # -- internals --------------------------------------------------------------------
+
+    def _set_state(self, new: str) -> None:
+        old, self._state = self._state, new
+        if old != new and self.on_state is not None:
+            self.on_state(old, new)
+
+    async def _pause(self, delay: float) -> None:
+        """Sleep ``delay`` seconds, or less if :meth:`close` is called."""
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(delay):
+                await self._wake.wait()
+
+    async def _serve(self) -> None:
+        async for _ in self.chunks():
+            pass
+
+    async def _open(self) -> _Link | None:
+        loop = asyncio.get_running_loop()
+        baud = self.baud if self.baud is not None else self.bauds[0]
+        link = _Link(loop, baud)
+        try:
+            # exclusive: flock the device, so a second daemon cannot split its stream.
+            transport, _ = await serial_asyncio_fast.create_serial_connection(
+                loop, lambda: link, self.device, baudrate=baud, exclusive=True
+            )
+        except (serial.SerialException, OSError, ValueError) as exc:
+            self.counters.open_failures += 1
+            self.last_error = str(exc)
+            return None
+        self.counters.opens += 1
+        if self.counters.opens > 1:
+            self.counters.reconnects += 1
+        link.transport = transport  # connection_made comes later, via call_soon
+        self._link = link
+        return link
+
+    async def _drop(self, link: _Link) -> None:
+        """Close ``link`` and wait until its fd is really closed (a -fast requirement)."""
+        link.abort()
+        exc = await asyncio.shield(link.lost)
+        if exc is not None:
+            self.counters.read_errors += 1
+            self.last_error = str(exc)
+        if self._link is link:
+            self._link = None
+
+    async def _find_baud(self, link: _Link) -> bytes | None:
+        """Try the rates until the probe passes; the bytes that passed, or None if the
+        link went away or the port was closed first."""
+        assert self.probe is not None
+        loop = asyncio.get_running_loop()
+        current = link.rate
+        order = [current, *(b for b in self.bauds if b != current)]
+        while True:
+            for rate in order:
+                if rate != current:
+                    tr = link.transport
+                    if tr is None or tr.is_closing():
+                        return None
+                    try:
+                        tr.serial.baudrate = rate  # type: ignore[union-attr]  # tcsetattr
+                    except (serial.SerialException, OSError, ValueError) as exc:
+                        self.last_error = f"cannot set {rate} baud: {exc}"
+                        return None
+                    current = link.rate = rate
+                    link.drain()
+                seen = bytearray()
+                deadline = loop.time() + self.probe_timeout
+                while (left := deadline - loop.time()) > 0:
+                    try:
+                        data = await link.next_chunk(left)
+                    except TimeoutError:
+                        break
+                    if data is None or self._closed:
+                        return None
+                    self.counters.bytes_in += len(data)
+                    seen += data
+                    del seen[:-_PROBE_KEEP]
+                    if self.probe(bytes(seen)):
+                        self.baud = rate
+                        link.got_data = True
+                        return bytes(seen)
+            self.counters.probe_rounds_failed += 1
+            self.last_error = f"no valid data at any of {list(self.bauds)} baud"
