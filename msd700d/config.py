@@ -128,23 +128,32 @@ class FilterConfig:
 class NoiseConfig:
     """One set of standard deviations (the document keeps two: before/after calibration)."""
 
-    gps_sigma_m: float = _key(1.5, "GPS position error, 1-sigma per axis.", "m", _positive)
+    gps_sigma_m: float = _key(
+        2.5,
+        "GPS position error, 1-sigma per axis. Above the receiver's white noise on purpose: "
+        "its error wanders over tens of seconds, so consecutive fixes are not independent.",
+        "m",
+        _positive,
+    )
     wheel_sigma_mps: float = _key(
-        0.03,
+        0.005,
         "Wheel speed error averaged over 1 s, constant part, per wheel.",
         "m/s",
         _non_negative,
     )
     wheel_sigma_frac: float = _key(
-        0.05,
-        "Wheel speed error, part proportional to the wheel's speed.",
-        "",
-        _non_negative,
+        0.01, "Wheel speed error, part proportional to the wheel's speed.", "", _non_negative
     )
     yaw_rate_density: float = _key(
-        0.0005,
-        "Extra yaw-rate noise for skid: variance growth of the heading per second.",
+        1e-5,
+        "Extra yaw-rate noise: variance growth of the heading per second.",
         "rad^2/s",
+        _non_negative,
+    )
+    yaw_rate_frac: float = _key(
+        0.1,
+        "Yaw-rate error proportional to the odometry yaw rate (skid in turns), 1-s averaged.",
+        "",
         _non_negative,
     )
     document_sigma: float = _key(
@@ -162,6 +171,7 @@ def _noise_before() -> NoiseConfig:
         wheel_sigma_mps=0.1,
         wheel_sigma_frac=0.2,
         yaw_rate_density=0.01,
+        yaw_rate_frac=0.3,
         document_sigma=1.0,
     )
 
@@ -178,7 +188,11 @@ class NoiseSets:
 class BandpassConfig:
     """The document's pseudo band-pass on the odometry yaw rate ω."""
 
-    enabled: bool = _key(True, "Apply it.")
+    enabled: bool = _key(
+        False,
+        "Apply it. Off by default: on the simulated evaluation it raises the heading error "
+        "from ~8° to ~25° (it scales gentle real turns by 0.3 too); see docs/accuracy.md.",
+    )
     low_rad_s: float = _key(0.6, "|ω| below this is scaled by gain.", "rad/s", _non_negative)
     high_rad_s: float = _key(2.36, "|ω| above this is scaled by gain.", "rad/s", _positive)
     gain: float = _key(0.3, "Scale applied outside the band.", "", _unit_interval)

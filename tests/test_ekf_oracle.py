@@ -11,7 +11,7 @@ from msd700d.fusion.ekf import Ekf, NoiseParams
 filterpy_ekf = pytest.importorskip("filterpy.kalman")
 
 L2, L1 = 0.325, 0.35
-NOISE = NoiseParams(0.03, 0.05, 0.002, 0.1)
+NOISE = NoiseParams(0.03, 0.05, 0.002, 0.1, 0.15)
 
 
 class ArcEkf(filterpy_ekf.ExtendedKalmanFilter):
@@ -67,6 +67,7 @@ def test_core_matches_filterpy(document_noise):
                 NOISE.wheel_sigma_mps,
                 NOISE.wheel_sigma_frac,
                 NOISE.yaw_rate_density,
+                NOISE.yaw_rate_frac,
             )
             ref.Q = g @ np.array([[sv, svw], [svw, sw]]) @ g.T
         ref.predict(u=(v, w, dt))

@@ -121,7 +121,14 @@ def _reference_predict(e_state, p, vl, vr, dt, noise):
     f = motion.state_jacobian(yaw, v, w, dt)
     g = motion.input_jacobian(yaw, v, w, dt)
     sv, svw, sw = motion.wheel_input_covariance(
-        vl, vr, L2, dt, noise.wheel_sigma_mps, noise.wheel_sigma_frac, noise.yaw_rate_density
+        vl,
+        vr,
+        L2,
+        dt,
+        noise.wheel_sigma_mps,
+        noise.wheel_sigma_frac,
+        noise.yaw_rate_density,
+        noise.yaw_rate_frac,
     )
     sig = [[sv, svw], [svw, sw]]
 
@@ -145,7 +152,7 @@ def _reference_predict(e_state, p, vl, vr, dt, noise):
 def test_fast_predict_equals_readable_model(s, dv):
     x, y, yaw, v, _w, dt = s
     vl, vr = v - dv, v + dv
-    noise = NoiseParams(0.03, 0.05, 0.001, 0.1)
+    noise = NoiseParams(0.03, 0.05, 0.001, 0.1, 0.2)
     e = Ekf(L2, 0.0, noise, document_noise=False)
     e.reset(x, y, yaw, 2.0, 0.3)
     e.p01, e.p02, e.p12 = 0.1, -0.05, 0.02

@@ -27,13 +27,15 @@ class NoiseParams:
 
     ``wheel_sigma_mps``/``wheel_sigma_frac``: per-wheel speed error (1-s averaged)
     σ = floor + frac·|v|; ``yaw_rate_density``: extra yaw-rate noise (rad²/s) for skid;
-    ``document_sigma``: the document's odometry σ when ``process_noise = "document"``.
+    ``document_sigma``: the document's odometry σ when ``process_noise = "document"``;
+    ``yaw_rate_frac``: yaw-rate error proportional to |ω| (skid in turns), 1-s averaged.
     """
 
     wheel_sigma_mps: float
     wheel_sigma_frac: float
     yaw_rate_density: float
     document_sigma: float
+    yaw_rate_frac: float = 0.0
 
 
 class Ekf:
@@ -48,6 +50,7 @@ class Ekf:
         "_frac",
         "_inv_l2",
         "_qyaw",
+        "_wfrac",
         "document_noise",
         "l1",
         "l2",
@@ -89,6 +92,7 @@ class Ekf:
         self._floor = noise.wheel_sigma_mps
         self._frac = noise.wheel_sigma_frac
         self._qyaw = noise.yaw_rate_density
+        self._wfrac = noise.yaw_rate_frac
         self._doc = noise.document_sigma
 
     # -- state access -------------------------------------------------------------------
@@ -164,7 +168,8 @@ class Ekf:
         inv_l2 = self._inv_l2
         sv = 0.25 * (ql + qr)
         svw = 0.5 * (qr - ql) * inv_l2
-        sw = (ql + qr) * inv_l2 * inv_l2 + self._qyaw * inv_dt
+        wk = self._wfrac * (v_right - v_left) * inv_l2
+        sw = (ql + qr) * inv_l2 * inv_l2 + (self._qyaw + wk * wk) * inv_dt
         # G rows: (c·dt·s, c·dℓ/dω − dy·dt/2), (sn·dt·s, sn·dℓ/dω + dx·dt/2), (0, dt).
         if -1e-2 < half < 1e-2:
             h2 = half * half

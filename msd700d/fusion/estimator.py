@@ -39,7 +39,9 @@ def yaw_to_heading(yaw: float) -> float:
 
 
 def _noise(n: NoiseConfig) -> NoiseParams:
-    return NoiseParams(n.wheel_sigma_mps, n.wheel_sigma_frac, n.yaw_rate_density, n.document_sigma)
+    return NoiseParams(
+        n.wheel_sigma_mps, n.wheel_sigma_frac, n.yaw_rate_density, n.document_sigma, n.yaw_rate_frac
+    )
 
 
 class Estimator:

@@ -8,10 +8,11 @@ case), needs no division by a tiny ω, and costs one sin and one cos fewer.
 
 Noise model (the default, ``process_noise = "wheel"``): each wheel's speed error is
 white with a one-second-averaged standard deviation σ_i = floor + frac·|v_i| (m/s), plus
-a white yaw-rate error of density q_ω (rad²/s) for skid. Over a step of dt the mean speed
-error then has variance σ²·(1 s)/dt, and propagating it through the motion's Jacobian
-G = ∂f/∂(v, ω) (∝ dt) gives a Q that grows linearly with dt, as a random walk must —
-unlike the document's Q, whose heading term (σ/L2)² is added per step whatever dt is.
+a white yaw-rate error of density q_ω (rad²/s) and one proportional to |ω| for skid.
+Over a step of dt the mean speed error then has variance σ²·(1 s)/dt, and propagating
+it through the motion's Jacobian G = ∂f/∂(v, ω) (∝ dt) gives a Q that grows linearly
+with dt, as a random walk must — unlike the document's Q, whose heading term (σ/L2)² is
+added per step whatever dt is.
 """
 
 from __future__ import annotations
@@ -100,6 +101,7 @@ def wheel_input_covariance(
     sigma_floor: float,
     sigma_frac: float,
     yaw_rate_density: float,
+    yaw_rate_frac: float = 0.0,
 ) -> tuple[float, float, float]:
     """Covariance (var_v, cov_vω, var_ω) of the mean (v, ω) over a step of dt.
 
@@ -113,7 +115,9 @@ def wheel_input_covariance(
     inv_l2 = 1.0 / wheel_base
     var_v = 0.25 * (ql + qr)
     cov_vw = 0.5 * (qr - ql) * inv_l2
-    var_w = (ql + qr) * inv_l2 * inv_l2 + yaw_rate_density / dt
+    # Skid: an error proportional to the yaw rate itself, 1-s averaged like the wheels'.
+    wk = yaw_rate_frac * (v_right - v_left) * inv_l2
+    var_w = (ql + qr) * inv_l2 * inv_l2 + (yaw_rate_density + wk * wk) / dt
     return var_v, cov_vw, var_w
 
 
