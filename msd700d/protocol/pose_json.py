@@ -18,13 +18,18 @@ from ..messages import Pose
 KEYS = ("t", "lat", "lon", "x", "y", "yaw", "heading", "cov", "calibrated", "fix_age")
 
 
+_FORMAT = (
+    '{"t": %.6f, "lat": %.9f, "lon": %.9f, "x": %.4f, "y": %.4f, "yaw": %.6f, '
+    '"heading": %.4f, "cov": [%.6g, %.6g, %.6g, %.6g, %.6g, %.6g, %.6g, %.6g, %.6g], '
+    '"calibrated": %s, "fix_age": %s}'
+)
+
+
 def encode_pose(p: Pose) -> bytes:
-    c = p.cov
-    cov = ", ".join(["%.6g" % v for v in c])  # noqa: UP031 - %-format is fastest here
     fix_age = "null" if p.fix_age is None else "%.3f" % p.fix_age  # noqa: UP031
+    # One %-format call: this runs once per odometry sample.
     return (
-        '{"t": %.6f, "lat": %.9f, "lon": %.9f, "x": %.4f, "y": %.4f, "yaw": %.6f, '  # noqa: UP031
-        '"heading": %.4f, "cov": [%s], "calibrated": %s, "fix_age": %s}'
+        _FORMAT
         % (
             p.t,
             p.lat,
@@ -33,7 +38,7 @@ def encode_pose(p: Pose) -> bytes:
             p.y,
             p.yaw,
             p.heading,
-            cov,
+            *p.cov,
             "true" if p.calibrated else "false",
             fix_age,
         )

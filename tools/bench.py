@@ -1,0 +1,199 @@
+#!/usr/bin/env python3
+"""Benchmark the estimator core against a plain numpy EKF and FilterPy, side by side.
+
+    python tools/bench.py [--steps N] [--hours H]
+
+Prints µs per predict and per update for:
+- msd700d's core (plain floats, analytic Jacobians),
+- the research document's filter in numpy with numerical Jacobians (tools/document_ekf.py),
+- FilterPy's ExtendedKalmanFilter driven with the same model,
+all on the same inputs, and the time to replay one hour of a simulated drive (50 Hz
+odometry + 1 Hz GPS, decoding included) through ``msd700d replay``'s code path.
+This is a benchmark, not a test: the numbers depend on the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
+
+from document_ekf import DocumentEkf  # noqa: E402
+
+from msd700d import config  # noqa: E402
+from msd700d.fusion import motion  # noqa: E402
+from msd700d.fusion.ekf import Ekf, NoiseParams  # noqa: E402
+
+L2, L1 = 0.325, 0.3
+
+
+def inputs(n: int, seed: int = 1) -> list[tuple[float, float, float, float, float]]:
+    rng = np.random.default_rng(seed)
+    vl = rng.uniform(0.2, 1.0, n)
+    vr = vl + rng.uniform(-0.1, 0.1, n)
+    dt = rng.uniform(0.018, 0.022, n)
+    zx = rng.normal(0, 2, n)
+    zy = rng.normal(0, 2, n)
+    return list(zip(vl.tolist(), vr.tolist(), dt.tolist(), zx.tolist(), zy.tolist(), strict=True))
+
+
+def best_of(fn, repeat: int = 5) -> float:
+    """Best wall time of ``fn`` over ``repeat`` runs (the least disturbed one)."""
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def bench_core(data) -> tuple[float, float]:
+    e = Ekf(L2, L1, NoiseParams(0.005, 0.01, 1e-5, 0.1, 0.1), document_noise=False)
+    e.reset(0.0, 0.0, 0.5, 4.0, 0.1)
+    predict = e.predict
+    update = e.update
+    inv_l2 = 1.0 / L2
+    prepared = [
+        (0.5 * (vr + vl), (vr - vl) * inv_l2, dt, vl, vr, zx, zy) for vl, vr, dt, zx, zy in data
+    ]
+
+    def run_predict():
+        for v, w, dt, vl, vr, _zx, _zy in prepared:
+            predict(v, w, dt, vl, vr)
+
+    def run_update():
+        for _v, _w, _dt, _vl, _vr, zx, zy in prepared:
+            update(zx, zy, 4.0)
+
+    n = len(prepared)
+    return best_of(run_predict) / n * 1e6, best_of(run_update) / n * 1e6
+
+
+def bench_document(data) -> tuple[float, float]:
+    n = len(data)
+    doc = DocumentEkf(L2, L1)
+    doc.step(1, 0.0, 0.0, 0.02, (0.0, 0.0))
+
+    def run_predict():
+        for vl, vr, dt, _zx, _zy in data:
+            doc.step(0, vl, vr, dt, None)
+
+    def run_both():
+        for vl, vr, dt, zx, zy in data:
+            doc.step(1, vl, vr, dt, (zx, zy))
+
+    t_pred = best_of(run_predict, 3) / n * 1e6
+    t_both = best_of(run_both, 3) / n * 1e6
+    return t_pred, t_both - t_pred
+
+
+def bench_filterpy(data) -> tuple[float, float] | None:
+    try:
+        from filterpy.kalman import ExtendedKalmanFilter
+    except ImportError:
+        return None
+
+    class ArcEkf(ExtendedKalmanFilter):
+        def predict_x(self, u=None):
+            v, w, dt = u
+            x, y, yaw = self.x[:, 0]
+            self.x = np.array([motion.predict_state(x, y, yaw, v, w, dt)]).T
+
+    def hx(x):
+        return np.array([[x[0, 0] + L1 * math.cos(x[2, 0])], [x[1, 0] + L1 * math.sin(x[2, 0])]])
+
+    def hj(x):
+        yaw = x[2, 0]
+        return np.array([[1.0, 0.0, -L1 * math.sin(yaw)], [0.0, 1.0, L1 * math.cos(yaw)]])
+
+    f = ArcEkf(dim_x=3, dim_z=2)
+    f.x = np.array([[0.0], [0.0], [0.5]])
+    f.P = np.diag([4.0, 4.0, 0.1])
+    r = np.eye(2) * 4.0
+    zs = [np.array([[zx], [zy]]) for *_, zx, zy in data]
+
+    def run_predict():
+        for vl, vr, dt, _zx, _zy in data:
+            v, w = motion.body_rates(vl, vr, L2)
+            yaw = f.x[2, 0]
+            f.F = np.array(motion.state_jacobian(yaw, v, w, dt))
+            g = np.array(motion.input_jacobian(yaw, v, w, dt))
+            sv, svw, sw = motion.wheel_input_covariance(vl, vr, L2, dt, 0.005, 0.01, 1e-5, 0.1)
+            f.Q = g @ np.array([[sv, svw], [svw, sw]]) @ g.T
+            f.predict(u=(v, w, dt))
+
+    def run_update():
+        for z in zs:
+            f.update(z, hj, hx, R=r)
+
+    n = len(data)
+    return best_of(run_predict, 3) / n * 1e6, best_of(run_update, 3) / n * 1e6
+
+
+def bench_replay(hours: float) -> tuple[float, int, int]:
+    from msd700d.recording.replay import replay_file
+    from msd700d.sim import presets, simulate, write_log
+
+    run = simulate(presets.nominal(seed=3, duration_s=hours * 3600.0))
+    lat, lon, alt = run.datum
+    cfg = config.from_dict({"datum": {"lat": lat, "lon": lon, "alt": alt}})
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "hour.log"
+        write_log(run, path)
+        size = path.stat().st_size
+        with open(os.devnull, "wb") as out:
+            t0 = time.perf_counter()
+            res = replay_file(str(path), cfg, out)
+            elapsed = time.perf_counter() - t0
+    return elapsed, res.frames, size
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--steps", type=int, default=20000, help="steps per timing run")
+    ap.add_argument("--hours", type=float, default=1.0, help="replayed drive length")
+    ap.add_argument("--no-replay", action="store_true")
+    args = ap.parse_args(argv)
+
+    print(
+        f"# {platform.python_implementation()} {platform.python_version()} on "
+        f"{platform.machine()}, numpy {np.__version__}"
+    )
+    data = inputs(args.steps)
+    small = data[: max(args.steps // 10, 1000)]
+    core = bench_core(data)
+    doc = bench_document(small)
+    fp = bench_filterpy(small)
+    print(f"{'implementation':44} {'predict µs':>11} {'update µs':>10} {'step µs':>9} {'×core':>7}")
+    rows = [
+        ("msd700d core (floats, analytic Jacobians)", core),
+        ("document filter, numpy + numerical Jacobians", doc),
+    ]
+    if fp is not None:
+        rows.append(("FilterPy ExtendedKalmanFilter, same model", fp))
+    base = core[0] + core[1]
+    for name, (p, u) in rows:
+        print(f"{name:44} {p:11.2f} {u:10.2f} {p + u:9.2f} {(p + u) / base:7.1f}")
+    if not args.no_replay:
+        elapsed, frames, size = bench_replay(args.hours)
+        print(
+            f"replay of {args.hours:g} h simulated drive ({frames} frames, {size / 1e6:.1f} MB): "
+            f"{elapsed:.2f} s ({elapsed / frames * 1e6:.1f} µs per frame, decode + filter + "
+            f"pose JSON)"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
