@@ -25,7 +25,7 @@ def test_round_trip():
     f = LocalFrame(BANDUNG)
     # to_geodetic puts the point on the datum's tangent plane, to_local at the datum's
     # height: they differ by the Earth's curvature (d²/2R), which tilts e/n by ~d³/R².
-    for de, dn, tol in [(0, 0, 1e-9), (100, -50, 1e-6), (-2500, 3000, 2e-3), (7000, 7000, 5e-3)]:
+    for de, dn, tol in [(0, 0, 1e-9), (100, -50, 1e-6), (-2500, 3000, 2e-3), (7000, 7000, 2e-2)]:
         lat, lon = f.to_geodetic_exact(de, dn)
         e, n = f.to_local(lat, lon)
         assert math.hypot(e - de, n - dn) < tol
