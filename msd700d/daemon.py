@@ -142,7 +142,8 @@ class Daemon:
         src = self.sources.get(name) if hasattr(self, "sources") else None
         if src is not None:
             src.on_state(old, new)
-        level = "info" if new in ("open", "waiting", "probing") else "warning"
+        stopping = self._stop.is_set() if hasattr(self, "_stop") else False
+        level = "info" if stopping or new in ("open", "waiting", "probing") else "warning"
         getattr(self.log, level)("port state", port=name, state=new, previous=old)
 
     async def handle_request(self, req: dict[str, Any], peer: Peer) -> dict[str, Any]:

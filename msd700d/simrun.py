@@ -1,0 +1,215 @@
+"""``msd700d sim``: the real daemon against a simulated robot on pseudo-terminals.
+
+The simulator (msd700d.sim) drives a skid-steer robot: it stops at A, drives ~20 m to B
+on a slight arc, stops, then follows a route of straights, arcs, spins and stops; GPS and
+odometry are generated with realistic errors. Its frames are written to two fake serial
+devices in real time (× ``--speed``); ``msd700d run`` reads them as it would the real
+ports, the calibration commands go through the control socket, poses come back over UDP,
+and at the end the fused track is scored against the ground truth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from .hil import Bench, ControlClient, DaemonProcess, play
+from .protocol.pose_json import decode_pose
+
+
+def add_sim_arguments(p: argparse.ArgumentParser) -> None:
+    from .sim import presets
+
+    p.add_argument(
+        "--scenario",
+        default="nominal",
+        choices=sorted(presets.PRESETS),
+        help="simulated conditions (default nominal)",
+    )
+    p.add_argument("--duration", type=float, default=150.0, help="robot seconds (default 150)")
+    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    p.add_argument(
+        "--speed", type=float, default=4.0, help="times faster than real time (default 4)"
+    )
+    p.add_argument("--record", metavar="DIR", help="keep the daemon's raw log in DIR")
+    p.add_argument("--plot", metavar="FILE.png", help="plot the run (needs matplotlib)")
+    p.add_argument("--config", "-c", help="base config for the daemon (TOML)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no live status line")
+
+
+def _config_sections(path: str | None) -> dict[str, dict[str, Any]]:
+    if not path:
+        return {}
+    import tomllib
+
+    with open(path, "rb") as f:
+        data = tomllib.load(f)
+    # The sim owns the devices, socket and outputs; everything else is the user's.
+    for sec, keys in (
+        ("gps", ("device",)),
+        ("odometry", ("device",)),
+        ("control", ("socket",)),
+        ("output", ("udp",)),
+    ):
+        for k in keys:
+            data.get(sec, {}).pop(k, None)
+    return data
+
+
+async def _sim(args: argparse.Namespace) -> int:
+    from . import config as config_mod
+    from . import evaluation
+    from .sim import presets, simulate
+
+    run = simulate(presets.preset(args.scenario, seed=args.seed, duration_s=args.duration))
+    out = sys.stdout
+    tmp = Path(tempfile.mkdtemp(prefix="msd700d-sim-"))
+    lat, lon, alt = run.datum
+    sections = _config_sections(args.config)
+    sections.setdefault("datum", {"lat": lat, "lon": lon, "alt": alt})
+    if args.record:
+        sections.setdefault("record", {})["dir"] = str(Path(args.record).resolve())
+    try:
+        config_mod.from_dict(sections)
+    except config_mod.ConfigError as e:
+        sys.stderr.write(f"msd700d sim: config error: {e}\n")
+        return 2
+    bench = Bench(tmp, sections)
+    daemon = DaemonProcess(bench.config_path)
+    poses: list[dict[str, Any]] = []
+    receiving = True
+
+    async def receive() -> None:
+        while receiving:
+            with contextlib.suppress(TimeoutError):
+                poses.append(decode_pose(await bench.poses.recv(0.2)))
+
+    state = {"t": run.frames[0].t if run.frames else 0.0, "cal": "idle"}
+
+    def on_reply(req: dict[str, Any], reply: dict[str, Any]) -> None:
+        step = req.get("step", req.get("cmd"))
+        if reply.get("ok"):
+            state["cal"] = f"{step} ok"
+            res = reply.get("calibration", {}).get("result")
+            if step == "finish" and res:
+                state["cal"] = f"calibrated {res['heading_deg']:.1f}° ± {res['sigma_deg']:.1f}°"
+        else:
+            state["cal"] = f"{step} refused: {reply.get('error')}"
+
+    async def status_line() -> None:
+        tty = out.isatty()
+        while True:
+            await asyncio.sleep(0.5)
+            if args.quiet:
+                continue
+            t_rel = state["t"] - run.frames[0].t
+            line = f"sim {t_rel:6.1f}/{args.duration:.0f} s  poses {len(poses):6d}  {state['cal']}"
+            if poses:
+                p = poses[-1]
+                line += f"  heading {p['heading']:6.1f}°  fix age {p['fix_age'] or 0:.1f} s"
+            out.write(("\r" + line.ljust(110)) if tty else line + "\n")
+            out.flush()
+
+    t_start = time.monotonic()
+    try:
+        await daemon.wait_notify("READY=1", timeout=15)
+        ctl = await ControlClient.connect(bench.socket_path)
+        rx = asyncio.create_task(receive())
+        st = asyncio.create_task(status_line())
+        try:
+            _n, t0_log, t0_wall = await play(
+                run.frames,
+                bench,
+                speed=args.speed,
+                control=ctl,
+                on_reply=on_reply,
+                on_tick=lambda t: state.__setitem__("t", t),
+            )
+            await asyncio.sleep(0.3)  # let the last poses arrive
+            status = await ctl.request({"cmd": "status"})
+        finally:
+            receiving = False
+            st.cancel()
+            await asyncio.gather(rx, st, return_exceptions=True)
+            await ctl.close()
+        rc = daemon.terminate()
+    except (RuntimeError, TimeoutError, OSError) as e:
+        sys.stderr.write(f"\nmsd700d sim: {e}\n{daemon.log_text()}\n")
+        return 1
+    finally:
+        daemon.close()
+        bench.close()
+    if out.isatty() and not args.quiet:
+        out.write("\n")
+    wall = time.monotonic() - t_start
+
+    # Map received poses (daemon clock) to simulated time: both clocks advance together.
+    from .messages import Pose
+
+    if not poses:
+        sys.stderr.write("msd700d sim: no poses received\n")
+        return 1
+    finish = run.calibration.get("finish")
+    t_from = (finish + 1.0) if finish is not None else run.frames[0].t
+    # Daemon stamps are monotonic seconds; map them onto the simulation's clock.
+    speed = args.speed
+    fused = [
+        Pose(
+            t0_log + (p["t"] - t0_wall) * speed,
+            p["lat"],
+            p["lon"],
+            p["x"],
+            p["y"],
+            p["yaw"],
+            p["heading"],
+            tuple(p["cov"]),
+            p["calibrated"],
+            p["fix_age"],
+        )
+        for p in poses
+    ]
+    n_odo = sum(1 for f in run.frames if f.stream == "odo")
+    rows = [
+        evaluation.pose_errors("fused (msd700d)", run, fused, t_from),  # type: ignore[arg-type]
+        evaluation.gps_errors(run, t_from),
+        evaluation.odometry_only(run, t_from),
+    ]
+    est = status["estimator"]
+    cal = est["calibration"]["result"]
+    out.write(
+        f"\nscenario {args.scenario}, seed {args.seed}, {args.duration:.0f} s robot time "
+        f"in {wall:.1f} s wall; daemon exit {rc}\n"
+    )
+    if cal:
+        out.write(
+            f"calibration: heading {cal['heading_deg']:.2f}° ± {cal['sigma_deg']:.2f}° over "
+            f"{cal['baseline_m']:.1f} m (Δyaw {cal['dyaw_deg']:.1f}°)\n"
+        )
+    out.write("accuracy after calibration, against ground truth:\n")
+    out.write(evaluation.table(rows) + "\n")
+    c = est["counters"]
+    before = c.get("odometry_before_first_fix", 0)
+    out.write(
+        f"poses received {len(poses)} of {n_odo - before} (odometry frames {n_odo}, "
+        f"{before} before the first fix)\n"
+    )
+    if args.record:
+        out.write(f"raw log in {args.record} (msd700d replay it)\n")
+    if args.plot:
+        from .plot import plot_run
+
+        plot_run(run, fused, args.plot)
+        out.write(f"plot written to {args.plot}\n")
+    shutil.rmtree(tmp, ignore_errors=True)
+    return 0 if rc == 0 else 1
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    return asyncio.run(_sim(args))
