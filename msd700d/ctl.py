@@ -72,6 +72,13 @@ def _socket_path(args: argparse.Namespace) -> str:
 
 def _fmt_status(s: dict[str, Any]) -> str:
     lines = [f"msd700d {s.get('version', '?')}, up {s.get('uptime_s', 0):.0f} s"]
+    est = s.get("estimator", {})
+    lines.append(
+        "filter    "
+        + ("initialised" if est.get("initialised") else "waiting for the first fix")
+        + ", heading "
+        + ("calibrated" if est.get("calibrated") else "NOT calibrated")
+    )
     pose = s.get("pose")
     if pose:
         cal = "calibrated" if pose["calibrated"] else "NOT calibrated"
@@ -255,3 +262,7 @@ def main(
 
 def entry() -> None:
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    entry()

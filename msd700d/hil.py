@@ -225,6 +225,19 @@ class ControlClient:
         reply: dict[str, Any] = json.loads(line)
         return reply
 
+    async def wait_ports_open(self, timeout: float = 10.0) -> dict[str, Any]:
+        """Wait until both input ports are open: bytes written before the daemon opens a
+        port are flushed by the open, as on real hardware."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+        while True:
+            st = await self.request({"cmd": "status"})
+            if all(p["state"] == "open" for p in st["ports"].values()):
+                return st
+            if loop.time() > deadline:
+                raise TimeoutError(f"ports not open: {st['ports']}")
+            await asyncio.sleep(0.02)
+
     async def close(self) -> None:
         self.writer.close()
         with contextlib.suppress(Exception):

@@ -121,6 +121,7 @@ async def _sim(args: argparse.Namespace) -> int:
     try:
         await daemon.wait_notify("READY=1", timeout=15)
         ctl = await ControlClient.connect(bench.socket_path)
+        await ctl.wait_ports_open()
         rx = asyncio.create_task(receive())
         st = asyncio.create_task(status_line())
         try:
