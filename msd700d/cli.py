@@ -79,7 +79,7 @@ def _cmd_check_config(args: argparse.Namespace) -> int:
 
 
 def _cmd_default_config(args: argparse.Namespace) -> int:
-    sys.stdout.write(config_mod.render_toml())
+    sys.stdout.write(config_mod.render_markdown() if args.markdown else config_mod.render_toml())
     return 0
 
 
@@ -140,6 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_check_config)
 
     dc = sub.add_parser("default-config", help="print the documented default config")
+    dc.add_argument("--markdown", action="store_true", help="the reference as Markdown")
     dc.set_defaults(func=_cmd_default_config)
     return p
 

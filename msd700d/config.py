@@ -542,3 +542,36 @@ def render_toml() -> str:
     for f in dataclasses.fields(Config):
         section(get_type_hints(Config)[f.name], getattr(defaults, f.name), f.name)
     return "\n".join(lines) + "\n"
+
+
+def render_markdown() -> str:
+    """The configuration reference (docs/configuration.md), from the same declarations."""
+    out = [
+        "# Configuration reference",
+        "",
+        "Generated from `msd700d/config.py` by `msd700d default-config --markdown`; a test",
+        "keeps it, `config/msd700d.toml` and the code identical. TOML; every key is optional;",
+        "unknown keys are errors; relative paths resolve against the config file's folder.",
+    ]
+    defaults = Config()
+    hints = get_type_hints(Config)
+    for f in dataclasses.fields(Config):
+        cls = hints[f.name]
+        obj = getattr(defaults, f.name)
+        subsections = [(f.name, cls, obj)]
+        sub_hints = get_type_hints(cls)
+        if all(dataclasses.is_dataclass(sub_hints[g.name]) for g in dataclasses.fields(cls)):
+            out += ["", f"## [{f.name}.*]", "", (cls.__doc__ or "").strip()]
+            subsections = [
+                (f"{f.name}.{g.name}", sub_hints[g.name], getattr(obj, g.name))
+                for g in dataclasses.fields(cls)
+            ]
+        for name, c, o in subsections:
+            out += ["", f"## [{name}]", "", (c.__doc__ or "").strip(), ""]
+            out += ["| key | default | unit | meaning |", "| --- | --- | --- | --- |"]
+            for g in dataclasses.fields(c):
+                value = getattr(o, g.name)
+                shown = "(absent)" if value is None else f"`{_toml_value(value)}`"
+                doc = g.metadata.get("doc", "").replace("|", "\\|")
+                out.append(f"| `{g.name}` | {shown} | {g.metadata.get('unit', '')} | {doc} |")
+    return "\n".join(out) + "\n"

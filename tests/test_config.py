@@ -24,6 +24,25 @@ def test_documented_config_file_is_the_rendered_defaults():
     assert cfgmod.from_dict(__import__("tomllib").loads(text)) == cfgmod.Config()
 
 
+def test_configuration_reference_is_current_and_covers_every_key():
+    text = (ROOT / "docs" / "configuration.md").read_text()
+    assert text == cfgmod.render_markdown(), "regenerate: msd700d default-config --markdown"
+    toml_keys = set()
+    section = ""
+    for line in (ROOT / "config" / "msd700d.toml").read_text().splitlines():
+        if line.startswith("["):
+            section = line.strip("[]")
+        elif line and not line.startswith("#"):
+            toml_keys.add(f"{section}.{line.split(' = ')[0]}")
+        elif line.startswith("# ") and " =   (absent" in line:
+            toml_keys.add(f"{section}.{line[2:].split(' =')[0]}")
+    declared = {name for name, _ in cfgmod.iter_keys()}
+    assert toml_keys == declared
+    for name in declared:
+        section, _, key = name.rpartition(".")
+        assert f"## [{section}]" in text and f"| `{key}` |" in text, name
+
+
 def test_every_key_has_a_doc():
     for name, f in cfgmod.iter_keys():
         assert f.metadata.get("doc"), name
