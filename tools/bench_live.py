@@ -1,0 +1,141 @@
+#!/usr/bin/env python3
+"""Benchmark the live daemon: pty → pose datagram latency, CPU, memory, start-up.
+
+    python tools/bench_live.py [--seconds 60] [--odo-hz 100] [--gps-hz 10]
+
+Runs ``msd700d run`` as a subprocess on two fake serial ports, plays a simulated drive at
+the given rates in real time, and measures: the latency from writing an odometry line on
+the pty to receiving its pose datagram over UDP (p50, p99, max), the daemon's CPU time
+as % of one core, its peak RSS, and the time from exec to READY=1. Targets on a 2-core
+machine: p99 ≤ 2 ms, CPU ≤ 3 %, RSS ≤ 60 MB, READY ≤ 1 s. A benchmark, not a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import dataclasses
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from msd700d.hil import Bench, ControlClient, DaemonProcess  # noqa: E402
+from msd700d.protocol.pose_json import decode_pose  # noqa: E402
+from msd700d.sim import presets, simulate  # noqa: E402
+
+
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    ticks = os.sysconf("SC_CLK_TCK")
+    return (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
+
+
+def _rss_mb(pid: int, key: str = "VmHWM") -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _pct(values: list[float], q: float) -> float:
+    s = sorted(values)
+    return s[min(len(s) - 1, round(q / 100 * (len(s) - 1)))]
+
+
+async def bench(seconds: float, odo_hz: float, gps_hz: float) -> None:
+    sc = presets.nominal(seed=2, duration_s=seconds + 5)
+    sc = dataclasses.replace(
+        sc,
+        odo=dataclasses.replace(sc.odo, rate_hz=odo_hz),
+        gps=dataclasses.replace(sc.gps, rate_hz=gps_hz),
+    )
+    run = simulate(sc)
+    frames = [f for f in run.frames if f.stream != "ctl"]
+    with tempfile.TemporaryDirectory() as d:
+        lat, lon, alt = run.datum
+        bench = Bench(Path(d), {"datum": {"lat": lat, "lon": lon, "alt": alt}})
+        daemon = DaemonProcess(bench.config_path)
+        try:
+            t_ready = await daemon.wait_notify("READY=1", timeout=15)
+            ready_s = t_ready - daemon.started
+            ctl = await ControlClient.connect(bench.socket_path)
+            await ctl.wait_ports_open()
+            await ctl.close()
+            pid = daemon.proc.pid
+            odo_writes: list[float] = []
+            received: list[tuple[float, bytes]] = []
+            loop = asyncio.get_running_loop()
+            stop = False
+
+            async def rx() -> None:
+                while not stop:
+                    try:
+                        data = await bench.poses.recv(0.5)
+                    except TimeoutError:
+                        continue
+                    received.append((time.monotonic(), data))
+
+            rx_task = asyncio.create_task(rx())
+            cpu0 = _cpu_seconds(pid)
+            wall0 = time.monotonic()
+            t0_log = frames[0].t
+            t0 = loop.time()
+            for f in frames:
+                if f.t - t0_log > seconds:
+                    break
+                delay = t0 + (f.t - t0_log) - loop.time()
+                if delay > 0:
+                    await asyncio.sleep(delay)
+                now = time.monotonic()
+                bench.device(f.stream).write(f.payload + b"\r\n")
+                if f.stream == "odo":
+                    odo_writes.append(now)
+            await asyncio.sleep(0.5)
+            stop = True
+            await rx_task
+            cpu = _cpu_seconds(pid) - cpu0
+            wall = time.monotonic() - wall0
+            rss = _rss_mb(pid)
+        finally:
+            daemon.terminate()
+            daemon.close()
+            bench.close()
+    # Poses start with the first fix; the last len(received) odometry writes match them.
+    first = len(odo_writes) - len(received)
+    lat_ms = [
+        (t_rx - odo_writes[first + i]) * 1e3
+        for i, (t_rx, _) in enumerate(received)
+        if first + i >= 0
+    ]
+    decode_pose(received[-1][1])
+    print(
+        f"odometry {odo_hz:g} Hz + GPS {gps_hz:g} Hz for {seconds:g} s: "
+        f"{len(odo_writes)} odometry lines, {len(received)} poses received"
+    )
+    print(
+        f"latency pty write → pose datagram: p50 {_pct(lat_ms, 50):.3f} ms, "
+        f"p99 {_pct(lat_ms, 99):.3f} ms, max {max(lat_ms):.3f} ms"
+    )
+    print(
+        f"daemon CPU {cpu / wall * 100:.2f} % of one core; peak RSS {rss:.1f} MB; "
+        f"exec → READY {ready_s * 1e3:.0f} ms"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--odo-hz", type=float, default=100.0)
+    ap.add_argument("--gps-hz", type=float, default=10.0)
+    args = ap.parse_args(argv)
+    asyncio.run(bench(args.seconds, args.odo_hz, args.gps_hz))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
