@@ -38,6 +38,7 @@ CLOCK_CALLS = {
 EDGE_DIRS = {"transport"}
 EDGE_FILES = {
     "daemon.py",
+    "hil.py",
     "sources.py",
     "sinks.py",
     "control_server.py",
