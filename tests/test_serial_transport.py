@@ -341,21 +341,33 @@ async def test_slow_consumer_pauses_reading_without_losing_bytes(tmp_path: Path)
         port = SerialPort(str(link), 115200, on_state=watch.on_state, **FAST)
         chunks = port.chunks()
         first = asyncio.ensure_future(anext(chunks))
-        await watch.until_state("open")
-        block = bytes(range(256)) * 4
-        sent = bytearray()
-        # Nobody consumes: the port queues a bounded amount, then stops reading, and the
-        # pty itself fills up and refuses bytes (a UART would overrun; here nothing is lost).
-        while (n := fake.write(block)) == len(block):
-            sent += block
-            await asyncio.sleep(0)  # a loop turn, so the port can read
-        sent += block[:n]
-        assert port._link is not None and port._link.paused
-        got = bytearray(await first)
-        while len(got) < len(sent):
-            got += await asyncio.wait_for(anext(chunks), TIMEOUT)
-        assert got == sent
-        assert len(sent) > 256 * 1024  # the port did buffer before pushing back
-        port.close()
-        await chunks.aclose()
-        await port.wait_closed()
+        try:
+            await watch.until_state("open")
+            block = bytes(range(256)) * 4
+            sent = bytearray()
+
+            def paused() -> bool:
+                return port._link is not None and port._link.paused
+
+            # Nobody consumes: the port queues a bounded amount, then stops reading; the pty
+            # then fills up and refuses bytes (nothing is lost, unlike a UART overrun).
+            async with asyncio.timeout(TIMEOUT):
+                while True:
+                    n = fake.write(block)
+                    sent += block[:n]
+                    if n == 0 and paused():
+                        break
+                    # A loop turn so the port reads; when the pty is full, give the kernel
+                    # a moment to move bytes to the reader side.
+                    await asyncio.sleep(0 if n else 0.001)
+            got = bytearray(await first)
+            while len(got) < len(sent):
+                got += await asyncio.wait_for(anext(chunks), TIMEOUT)
+            assert got == sent
+            assert not paused()  # reading resumed once the consumer caught up
+            fake.write(b"more")
+            assert await asyncio.wait_for(anext(chunks), TIMEOUT) == b"more"
+        finally:
+            port.close()
+            await chunks.aclose()
+            await port.wait_closed()

@@ -31,6 +31,7 @@ DEFAULT_BAUDS: tuple[int, ...] = (4800, 9600, 19200, 38400, 57600, 115200)
 _HIGH_CHUNKS = 256
 _LOW_CHUNKS = 64
 _PROBE_KEEP = 4096  # bytes of probe input kept (a few NMEA sentences)
+_CLOSE_TIMEOUT = 2.0  # seconds to wait for a closing transport's connection_lost
 
 
 @dataclass(slots=True)
@@ -290,7 +291,14 @@ class SerialPort:
     async def _drop(self, link: _Link) -> None:
         """Close ``link`` and wait until its fd is really closed (a -fast requirement)."""
         link.abort()
-        exc = await asyncio.shield(link.lost)
+        try:
+            # Bounded: if -fast's closing task was cancelled (loop shutdown), connection_lost
+            # never comes, and waiting forever would hang the shutdown.
+            async with asyncio.timeout(_CLOSE_TIMEOUT):
+                exc = await asyncio.shield(link.lost)
+        except TimeoutError:
+            exc = None
+            self.last_error = "close did not complete"
         if exc is not None:
             self.counters.read_errors += 1
             self.last_error = str(exc)
