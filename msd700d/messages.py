@@ -5,6 +5,11 @@ the monotonic clock of the machine that received it (live) or of the log (replay
 estimator takes time only from here, never from a clock, which is what makes a replay of
 a recorded log reproduce the live run exactly.
 
+The types are plain slotted dataclasses, not frozen ones, on purpose: a frozen
+dataclass costs ~2–4 µs more to build (its __init__ goes through object.__setattr__),
+and one is built per odometry sample and per pose. Treat them as immutable all the same:
+nothing downstream of a decoder mutates a message.
+
 Streams (the raw log's names): ``gps`` (NMEA lines), ``odo`` (motor controller frames),
 ``ctl`` (accepted control commands as JSON).
 """
@@ -18,7 +23,7 @@ Stream = Literal["gps", "odo", "ctl"]
 STREAMS: tuple[Stream, ...] = ("gps", "odo", "ctl")
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Frame:
     """One framed unit of input as received: a line without its terminator."""
 
@@ -27,7 +32,7 @@ class Frame:
     payload: bytes
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class WheelSpeeds:
     """One odometry sample: wheel surface speeds in m/s (forward positive).
 
@@ -43,7 +48,7 @@ class WheelSpeeds:
     dt: float | None
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class GpsFix:
     """A GNSS position, emitted as soon as the first position-bearing sentence of an
     epoch arrives (the estimator does not wait for the epoch to close).
@@ -74,7 +79,7 @@ class GpsFix:
     sentence: str = ""
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class GpsEpoch:
     """Everything the sentences of one epoch (same UTC time) said, merged.
 
@@ -102,7 +107,7 @@ class GpsEpoch:
     sentences: tuple[str, ...] = ()
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Command:
     """An accepted control command (calibrate / set_heading / reset …) as a JSON object."""
 
@@ -113,7 +118,7 @@ class Command:
 Message = WheelSpeeds | GpsFix | GpsEpoch | Command
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Pose:
     """The fused pose after one odometry sample.
 
