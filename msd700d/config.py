@@ -122,6 +122,47 @@ class FilterConfig:
         "s",
         _positive,
     )
+    yaw_rate_scale: float = _key(
+        1.0,
+        "Initial yaw-rate scale k (true yaw rate = k x odometry yaw rate; the effective "
+        "track is wheel_base_m / k). Learnt online from GPS position and course.",
+        "",
+        _positive,
+    )
+    yaw_rate_scale_sigma: float = _key(
+        0.25,
+        "1-sigma of the initial yaw-rate scale (skid makes k 0.5..1 on a skid-steer); "
+        "0 = fixed, not learnt.",
+        "",
+        _non_negative,
+    )
+    yaw_rate_scale_density: float = _key(
+        1e-6,
+        "Random walk of the yaw-rate scale (ground and load change it slowly).",
+        "1/s",
+        _non_negative,
+    )
+    speed_scale_sigma: float = _key(
+        0.03,
+        "1-sigma of the initial odometry speed scale (true speed = c x wheel speed); "
+        "0 = fixed at 1, not learnt.",
+        "",
+        _non_negative,
+    )
+    speed_scale_density: float = _key(
+        1e-7,
+        "Random walk of the speed scale.",
+        "1/s",
+        _non_negative,
+    )
+    history_s: float = _key(
+        2.0,
+        "State and odometry history kept to fuse late measurements at their own time "
+        "(rewind and re-predict). Must exceed gps.delay_s plus one GPS period, since the "
+        "course of an epoch is known only when the epoch closes.",
+        "s",
+        _positive,
+    )
 
 
 @dataclass(frozen=True)
@@ -216,6 +257,58 @@ class CalibrationConfig:
         "deg",
         _positive,
     )
+    auto_stop_speed_mps: float = _key(
+        0.02,
+        "calibrate auto: both wheels slower than this = standing.",
+        "m/s",
+        _positive,
+    )
+    auto_stop_s: float = _key(
+        2.0,
+        "calibrate auto: standing this long is a stop (A or B).",
+        "s",
+        _positive,
+    )
+    auto_max_turn_deg: float = _key(
+        30.0,
+        "calibrate auto: a drive A->B turning more than this is not used.",
+        "deg",
+        _positive,
+    )
+
+
+@dataclass(frozen=True)
+class HeadingAidingConfig:
+    """Heading from GPS motion: the course over ground (RMC/VTG) while driving straight."""
+
+    enabled: bool = _key(True, "Fuse the course over ground as a heading measurement.")
+    min_speed_mps: float = _key(
+        0.3,
+        "Slowest GPS and odometry speed at which the course is used (it is noise at rest).",
+        "m/s",
+        _positive,
+    )
+    max_yaw_rate_rad_s: float = _key(
+        0.15,
+        "Largest odometry yaw rate at which the course is used (straight driving).",
+        "rad/s",
+        _positive,
+    )
+    speed_sigma_mps: float = _key(
+        0.1,
+        "1-sigma of the receiver's velocity per axis; the course sigma is "
+        "atan(speed_sigma / speed).",
+        "m/s",
+        _positive,
+    )
+    sigma_floor_deg: float = _key(1.0, "Smallest course sigma believed.", "deg", _positive)
+    gate_nis: float = _key(16.0, "Innovation gate for the course (16 = 4 sigma).", "", _positive)
+    reject_limit: int = _key(
+        5,
+        "After this many consecutive rejected courses the heading is reset to the course.",
+        "",
+        _positive,
+    )
 
 
 @dataclass(frozen=True)
@@ -231,6 +324,76 @@ class GpsConfig:
     )
     require_checksum: bool = _key(True, "Reject NMEA sentences without a *hh checksum.")
     timeout_s: float = _key(3.0, "No fix for this long: status reports GPS silent.", "s", _positive)
+    delay_s: float = _key(
+        0.15,
+        "Time from a fix's epoch to the arrival of its first sentence (receiver latency + "
+        "serial transmission); the fix is fused at its epoch. docs/accuracy.md says how "
+        "to measure it.",
+        "s",
+        _non_negative,
+    )
+    min_quality: int = _key(
+        1,
+        "Lowest GGA fix quality used (0 invalid, 1 GPS, 2 DGPS, 4/5 RTK, 6 estimated).",
+        "",
+        _non_negative,
+    )
+    accept_estimated: bool = _key(
+        False, "Use fixes of quality 6 (the receiver's own dead reckoning)."
+    )
+    min_satellites: int = _key(
+        4, "Fewest satellites in use for a fix to be used.", "", _non_negative
+    )
+    max_hdop: float = _key(5.0, "Largest HDOP for a fix to be used.", "", _positive)
+    uere_m: float = _key(
+        2.0,
+        "Per-axis 1-sigma at HDOP 1, used as HDOP x uere_m when the receiver sends no GST. "
+        "Without HDOP either, the noise set's gps_sigma_m is used.",
+        "m",
+        _positive,
+    )
+    sigma_floor_m: float = _key(
+        0.3,
+        "Smallest per-axis fix sigma believed, whatever GST or HDOP says.",
+        "m",
+        _positive,
+    )
+    gst_max_age_s: float = _key(
+        5.0,
+        "GST sigmas older than this are not used for a new fix (GST arrives after the "
+        "epoch's position, so a fix takes the previous epoch's).",
+        "s",
+        _positive,
+    )
+    bias_fraction: float = _key(
+        0.7,
+        "Share of the fix error variance that wanders slowly (a Gauss-Markov state in the "
+        "filter); the rest is white. A consumer receiver's error is mostly slow.",
+        "",
+        _unit_interval,
+    )
+    bias_tau_s: float = _key(
+        30.0, "Correlation time of the wandering part of the fix error.", "s", _positive
+    )
+    gate_nis: float = _key(
+        13.8,
+        "Innovation gate: a fix whose normalised innovation squared exceeds this is "
+        "rejected (13.8 = chi-square 2 dof at 99.9 %).",
+        "",
+        _positive,
+    )
+    reject_limit: int = _key(
+        10,
+        "After this many consecutive rejected fixes the position is reset to GPS.",
+        "",
+        _positive,
+    )
+    reject_timeout_s: float = _key(
+        10.0,
+        "...or after fixes have been rejected for this long without one accepted.",
+        "s",
+        _positive,
+    )
 
 
 @dataclass(frozen=True)
@@ -320,6 +483,7 @@ class Config:
     noise: NoiseSets = field(default_factory=NoiseSets)
     bandpass: BandpassConfig = field(default_factory=BandpassConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    heading_aiding: HeadingAidingConfig = field(default_factory=HeadingAidingConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     output: OutputConfig = field(default_factory=OutputConfig)

@@ -1,12 +1,19 @@
 """The estimator: messages in, poses out. Pure and synchronous.
 
-It owns the EKF, the datum, the heading calibration and the choice of noise set, and it
-turns each message into at most one pose:
+It owns the filter (``fusion.augmented``: pose, yaw-rate and speed scales, GPS wander),
+the datum, the heading calibration and the choice of noise set, and it turns each
+message into at most one pose:
 
 - ``WheelSpeeds`` → predict (the document's mode 0 when no fix follows) → a ``Pose``;
-- ``GpsFix`` → the first initialises the state (and the datum, if the config has none),
-  later ones update it (mode 1); fixes also feed the calibration at A and B;
-- ``Command`` → calibration steps, ``set_heading`` and ``reset``; returns the reply.
+- ``GpsFix`` → gated on quality, satellites and HDOP; the first initialises the state
+  (and the datum, if the config has none); later ones update it at their epoch
+  (arrival − ``gps.delay_s``, by rewinding a short history) unless the innovation gate
+  rejects them — and after ``reject_limit`` rejections in a row, or ``reject_timeout_s``
+  of them, the position is reset to GPS so the filter can never lock GPS out; fixes also
+  feed the calibration at A and B;
+- ``GpsEpoch`` → its GST sigmas (used for the next fixes) and its course over ground,
+  fused as a heading measurement while driving straight fast enough;
+- ``Command`` → calibration steps (``auto`` included), ``set_heading`` and ``reset``.
 
 Time comes only from the messages (``t``), so a replay reproduces a live run exactly.
 """
@@ -19,9 +26,11 @@ from typing import Any
 
 from ..config import Config, NoiseConfig
 from ..messages import Command, GpsEpoch, GpsFix, Message, Pose, WheelSpeeds
+from .augmented import IBX, IBY, IC, IK, IX, IY, IYAW, AugmentedEkf, AugmentedNoise
+from .autocal import AutoCalibration
 from .calibration import Calibration, CalibrationError, CalState
-from .ekf import Ekf, NoiseParams
 from .geodesy import Datum, LocalFrame
+from .history import Event, History
 from .motion import wrap_angle
 
 _HALF_PI = 0.5 * math.pi
@@ -38,9 +47,9 @@ def yaw_to_heading(yaw: float) -> float:
     return 0.0 if h >= 360.0 else h
 
 
-def _noise(n: NoiseConfig) -> NoiseParams:
-    return NoiseParams(
-        n.wheel_sigma_mps, n.wheel_sigma_frac, n.yaw_rate_density, n.document_sigma, n.yaw_rate_frac
+def _noise(n: NoiseConfig) -> AugmentedNoise:
+    return AugmentedNoise(
+        n.wheel_sigma_mps, n.wheel_sigma_frac, n.yaw_rate_density, n.yaw_rate_frac, n.document_sigma
     )
 
 
@@ -48,14 +57,19 @@ class Estimator:
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
         r = cfg.robot
+        f = cfg.filter
         self._noise_before = _noise(cfg.noise.before)
         self._noise_after = _noise(cfg.noise.after)
-        self.ekf = Ekf(
+        self.ekf = AugmentedEkf(
             r.wheel_base_m,
             r.gps_offset_m,
             self._noise_before,
-            cfg.filter.process_noise == "document",
+            document_noise=f.process_noise == "document",
+            tau_b=cfg.gps.bias_tau_s,
+            k_density=f.yaw_rate_scale_density if f.yaw_rate_scale_sigma > 0 else 0.0,
+            c_density=f.speed_scale_density if f.speed_scale_sigma > 0 else 0.0,
         )
+        self.history = History(f.history_s)
         d = cfg.datum
         self.frame: LocalFrame | None = None
         if d.lat is not None and d.lon is not None:
@@ -63,6 +77,7 @@ class Estimator:
         bp = cfg.bandpass
         self._bp = (bp.low_rad_s, bp.high_rad_s, bp.gain) if bp.enabled else None
         self._l2 = r.wheel_base_m
+        self._apply = self._apply_event
         self.stats: Counter[str] = Counter()
         self._new_calibration()
         self.initialised = False
@@ -70,6 +85,11 @@ class Estimator:
         self.last_fix_t: float | None = None
         self.last_fix: GpsFix | None = None
         self.last_pose: Pose | None = None
+        self._last_odo_t: float | None = None
+        self._gst: tuple[float, float] | None = None  # (t, per-axis sigma m)
+        self._rejects = 0
+        self._reject_since: float | None = None
+        self._course_rejects = 0
 
     def _new_calibration(self) -> None:
         c = self.cfg.calibration
@@ -80,9 +100,19 @@ class Estimator:
             gps_sigma_m=self.cfg.noise.after.gps_sigma_m,
             odo_dyaw_frac=c.dyaw_sigma_frac,
         )
+        self.auto = AutoCalibration(
+            self.cal,
+            self._finish_calibration,
+            stop_speed=c.auto_stop_speed_mps,
+            stop_s=c.auto_stop_s,
+            max_turn_rad=math.radians(c.auto_max_turn_deg),
+            min_fixes=c.min_fixes,
+            min_baseline=c.min_baseline_m,
+        )
 
     @property
     def gps_sigma(self) -> float:
+        """The configured fix sigma of the current noise set (no GST, no HDOP)."""
         n = self.cfg.noise.after if self.calibrated else self.cfg.noise.before
         return n.gps_sigma_m
 
@@ -94,11 +124,26 @@ class Estimator:
             return self.on_wheels(msg)
         if isinstance(msg, GpsFix):
             self.on_fix(msg)
+        elif isinstance(msg, GpsEpoch):
+            self.on_epoch(msg)
         elif isinstance(msg, Command):
             self.on_command(msg)
-        elif isinstance(msg, GpsEpoch):
-            self.stats["epochs"] += 1
         return None
+
+    # -- history events -------------------------------------------------------------------
+
+    def _apply_event(self, e: Event, first: bool) -> Any:
+        kind = e[1]
+        ekf = self.ekf
+        d = e[2]
+        if kind == "odo":
+            ekf.predict(d[0], d[1], d[2], d[3], d[4])
+            return None
+        if kind == "pos":
+            return ekf.update_position(d[0], d[1], d[2], d[3])
+        if kind == "crs":
+            return ekf.update_course(d[0], d[1], d[2], d[3], d[4])
+        return None  # pragma: no cover
 
     # -- odometry -------------------------------------------------------------------------
 
@@ -118,15 +163,58 @@ class Estimator:
                 a = w if w >= 0.0 else -w
                 if a < bp[0] or a > bp[1]:
                     w *= bp[2]
+            self.history.append(self.ekf, m.t, "odo", (v, w, dt, vl, vr))
             self.ekf.predict(v, w, dt, vl, vr)
             self.stats["odometry_integrated"] += 1
             if self.cal.state is not CalState.IDLE:
                 self.cal.on_motion(w * dt, abs(v) * dt)
+        self._last_odo_t = m.t
+        if self.auto.active:
+            self.auto.on_odometry(m.t, m.v_left, m.v_right)
         return self._pose(m.t)
 
     # -- GPS ------------------------------------------------------------------------------
 
+    def _fix_problem(self, m: GpsFix) -> str | None:
+        g = self.cfg.gps
+        q = m.quality
+        if q is not None:
+            if q == 0:
+                return "no_fix"
+            if q == 6 and not g.accept_estimated:
+                return "estimated"
+            if q < g.min_quality:
+                return "low_quality"
+        if m.satellites is not None and m.satellites < g.min_satellites:
+            return "few_satellites"
+        if m.hdop is not None and m.hdop > g.max_hdop:
+            return "high_hdop"
+        if not (math.isfinite(m.lat) and math.isfinite(m.lon)):
+            return "not_finite"
+        return None
+
+    def fix_sigma(self, m: GpsFix) -> tuple[float, str]:
+        """Per-axis 1-sigma (m) of a fix and where it came from: the fix's own GST, the
+        last epoch's GST, HDOP × UERE, or the noise set's configured sigma; floored."""
+        g = self.cfg.gps
+        if m.sigma_lat is not None and m.sigma_lon is not None:
+            sigma, src = math.sqrt(0.5 * (m.sigma_lat**2 + m.sigma_lon**2)), "gst"
+        elif self._gst is not None and m.t - self._gst[0] <= g.gst_max_age_s:
+            sigma, src = self._gst[1], "gst"
+        elif m.hdop is not None and m.hdop > 0:
+            sigma, src = m.hdop * g.uere_m, "hdop"
+        else:
+            sigma, src = self.gps_sigma, "config"
+        if not math.isfinite(sigma):
+            sigma, src = self.gps_sigma, "config"
+        return max(sigma, g.sigma_floor_m), src
+
     def on_fix(self, m: GpsFix) -> None:
+        problem = self._fix_problem(m)
+        if problem is not None:
+            self.stats["fixes_rejected"] += 1
+            self.stats[f"fixes_rejected:{problem}"] += 1
+            return
         frame = self.frame
         if frame is None:
             frame = self.frame = LocalFrame(
@@ -134,27 +222,121 @@ class Estimator:
             )
             self.stats["datum_from_first_fix"] += 1
         zx, zy = frame.to_local(m.lat, m.lon, m.alt)
+        sigma, src = self.fix_sigma(m)
+        self.stats[f"fix_sigma_from_{src}"] += 1
+        g = self.cfg.gps
+        var = sigma * sigma
+        bias_var = g.bias_fraction * var
+        r_white = max((1.0 - g.bias_fraction) * var, g.sigma_floor_m**2)
         ekf = self.ekf
+        ekf.bias_var = bias_var
         if not self.initialised:
-            self._initialise(zx, zy)
+            self._initialise(zx, zy, var, bias_var)
+            accepted = True
         else:
-            ekf.update(zx, zy, self.gps_sigma**2)
-        self.stats["fixes_used"] += 1
-        self.last_fix_t = m.t
-        self.last_fix = m
-        self.cal.on_fix(zx, zy)
+            t_meas = m.t - g.delay_s
+            accepted = self.history.insert(
+                ekf, t_meas, "pos", (zx, zy, r_white, g.gate_nis), self._apply
+            )
+            if accepted is None:  # older than the history: fuse it now
+                self.stats["fixes_late"] += 1
+                accepted = ekf.update_position(zx, zy, r_white, g.gate_nis)
+        if accepted:
+            self.stats["fixes_used"] += 1
+            self._rejects = 0
+            self._reject_since = None
+            self.last_fix_t = m.t
+            self.last_fix = m
+            self.cal.on_fix(zx, zy)
+            return
+        self.stats["fixes_rejected"] += 1
+        self.stats["fixes_rejected:innovation"] += 1
+        self._rejects += 1
+        if self._reject_since is None:
+            self._reject_since = m.t
+        if self._rejects >= g.reject_limit or (
+            self._rejects >= 2 and m.t - self._reject_since >= g.reject_timeout_s
+        ):
+            # The filter and GPS disagree for good: believe GPS (ArduPilot's glitch reset).
+            l1 = self.cfg.robot.gps_offset_m
+            yaw = ekf.yaw
+            ekf.reset_position(zx - l1 * math.cos(yaw), zy - l1 * math.sin(yaw), var, bias_var)
+            self.history.clear()
+            self.stats["position_resets"] += 1
+            self._rejects = 0
+            self._reject_since = None
+            self.last_fix_t = m.t
+            self.last_fix = m
 
-    def _initialise(self, zx: float, zy: float) -> None:
+    def on_epoch(self, m: GpsEpoch) -> None:
+        self.stats["epochs"] += 1
+        if m.sigma_lat is not None and m.sigma_lon is not None:
+            s = math.sqrt(0.5 * (m.sigma_lat**2 + m.sigma_lon**2))
+            if math.isfinite(s) and s > 0:
+                self._gst = (m.t, s)
+        if m.lat is None or m.quality == 0 or m.status == "V":
+            return
+        self._course(m.t, m.speed_mps, m.course_deg)
+
+    def _course(self, t: float, speed: float | None, course_deg: float | None) -> None:
+        """Fuse the epoch's course over ground as a heading measurement when it means one."""
+        h = self.cfg.heading_aiding
+        if not h.enabled or not self.initialised or speed is None or course_deg is None:
+            return
+        if not (math.isfinite(speed) and math.isfinite(course_deg)) or speed < h.min_speed_mps:
+            return
+        t_meas = t - self.cfg.gps.delay_s
+        odo = self.history.event_before(t_meas, "odo")
+        if odo is None:
+            self.stats["course_late"] += 1
+            return
+        v, w = odo[2][0], odo[2][1]
+        if abs(v) < h.min_speed_mps or abs(w) > h.max_yaw_rate_rad_s:
+            return
+        sigma = max(math.atan2(h.speed_sigma_mps, speed), math.radians(h.sigma_floor_deg))
+        z = heading_to_yaw(course_deg)
+        ok = self.history.insert(
+            self.ekf, t_meas, "crs", (z, sigma * sigma, v, w, h.gate_nis), self._apply
+        )
+        if ok is None:
+            self.stats["course_late"] += 1
+            return
+        if ok:
+            self.stats["course_used"] += 1
+            self._course_rejects = 0
+            return
+        self.stats["course_rejected"] += 1
+        self._course_rejects += 1
+        if self._course_rejects >= h.reject_limit:
+            hp, _row = self.ekf.course_prediction(v, w)
+            # Course and heading disagree for good: take the course (the heading may have
+            # been set wrong by hand, or a spin with an unlearnt yaw-rate scale).
+            self.ekf.set_yaw(self.ekf.yaw + wrap_angle(z - hp), sigma * sigma)
+            self.history.clear()
+            self.stats["heading_resets"] += 1
+            self._course_rejects = 0
+
+    def _initialise(self, zx: float, zy: float, var: float, bias_var: float) -> None:
         f = self.cfg.filter
         yaw = heading_to_yaw(f.initial_heading_deg)
         l1 = self.cfg.robot.gps_offset_m
-        self.ekf.reset(
-            zx - l1 * math.cos(yaw),
-            zy - l1 * math.sin(yaw),
-            yaw,
-            self.gps_sigma**2,
-            math.radians(f.initial_heading_sigma_deg) ** 2,
+        ekf = self.ekf
+        ekf.reset(
+            [zx - l1 * math.cos(yaw), zy - l1 * math.sin(yaw), yaw, f.yaw_rate_scale, 1.0, 0, 0],
+            [
+                var,
+                var,
+                math.radians(f.initial_heading_sigma_deg) ** 2,
+                f.yaw_rate_scale_sigma**2,
+                f.speed_scale_sigma**2,
+                bias_var,
+                bias_var,
+            ],
         )
+        # One fix pins position + wander, not each alone: they are anti-correlated.
+        ekf.P[IX, IBX] = ekf.P[IBX, IX] = -bias_var
+        ekf.P[IY, IBY] = ekf.P[IBY, IY] = -bias_var
+        self.history.clear()
         self.initialised = True
 
     # -- commands -------------------------------------------------------------------------
@@ -172,7 +354,9 @@ class Estimator:
                 sigma = math.radians(self.cfg.calibration.set_heading_sigma_deg)
                 if not self.initialised:
                     raise CalibrationError("no fix yet: the position is unknown")
-                self._set_heading(heading_to_yaw(deg), sigma)
+                self.ekf.set_yaw(heading_to_yaw(deg), sigma * sigma)
+                self.history.clear()
+                self._mark_calibrated()
                 return {"ok": True, "heading": round(yaw_to_heading(self.ekf.yaw), 3)}
             if cmd == "reset":
                 self.reset()
@@ -187,36 +371,58 @@ class Estimator:
 
     def _calibrate(self, step: str) -> dict[str, Any]:
         cal = self.cal
+        if step == "auto":
+            if not self.initialised:
+                raise CalibrationError("no fix yet: wait for the GPS before calibrating")
+            self.auto.start()
+            return {"ok": True, "calibration": self._cal_status()}
+        self.auto.stop()  # a manual step takes over from the automatic procedure
         if step != "finish":
             if step in ("a",) and not self.initialised:
                 raise CalibrationError("no fix yet: wait for the GPS before calibrating")
             cal.step(step)
-            return {"ok": True, "calibration": cal.status()}
-        result = cal.finish()
-        self._set_heading(result.yaw + cal.dyaw_since_b, result.sigma_yaw)
-        return {"ok": True, "calibration": cal.status()}
+            return {"ok": True, "calibration": self._cal_status()}
+        self._finish_calibration()
+        return {"ok": True, "calibration": self._cal_status()}
 
-    def _set_heading(self, yaw: float, sigma: float) -> None:
-        self.ekf.set_yaw(yaw, sigma * sigma)
+    def _finish_calibration(self) -> None:
+        cal = self.cal
+        result = cal.finish()
+        # Fused, not imposed: if GPS course aiding already knows the heading better, the
+        # calibration refines it; if the heading was a guess, this replaces it.
+        yaw = result.yaw + cal.dyaw_since_b
+        ekf = self.ekf
+        if not ekf.update_yaw(yaw, result.sigma_yaw**2):  # pragma: no cover - gate is inf
+            ekf.set_yaw(yaw, result.sigma_yaw**2)
+        self.history.clear()
+        self._mark_calibrated()
+
+    def _mark_calibrated(self) -> None:
         if not self.calibrated:
             self.calibrated = True
-            self.ekf.set_noise(self._noise_after)
+            self.ekf.noise = self._noise_after
 
     def reset(self) -> None:
         """Forget the state: wait for a fix, heading uncalibrated (the datum is kept)."""
         self.initialised = False
         self.calibrated = False
-        self.ekf.set_noise(self._noise_before)
+        self.ekf.noise = self._noise_before
+        self.auto.stop()
         self._new_calibration()
+        self.history.clear()
         self.last_fix_t = None
         self.last_fix = None
         self.last_pose = None
+        self._rejects = 0
+        self._reject_since = None
+        self._course_rejects = 0
 
     # -- output ---------------------------------------------------------------------------
 
     def _pose(self, t: float) -> Pose:
         ekf = self.ekf
-        x, y, yaw = ekf.x, ekf.y, ekf.yaw
+        s = ekf.s
+        x, y, yaw = s[IX], s[IY], s[IYAW]
         frame = self.frame
         assert frame is not None  # initialised implies a frame
         lat, lon = frame.to_geodetic(x, y)
@@ -229,21 +435,36 @@ class Estimator:
             y=y,
             yaw=yaw,
             heading=yaw_to_heading(yaw),
-            cov=ekf.cov(),
+            cov=ekf.cov3(),
             calibrated=self.calibrated,
             fix_age=None if lf is None else t - lf,
         )
         self.last_pose = pose
         return pose
 
+    def _cal_status(self) -> dict[str, Any]:
+        st = self.cal.status()
+        st["auto"] = self.auto.status()
+        return st
+
     def status(self) -> dict[str, Any]:
         e = self.ekf
+        P = e.P
+        s = e.s
+
+        def sd(i: int) -> float:
+            return math.sqrt(max(float(P[i, i]), 0.0))
+
         return {
             "initialised": self.initialised,
             "calibrated": self.calibrated,
-            "sigma_x_m": round(math.sqrt(max(e.p00, 0.0)), 4),
-            "sigma_y_m": round(math.sqrt(max(e.p11, 0.0)), 4),
-            "sigma_heading_deg": round(math.degrees(math.sqrt(max(e.p22, 0.0))), 3),
-            "calibration": self.cal.status(),
+            "sigma_x_m": round(sd(IX), 4),
+            "sigma_y_m": round(sd(IY), 4),
+            "sigma_heading_deg": round(math.degrees(sd(IYAW)), 3),
+            "yaw_rate_scale": round(s[IK], 4),
+            "effective_track_m": round(self._l2 / s[IK], 4),
+            "speed_scale": round(s[IC], 4),
+            "gps_wander_m": [round(s[IBX], 3), round(s[IBY], 3)],
+            "calibration": self._cal_status(),
             "counters": dict(sorted(self.stats.items())),
         }

@@ -130,3 +130,76 @@ def document_process_noise(sigma_odo: float, wheel_base: float, dt: float) -> li
     q = sigma_odo * dt
     h = sigma_odo / wheel_base
     return [q * q, q * q, h * h]
+
+
+# -- the augmented model (msd700d.fusion.augmented), written readably ----------------------
+#
+# State s = [x, y, yaw, k, c, bx, by]: k scales the odometry yaw rate (ω = k·ω_odo; a
+# skid-steer's effective track is L2/k), c scales its speed (v = c·v_odo), (bx, by) is the
+# GPS receiver's slowly wandering error, a first-order Gauss–Markov process with time
+# constant τ: b ← e^(−dt/τ)·b.
+
+N_AUG = 7
+
+
+def predict_augmented(
+    s: list[float], v_odo: float, w_odo: float, dt: float, tau_b: float
+) -> list[float]:
+    """The augmented state after one odometry step."""
+    x, y, yaw, k, c, bx, by = s
+    x, y, yaw = predict_state(x, y, yaw, c * v_odo, k * w_odo, dt)
+    phi = math.exp(-dt / tau_b)
+    return [x, y, yaw, k, c, phi * bx, phi * by]
+
+
+def augmented_jacobians(
+    s: list[float], v_odo: float, w_odo: float, dt: float, tau_b: float
+) -> tuple[list[list[float]], list[list[float]]]:
+    """(F, G): ∂f/∂s (7×7) and ∂f/∂(v_odo, ω_odo) (7×2) of :func:`predict_augmented`."""
+    _x, _y, yaw, k, c, _bx, _by = s
+    v, w = c * v_odo, k * w_odo
+    f3 = state_jacobian(yaw, v, w, dt)
+    g3 = input_jacobian(yaw, v, w, dt)  # ∂/∂(v, ω); chain rule to k, c and the odometry
+    phi = math.exp(-dt / tau_b)
+    f = [[1.0 if i == j else 0.0 for j in range(N_AUG)] for i in range(N_AUG)]
+    for i in range(3):
+        f[i][2] = f3[i][2]
+        f[i][3] = g3[i][1] * w_odo
+        f[i][4] = g3[i][0] * v_odo
+    f[5][5] = f[6][6] = phi
+    g = [[0.0, 0.0] for _ in range(N_AUG)]
+    for i in range(3):
+        g[i][0] = g3[i][0] * c
+        g[i][1] = g3[i][1] * k
+    return f, g
+
+
+def gps_measurement(s: list[float], l1: float) -> tuple[list[float], list[list[float]]]:
+    """(h, H): the antenna position with the receiver's wander, and its Jacobian."""
+    x, y, yaw, _k, _c, bx, by = s
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    h = [x + l1 * cy + bx, y + l1 * sy + by]
+    hj = [
+        [1.0, 0.0, -l1 * sy, 0.0, 0.0, 1.0, 0.0],
+        [0.0, 1.0, l1 * cy, 0.0, 0.0, 0.0, 1.0],
+    ]
+    return h, hj
+
+
+def course_measurement(
+    s: list[float], l1: float, v_odo: float, w_odo: float
+) -> tuple[float, list[float]]:
+    """(h, H): the direction of the antenna's velocity (rad, CCW from east).
+
+    The antenna L1 ahead of the axle moves at (c·v, k·ω·L1) in the body frame, so its
+    course is yaw + atan2(k·ω·L1, c·v) — yaw itself when driving straight, yaw + π in
+    reverse.
+    """
+    _x, _y, yaw, k, c, _bx, _by = s
+    a = k * w_odo * l1
+    b = c * v_odo
+    d = a * a + b * b
+    h = wrap_angle(yaw + math.atan2(a, b))
+    dk = (w_odo * l1 * b) / d if d > 0 else 0.0
+    dc = (-a * v_odo) / d if d > 0 else 0.0
+    return h, [0.0, 0.0, 1.0, dk, dc, 0.0, 0.0]

@@ -20,7 +20,7 @@ import math
 from typing import Any
 
 MAX_LINE = 64 * 1024
-CAL_STEPS = ("a", "move", "b", "finish", "abort")
+CAL_STEPS = ("a", "move", "b", "finish", "abort", "auto")
 # Commands that change the robot's idea of where it is: recorded and replayed.
 STATE_COMMANDS = ("calibrate", "set_heading", "reset")
 COMMANDS = ("status", *STATE_COMMANDS)

@@ -1,0 +1,334 @@
+"""The estimator's filter: an EKF over the pose plus what the research document assumed
+away.
+
+State s = [x, y, yaw, k, c, bx, by] (see ``fusion.motion``, "the augmented model"):
+
+- x, y, yaw: the axle centre, metres east/north of the datum, yaw CCW from east;
+- k: yaw-rate scale, ω = k·ω_odo. A skid-steer's effective track is wider than its
+  wheel spacing (L2/k), so odometry overstates turns by tens of percent; k is learnt
+  from GPS (position and course) with a small random walk of its own;
+- c: speed scale, v = c·v_odo (tyre wear, pressure, slip on the straight);
+- bx, by: the receiver's slowly wandering error, first-order Gauss–Markov with time
+  constant τ and stationary variance set from the current fix sigma, so consecutive
+  fixes are not treated as independent.
+
+Prediction uses the arc motion with (c·v_odo, k·ω_odo); its Jacobians F = ∂f/∂s and
+G = ∂f/∂(v_odo, ω_odo) are written out by hand below and checked against the readable
+``motion.augmented_jacobians`` and finite differences in the tests; the FilterPy oracle
+test drives ``filterpy.kalman.ExtendedKalmanFilter`` with the same model.
+
+Covariance algebra is numpy on a 7×7 array: ~10 µs per predict on a desktop core
+(docs/decisions.md has the measured numbers and why this is not hand-unrolled floats).
+The scalar parts (the motion, F's few non-trivial entries, the 3×3 odometry Q) stay in
+plain floats.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .motion import wrap_angle
+
+N = 7
+IX, IY, IYAW, IK, IC, IBX, IBY = range(N)
+
+_sin = math.sin
+_cos = math.cos
+_exp = math.exp
+_PI = math.pi
+
+# The scales are physical: a track more than 5× the wheel spacing or a speed off by 50 %
+# is a broken sensor, not something to learn; clamping keeps a bad stretch of data from
+# taking the filter somewhere it cannot come back from.
+K_RANGE = (0.2, 1.5)
+C_RANGE = (0.5, 1.5)
+
+
+@dataclass(slots=True)
+class AugmentedNoise:
+    """Process noise of one noise set (before / after calibration).
+
+    Wheel speed error σ = floor + frac·|v| per wheel (1-s averaged, m/s); extra yaw-rate
+    noise ``yaw_rate_density`` (rad²/s) and ``yaw_rate_frac`` of |ω_odo| (1-s averaged);
+    ``document_sigma`` replaces all of it when the document's Q is selected.
+    """
+
+    wheel_sigma_mps: float
+    wheel_sigma_frac: float
+    yaw_rate_density: float
+    yaw_rate_frac: float
+    document_sigma: float
+
+
+class AugmentedEkf:
+    """7-state EKF; no I/O, no clock — dt arrives with each call."""
+
+    __slots__ = (
+        "P",
+        "_F",
+        "_I",
+        "bias_var",
+        "c_density",
+        "document_noise",
+        "innovation",
+        "k_density",
+        "l1",
+        "l2",
+        "nis",
+        "noise",
+        "s",
+        "tau_b",
+    )
+
+    def __init__(
+        self,
+        wheel_base: float,
+        gps_offset: float,
+        noise: AugmentedNoise,
+        *,
+        document_noise: bool = False,
+        tau_b: float = 30.0,
+        k_density: float = 0.0,
+        c_density: float = 0.0,
+    ) -> None:
+        self.l2 = wheel_base
+        self.l1 = gps_offset
+        self.noise = noise
+        self.document_noise = document_noise
+        self.tau_b = tau_b
+        self.k_density = k_density
+        self.c_density = c_density
+        self.bias_var = 0.0
+        self.s = [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]
+        self.P = np.eye(N)
+        self._F = np.eye(N)
+        self._I = np.eye(N)
+        self.innovation: tuple[float, ...] = ()
+        self.nis = 0.0
+
+    # -- state access -------------------------------------------------------------------
+
+    @property
+    def x(self) -> float:
+        return self.s[IX]
+
+    @property
+    def y(self) -> float:
+        return self.s[IY]
+
+    @property
+    def yaw(self) -> float:
+        return self.s[IYAW]
+
+    def reset(self, s: list[float], variances: list[float]) -> None:
+        """Start from state ``s`` with a diagonal covariance."""
+        self.s = [float(v) for v in s]
+        self.s[IYAW] = wrap_angle(self.s[IYAW])
+        self.P = np.diag(np.asarray(variances, dtype=float))
+
+    def reset_position(self, x: float, y: float, var_xy: float, bias_var: float) -> None:
+        """Jump the position (the glitch recovery): the wander restarts from zero and the
+        position forgets its correlations; heading and scales are kept."""
+        s = self.s
+        s[IX], s[IY], s[IBX], s[IBY] = x, y, 0.0, 0.0
+        P = self.P
+        for i in (IX, IY, IBX, IBY):
+            P[i, :] = 0.0
+            P[:, i] = 0.0
+        P[IX, IX] = P[IY, IY] = var_xy
+        P[IBX, IBX] = P[IBY, IBY] = bias_var
+
+    def set_yaw(self, yaw: float, var_yaw: float) -> None:
+        """Replace the heading (set by hand): its correlations are dropped."""
+        self.s[IYAW] = wrap_angle(yaw)
+        self.P[IYAW, :] = 0.0
+        self.P[:, IYAW] = 0.0
+        self.P[IYAW, IYAW] = var_yaw
+
+    def cov3(self) -> tuple[float, float, float, float, float, float, float, float, float]:
+        """The 3×3 covariance of (x, y, yaw), row-major."""
+        return tuple(self.P[:3, :3].ravel().tolist())  # type: ignore[return-value]
+
+    def copy_state(self) -> tuple[list[float], np.ndarray]:
+        return list(self.s), self.P.copy()
+
+    def restore(self, snap: tuple[list[float], np.ndarray]) -> None:
+        self.s = list(snap[0])
+        self.P = snap[1].copy()
+
+    # -- predict ------------------------------------------------------------------------
+
+    def predict(self, v_odo: float, w_odo: float, dt: float, v_left: float, v_right: float) -> None:
+        """Move along the arc at (c·v_odo, k·ω_odo) for dt s; the wheels set the noise."""
+        s = self.s
+        yaw, k, c = s[IYAW], s[IK], s[IC]
+        w = k * w_odo
+        half = 0.5 * w * dt
+        if half != 0.0:
+            sn_h = _sin(half)
+            sc = sn_h / half
+        else:
+            sn_h = 0.0
+            sc = 1.0
+        base = v_odo * dt * sc  # the chord per unit speed scale
+        chord = c * base
+        phi = yaw + half
+        cp = _cos(phi)
+        sp = _sin(phi)
+        dx = chord * cp
+        dy = chord * sp
+        s[IX] += dx
+        s[IY] += dy
+        yaw += w * dt
+        if yaw > _PI or yaw <= -_PI:
+            yaw = wrap_angle(yaw)
+        s[IYAW] = yaw
+        fb = _exp(-dt / self.tau_b)
+        s[IBX] *= fb
+        s[IBY] *= fb
+
+        # ∂chord/∂ω (through sinc) and the Jacobian columns for yaw, k, c.
+        if -1e-2 < half < 1e-2:
+            h2 = half * half
+            dsc = half * (-1.0 / 3.0 + h2 * (1.0 / 30.0 - h2 / 840.0))
+        else:
+            dsc = (half * _cos(half) - sn_h) / (half * half)
+        hdt = 0.5 * dt
+        dchord_dw = c * v_odo * dt * dsc * hdt
+        gw0 = cp * dchord_dw - dy * hdt  # ∂(x, y)/∂ω
+        gw1 = sp * dchord_dw + dx * hdt
+        F = self._F
+        F[0, 2] = -dy
+        F[1, 2] = dx
+        F[0, 3] = gw0 * w_odo
+        F[1, 3] = gw1 * w_odo
+        F[2, 3] = dt * w_odo
+        F[0, 4] = base * cp
+        F[1, 4] = base * sp
+        F[5, 5] = F[6, 6] = fb
+        P = F @ self.P @ F.T
+
+        if self.document_noise:
+            q = self.noise.document_sigma * dt
+            hq = self.noise.document_sigma / self.l2
+            P[0, 0] += q * q
+            P[1, 1] += q * q
+            P[2, 2] += hq * hq
+        else:
+            n = self.noise
+            sl = n.wheel_sigma_mps + n.wheel_sigma_frac * abs(v_left)
+            sr = n.wheel_sigma_mps + n.wheel_sigma_frac * abs(v_right)
+            inv_dt = 1.0 / dt
+            ql = sl * sl * inv_dt
+            qr = sr * sr * inv_dt
+            inv_l2 = 1.0 / self.l2
+            sv = 0.25 * (ql + qr)
+            svw = 0.5 * (qr - ql) * inv_l2
+            wk = n.yaw_rate_frac * (v_right - v_left) * inv_l2
+            sw = (ql + qr) * inv_l2 * inv_l2 + (n.yaw_rate_density + wk * wk) * inv_dt
+            # G = ∂f/∂(v_odo, ω_odo): the (v, ω) columns scaled by c and k.
+            g00 = cp * dt * sc * c
+            g10 = sp * dt * sc * c
+            g01 = gw0 * k
+            g11 = gw1 * k
+            g21 = dt * k
+            m00 = sv * g00 + svw * g01
+            m01 = svw * g00 + sw * g01
+            m10 = sv * g10 + svw * g11
+            m11 = svw * g10 + sw * g11
+            q00 = g00 * m00 + g01 * m01
+            q01 = g10 * m00 + g11 * m01
+            q11 = g10 * m10 + g11 * m11
+            q02 = g21 * m01
+            q12 = g21 * m11
+            q22 = g21 * g21 * sw
+            P[0, 0] += q00
+            P[0, 1] += q01
+            P[1, 0] += q01
+            P[1, 1] += q11
+            P[0, 2] += q02
+            P[2, 0] += q02
+            P[1, 2] += q12
+            P[2, 1] += q12
+            P[2, 2] += q22
+        P[3, 3] += self.k_density * dt
+        P[4, 4] += self.c_density * dt
+        qb = self.bias_var * (1.0 - fb * fb)
+        P[5, 5] += qb
+        P[6, 6] += qb
+        self.P = P
+
+    # -- updates ------------------------------------------------------------------------
+
+    def _update(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, gate: float) -> bool:
+        """The EKF update for innovation y, Jacobian H and noise R (Joseph form).
+
+        The innovation and its NIS y'S⁻¹y are kept; a NIS above ``gate`` leaves the
+        state untouched and returns False.
+        """
+        P = self.P
+        PHt = P @ H.T
+        S = H @ PHt + R
+        Si = np.linalg.inv(S)
+        nis = float(y @ Si @ y)
+        self.nis = nis
+        self.innovation = tuple(y.tolist())
+        if not nis <= gate:  # NaN-safe: a NaN NIS is rejected, never fused
+            return False
+        K = PHt @ Si
+        dx = (K @ y).tolist()
+        s = self.s
+        for i in range(N):
+            s[i] += dx[i]
+        s[IYAW] = wrap_angle(s[IYAW])
+        s[IK] = min(max(s[IK], K_RANGE[0]), K_RANGE[1])
+        s[IC] = min(max(s[IC], C_RANGE[0]), C_RANGE[1])
+        IKH = self._I - K @ H
+        P = IKH @ P @ IKH.T + K @ R @ K.T
+        self.P = 0.5 * (P + P.T)
+        return True
+
+    def update_position(self, zx: float, zy: float, r_var: float, gate: float = math.inf) -> bool:
+        """Fuse an antenna fix (east, north) whose white error has variance r_var (m²)
+        per axis; h = position of the antenna L1 ahead of the axle + the wander."""
+        s = self.s
+        l1 = self.l1
+        cy = _cos(s[IYAW])
+        sy = _sin(s[IYAW])
+        y = np.array([zx - (s[IX] + l1 * cy + s[IBX]), zy - (s[IY] + l1 * sy + s[IBY])])
+        H = np.array(
+            [
+                [1.0, 0.0, -l1 * sy, 0.0, 0.0, 1.0, 0.0],
+                [0.0, 1.0, l1 * cy, 0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+        return self._update(y, H, np.array([[r_var, 0.0], [0.0, r_var]]), gate)
+
+    def course_prediction(self, v_odo: float, w_odo: float) -> tuple[float, list[float]]:
+        """(h, H row) of the antenna's course over ground; see motion.course_measurement."""
+        s = self.s
+        a = s[IK] * w_odo * self.l1
+        b = s[IC] * v_odo
+        d = a * a + b * b
+        h = wrap_angle(s[IYAW] + math.atan2(a, b))
+        dk = (w_odo * self.l1 * b) / d if d > 0 else 0.0
+        dc = (-a * v_odo) / d if d > 0 else 0.0
+        return h, [0.0, 0.0, 1.0, dk, dc, 0.0, 0.0]
+
+    def update_course(
+        self, course: float, r_var: float, v_odo: float, w_odo: float, gate: float = math.inf
+    ) -> bool:
+        """Fuse a course over ground (rad, CCW from east) with variance r_var (rad²)."""
+        h, row = self.course_prediction(v_odo, w_odo)
+        y = np.array([wrap_angle(course - h)])
+        return self._update(y, np.array([row]), np.array([[r_var]]), gate)
+
+    def update_yaw(self, yaw: float, r_var: float, gate: float = math.inf) -> bool:
+        """Fuse a direct heading measurement (the A→B calibration's result)."""
+        y = np.array([wrap_angle(yaw - self.s[IYAW])])
+        row = np.zeros((1, N))
+        row[0, IYAW] = 1.0
+        return self._update(y, row, np.array([[r_var]]), gate)

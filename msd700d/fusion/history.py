@@ -1,0 +1,94 @@
+"""A short history of filter inputs, so a late measurement is fused at its own time.
+
+A fix arrives ``gps.delay_s`` after its epoch, and its course only when the epoch closes
+(a GPS period later). Fusing either "now" puts it where the robot was, not where it is:
+at 1 m/s a 0.35 s delay is a 0.35 m bias along the track, and in a turn a heading error.
+So every odometry step and measurement is kept for ``history_s`` seconds as an event
+with the filter state before it; a late measurement restores the state at its time, is
+fused there, and the later events are applied again on top (rewind and re-predict).
+Everything is deterministic: the same events in the same order give the same state.
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_right
+from collections.abc import Callable
+from typing import Any
+
+from .augmented import AugmentedEkf
+
+# An event: [t, kind, data, snapshot before it]; kinds are applied by the caller.
+Event = list[Any]
+
+
+class History:
+    __slots__ = ("_events", "_times", "span_s")
+
+    def __init__(self, span_s: float) -> None:
+        self.span_s = span_s
+        self._events: list[Event] = []
+        self._times: list[float] = []
+
+    def __len__(self) -> int:
+        return len(self._events)
+
+    def clear(self) -> None:
+        """Forget everything (after a jump of the state: nothing may be replayed across)."""
+        self._events.clear()
+        self._times.clear()
+
+    def oldest(self) -> float | None:
+        return self._times[0] if self._times else None
+
+    def append(self, ekf: AugmentedEkf, t: float, kind: str, data: Any) -> None:
+        """Record an event applied now (the caller applies it after this call)."""
+        times = self._times
+        if times and t < times[-1]:
+            t = times[-1]  # keep the list sorted even if a clock steps back
+        self._events.append([t, kind, data, ekf.copy_state()])
+        times.append(t)
+        cut = t - self.span_s
+        if times[0] < cut:
+            n = bisect_right(times, cut)
+            del self._events[:n]
+            del times[:n]
+
+    def event_before(self, t: float, kind: str) -> Event | None:
+        """The latest event of ``kind`` at or before ``t``."""
+        i = bisect_right(self._times, t)
+        for e in reversed(self._events[:i]):
+            if e[1] == kind:
+                return e
+        return None
+
+    def insert(
+        self,
+        ekf: AugmentedEkf,
+        t: float,
+        kind: str,
+        data: Any,
+        apply: Callable[[Event, bool], Any],
+    ) -> Any:
+        """Fuse an event at time ``t`` in the past (or now) and re-apply what followed.
+
+        ``apply(event, first)`` applies one event to ``ekf``; ``first`` is True only for
+        the new event, whose result is returned. Returns None without applying anything
+        when ``t`` is older than the history (the caller counts it).
+        """
+        times = self._times
+        i = bisect_right(times, t)
+        if i == len(times):
+            self.append(ekf, t, kind, data)
+            return apply(self._events[-1], True)
+        if i == 0:
+            return None
+        events = self._events
+        ekf.restore(events[i][3])
+        new: Event = [t, kind, data, ekf.copy_state()]
+        events.insert(i, new)
+        times.insert(i, t)
+        result = apply(new, True)
+        for e in events[i + 1 :]:
+            e[3] = ekf.copy_state()
+            apply(e, False)
+        return result
