@@ -40,11 +40,10 @@ class PortSource:
 
     def on_state(self, old: str, new: str) -> None:
         self.state = new
-        if new != "open" and self.framer.pending:
-            # The link went away mid-line: that half line can only glue onto the first
-            # line after the reconnect and fail its checksum. Drop it here, counted.
-            self.framer.flush()
-            self.counts["dropped:partial_line_at_disconnect"] += 1
+        if new != "open":
+            # The link went away mid-line: that half line could only glue onto the first
+            # line after the reconnect and fail its checksum. Drop it (counted as torn).
+            self.framer.discard()
 
     async def run(self) -> None:
         stream = self.stream

@@ -148,3 +148,12 @@ def test_any_chunking_gives_the_same_result(data: bytes, cuts: list[int], max_li
     # Nothing is lost silently: kept bytes + dropped bytes + terminators = input.
     terminators = sum(data.count(c) for c in (b"\r", b"\n", b"\x00"))
     assert sum(map(len, got)) + f.dropped_bytes + terminators == len(data)
+
+
+def test_discard_drops_the_half_line_counted_as_torn():
+    f = LineFramer()
+    assert f.feed(b"$GPGGA,1,2\r\n$GPRMC,12") == [b"$GPGGA,1,2"]
+    assert f.discard() == 9
+    assert f.tally["rejected:torn"] == 1
+    assert f.feed(b"3*00\r\n") == [b"3*00"]
+    assert f.discard() == 0 and f.tally["rejected:torn"] == 1

@@ -77,6 +77,18 @@ class LineFramer:
         self.tally.used()
         return [line]
 
+    def discard(self) -> int:
+        """Drop the pending partial line (the link broke mid-line), counted as
+        ``rejected:torn``; returns the bytes dropped."""
+        n = len(self._pending)
+        was_discarding = self._discarding
+        self._pending.clear()
+        self._discarding = False
+        if n and not was_discarding:
+            self.tally.rejected("torn")
+            self.dropped_bytes += n
+        return n
+
     @property
     def pending(self) -> int:
         """Bytes buffered for the current, unfinished line."""
