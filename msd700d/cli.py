@@ -67,7 +67,13 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 def _cmd_decode(args: argparse.Namespace) -> int:
     from .decode import run_decode
 
-    return run_decode(args.file, csv=args.csv, out=sys.stdout, err=sys.stderr)
+    return run_decode(
+        args.file,
+        csv=args.csv,
+        out=sys.stdout,
+        err=sys.stderr,
+        require_checksum=not args.no_checksum,
+    )
 
 
 def _cmd_check_config(args: argparse.Namespace) -> int:
@@ -133,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("decode", help="decode an NMEA capture or raw log, one row per epoch")
     d.add_argument("file")
     d.add_argument("--csv", action="store_true", help="CSV output")
+    d.add_argument(
+        "--no-checksum", action="store_true", help="accept sentences without a *hh checksum"
+    )
     d.set_defaults(func=_cmd_decode)
 
     c = sub.add_parser("check-config", help="validate a config file")
