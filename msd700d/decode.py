@@ -201,6 +201,8 @@ def run_decode(
         with open(path, "rb") as fh:
             run.header()
             run.run(fh)
+    except BrokenPipeError:
+        raise  # the reader went away (| head): the CLI exits quietly
     except OSError as e:
         err.write(f"msd700d decode: cannot read {path}: {e.strerror or e}\n")
         return 2
