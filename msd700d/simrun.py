@@ -39,9 +39,90 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
         "--speed", type=float, default=4.0, help="times faster than real time (default 4)"
     )
     p.add_argument("--record", metavar="DIR", help="keep the daemon's raw log in DIR")
+    p.add_argument("--out", metavar="POSES.jsonl", help="write the received poses here")
+    g = p.add_argument_group("overrides of the scenario's robot and sensors")
+    g.add_argument(
+        "--skid",
+        type=float,
+        metavar="F",
+        help="effective track / wheel spacing (1.0 = no skid; 1.2–1.5 typical)",
+    )
+    g.add_argument(
+        "--wheel-scale-error",
+        type=float,
+        metavar="E",
+        help="true ground speed = wheel speed × (1 + E)",
+    )
+    g.add_argument("--odo-noise", type=float, metavar="MPS", help="wheel speed noise, m/s")
+    g.add_argument("--odo-rate", type=float, metavar="HZ", help="odometry rate")
+    g.add_argument("--gps-rate", type=float, metavar="HZ", help="GPS fix rate")
+    g.add_argument("--gps-sigma", type=float, metavar="M", help="GPS white noise per axis, m")
+    g.add_argument(
+        "--gps-wander",
+        type=float,
+        metavar="M",
+        help="GPS slowly wandering error (Gauss–Markov, τ 30 s), m",
+    )
+    g.add_argument("--gps-latency", type=float, metavar="S", help="fix epoch → arrival, s")
+    g.add_argument(
+        "--antenna-offset",
+        type=float,
+        metavar="M",
+        help="GPS antenna ahead of the axle (sets the daemon's gps_offset_m too)",
+    )
+    g.add_argument(
+        "--outage",
+        action="append",
+        metavar="START:END",
+        default=[],
+        help="a GPS outage, seconds of run time (repeatable)",
+    )
+    g.add_argument("--multipath", type=int, metavar="N", help="number of multipath jumps")
     p.add_argument("--plot", metavar="FILE.png", help="plot the run (needs matplotlib)")
     p.add_argument("--config", "-c", help="base config for the daemon (TOML)")
     p.add_argument("--quiet", "-q", action="store_true", help="no live status line")
+
+
+def _scenario(args: argparse.Namespace) -> Any:
+    """The preset, with the command line's overrides applied."""
+    from dataclasses import replace
+
+    from .sim import presets
+
+    sc = presets.preset(args.scenario, seed=args.seed, duration_s=args.duration)
+    robot, odo, gps = sc.robot, sc.odo, sc.gps
+    if args.skid is not None:
+        robot = replace(robot, skid_factor=args.skid)
+    if args.wheel_scale_error is not None:
+        robot = replace(robot, scale_err=args.wheel_scale_error)
+    if args.antenna_offset is not None:
+        robot = replace(robot, gps_offset_m=args.antenna_offset)
+    if args.odo_noise is not None:
+        odo = replace(odo, noise_mps=args.odo_noise)
+    if args.odo_rate is not None:
+        odo = replace(odo, rate_hz=args.odo_rate)
+    if args.gps_rate is not None:
+        gps = replace(gps, rate_hz=args.gps_rate)
+    if args.gps_sigma is not None:
+        gps = replace(gps, white_sigma_m=args.gps_sigma)
+    if args.gps_wander is not None:
+        gps = replace(gps, wander_sigma_m=args.gps_wander)
+    if args.gps_latency is not None:
+        gps = replace(gps, latency_s=args.gps_latency)
+    if args.multipath is not None:
+        gps = replace(gps, multipath_jumps=args.multipath)
+    if args.outage:
+        spans = []
+        for item in args.outage:
+            a, sep, b = item.partition(":")
+            try:
+                spans.append((float(a), float(b)))
+            except ValueError:
+                raise ValueError(f"--outage {item!r}: expected START:END in seconds") from None
+            if not sep or spans[-1][1] <= spans[-1][0]:
+                raise ValueError(f"--outage {item!r}: expected START:END with END > START")
+        gps = replace(gps, outages=tuple(spans))
+    return replace(sc, robot=robot, odo=odo, gps=gps)
 
 
 def _config_sections(path: str | None) -> dict[str, dict[str, Any]]:
@@ -66,14 +147,21 @@ def _config_sections(path: str | None) -> dict[str, dict[str, Any]]:
 async def _sim(args: argparse.Namespace) -> int:
     from . import config as config_mod
     from . import evaluation
-    from .sim import presets, simulate
+    from .sim import simulate
 
-    run = simulate(presets.preset(args.scenario, seed=args.seed, duration_s=args.duration))
+    try:
+        scenario = _scenario(args)
+    except ValueError as e:
+        sys.stderr.write(f"msd700d sim: {e}\n")
+        return 2
+    run = simulate(scenario)
     out = sys.stdout
     tmp = Path(tempfile.mkdtemp(prefix="msd700d-sim-"))
     lat, lon, alt = run.datum
     sections = _config_sections(args.config)
     sections.setdefault("datum", {"lat": lat, "lon": lon, "alt": alt})
+    if args.antenna_offset is not None:
+        sections.setdefault("robot", {})["gps_offset_m"] = args.antenna_offset
     if args.record:
         sections.setdefault("record", {})["dir"] = str(Path(args.record).resolve())
     try:
@@ -84,12 +172,15 @@ async def _sim(args: argparse.Namespace) -> int:
     bench = Bench(tmp, sections)
     daemon = DaemonProcess(bench.config_path)
     poses: list[dict[str, Any]] = []
+    raw_poses: list[bytes] = []
     receiving = True
 
     async def receive() -> None:
         while receiving:
             with contextlib.suppress(TimeoutError):
-                poses.append(decode_pose(await bench.poses.recv(0.2)))
+                raw = await bench.poses.recv(0.2)
+                raw_poses.append(raw)
+                poses.append(decode_pose(raw))
 
     state = {"t": run.frames[0].t if run.frames else 0.0, "cal": "idle"}
 
@@ -202,7 +293,17 @@ async def _sim(args: argparse.Namespace) -> int:
         f"{before} before the first fix)\n"
     )
     if args.record:
-        out.write(f"raw log in {args.record} (msd700d replay it)\n")
+        rec_cfg = Path(args.record) / "msd700d-sim.toml"
+        shutil.copyfile(bench.config_path, rec_cfg)
+        out.write(
+            f"raw log in {args.record}; replay it with: msd700d replay "
+            f"{args.record}/msd700d-*.log --config {rec_cfg}\n"
+        )
+    if args.out:
+        with open(args.out, "wb") as f:
+            for raw in raw_poses:
+                f.write(raw + b"\n")
+        out.write(f"poses written to {args.out}\n")
     if args.plot:
         from .plot import plot_run
 
