@@ -13,8 +13,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from msd700d.messages import GpsEpoch, GpsFix, Message
+from msd700d.protocol.checksum import xor_checksum as _xor
 from msd700d.protocol.framing import LineFramer
-from msd700d.protocol.nmea import KNOTS_TO_MPS, NmeaDecoder, _xor, nmea_latlon
+from msd700d.protocol.nmea import KNOTS_TO_MPS, NmeaDecoder, nmea_latlon
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"shared test data not found at {DATA}")

@@ -52,6 +52,7 @@ import math
 from collections.abc import Callable
 
 from msd700d.messages import GpsEpoch, GpsFix, Message
+from msd700d.protocol.checksum import xor_checksum
 from msd700d.protocol.tally import Tally
 
 __all__ = ["KMH_TO_MPS", "KNOTS_TO_MPS", "SENTENCE_TYPES", "NmeaDecoder", "nmea_latlon"]
@@ -63,12 +64,6 @@ SENTENCE_TYPES = ("GGA", "RMC", "GLL", "GNS", "GST", "GSA", "VTG", "ZDA")
 _HEXDIGITS = "0123456789abcdefABCDEF"
 # Two hex digits in either case -> value: one dict lookup validates and converts.
 _HEX: dict[bytes, int] = {(a + b).encode(): int(a + b, 16) for a in _HEXDIGITS for b in _HEXDIGITS}
-_M512 = (1 << 512) - 1
-_M256 = (1 << 256) - 1
-_M128 = (1 << 128) - 1
-_M64 = (1 << 64) - 1
-_M32 = (1 << 32) - 1
-_M1024 = (1 << 1024) - 1
 
 # Mode indicator (RMC/GLL/VTG field, GNS per-system string) -> GGA-style quality.
 _MODE_QUALITY = {65: 1, 68: 2, 80: 3, 82: 4, 70: 5, 69: 6, 77: 7, 83: 8}  # A D P R F E M S
@@ -95,21 +90,6 @@ _HALF_DAY = 43200.0
 _MAX_ROUTES = 256
 
 Handler = Callable[[float, list[bytes], list[Message]], str]
-
-
-def _xor(data: bytes) -> int:
-    """XOR of all bytes, by folding them as one big integer: about 1.3x faster than a
-    per-byte loop and 1.7x faster than ``functools.reduce`` for an 80-byte sentence."""
-    x = int.from_bytes(data, "little")
-    while x >> 1024:
-        x = (x >> 1024) ^ (x & _M1024)
-    x = (x >> 512) ^ (x & _M512)
-    x = (x >> 256) ^ (x & _M256)
-    x = (x >> 128) ^ (x & _M128)
-    x = (x >> 64) ^ (x & _M64)
-    x = (x >> 32) ^ (x & _M32)
-    x = (x >> 16) ^ (x & 0xFFFF)
-    return (x >> 8) ^ (x & 0xFF)
 
 
 def nmea_latlon(value: bytes, hemi: bytes, pos: bytes, neg: bytes, max_deg: float) -> float:
@@ -326,7 +306,7 @@ class NmeaDecoder:
         if want is None:
             return R_CK
         body = line[i + 1 : s]
-        if _xor(body) != want:
+        if xor_checksum(body) != want:
             return R_CK
         return body.split(b",")
 

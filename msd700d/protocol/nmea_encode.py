@@ -19,6 +19,8 @@ from __future__ import annotations
 import math
 import re
 
+from msd700d.protocol.checksum import xor_checksum
+
 __all__ = [
     "checksum",
     "format_lat",
@@ -38,12 +40,8 @@ _KMH_PER_MPS = 3.6
 _FORBIDDEN = re.compile(rb"[^\x20-\x7e]|[*$]")
 
 
-def checksum(body: bytes) -> int:
-    """XOR of all bytes between ``$`` and ``*``."""
-    c = 0
-    for b in body:
-        c ^= b
-    return c
+# XOR of all bytes between ``$`` and ``*`` (one implementation for every codec).
+checksum = xor_checksum
 
 
 def sentence(talker: str, kind: str, fields: list[str]) -> bytes:

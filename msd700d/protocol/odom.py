@@ -25,6 +25,7 @@ import math
 import re
 
 from msd700d.messages import WheelSpeeds
+from msd700d.protocol.checksum import xor_checksum
 from msd700d.protocol.tally import Tally
 
 __all__ = [
@@ -49,12 +50,8 @@ _HEX2 = re.compile(rb"[0-9A-Fa-f]{2}")
 _NAME = re.compile(rb"[A-Z][A-Z0-9]{1,9}")
 
 
-def nmea_checksum(body: bytes) -> int:
-    """XOR of all bytes of ``body`` (the characters between ``$`` and ``*``)."""
-    c = 0
-    for b in body:
-        c ^= b
-    return c
+# XOR of the characters between ``$`` and ``*``; the name is kept for this module's users.
+nmea_checksum = xor_checksum
 
 
 def encode_odom(t_ms: int, v_left: float, v_right: float) -> bytes:
