@@ -48,6 +48,16 @@ def _ellipses(ax: Any, poses: Sequence[Pose], every_s: float) -> None:
         )
 
 
+def _finish_trajectory(ax: Any, poses: Sequence[Pose], title: str) -> None:
+    ax.plot([p.x for p in poses], [p.y for p in poses], color="tab:blue", lw=1.0, label="fused")
+    _ellipses(ax, poses, 5.0)
+    ax.set_aspect("equal")
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.legend(loc="best")
+    ax.set_title(title)
+
+
 def plot_run(run: Any, poses: Sequence[Pose], path: str) -> None:
     """Truth, GPS fixes and the fused track, plus position/heading error over time."""
     plt = _pyplot()

@@ -83,6 +83,21 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", "-q", action="store_true", help="no live status line")
 
 
+# Command-line option → (part of the scenario, its field).
+_OVERRIDES = {
+    "skid": ("robot", "skid_factor"),
+    "wheel_scale_error": ("robot", "scale_err"),
+    "antenna_offset": ("robot", "gps_offset_m"),
+    "odo_noise": ("odo", "noise_mps"),
+    "odo_rate": ("odo", "rate_hz"),
+    "gps_rate": ("gps", "rate_hz"),
+    "gps_sigma": ("gps", "white_sigma_m"),
+    "gps_wander": ("gps", "wander_sigma_m"),
+    "gps_latency": ("gps", "latency_s"),
+    "multipath": ("gps", "multipath_jumps"),
+}
+
+
 def _scenario(args: argparse.Namespace) -> Any:
     """The preset, with the command line's overrides applied."""
     from dataclasses import replace
@@ -90,27 +105,12 @@ def _scenario(args: argparse.Namespace) -> Any:
     from .sim import presets
 
     sc = presets.preset(args.scenario, seed=args.seed, duration_s=args.duration)
-    robot, odo, gps = sc.robot, sc.odo, sc.gps
-    if args.skid is not None:
-        robot = replace(robot, skid_factor=args.skid)
-    if args.wheel_scale_error is not None:
-        robot = replace(robot, scale_err=args.wheel_scale_error)
-    if args.antenna_offset is not None:
-        robot = replace(robot, gps_offset_m=args.antenna_offset)
-    if args.odo_noise is not None:
-        odo = replace(odo, noise_mps=args.odo_noise)
-    if args.odo_rate is not None:
-        odo = replace(odo, rate_hz=args.odo_rate)
-    if args.gps_rate is not None:
-        gps = replace(gps, rate_hz=args.gps_rate)
-    if args.gps_sigma is not None:
-        gps = replace(gps, white_sigma_m=args.gps_sigma)
-    if args.gps_wander is not None:
-        gps = replace(gps, wander_sigma_m=args.gps_wander)
-    if args.gps_latency is not None:
-        gps = replace(gps, latency_s=args.gps_latency)
-    if args.multipath is not None:
-        gps = replace(gps, multipath_jumps=args.multipath)
+    parts = {"robot": sc.robot, "odo": sc.odo, "gps": sc.gps}
+    for arg, (part, name) in _OVERRIDES.items():
+        value = getattr(args, arg)
+        if value is not None:
+            parts[part] = replace(parts[part], **{name: value})
+    robot, odo, gps = parts["robot"], parts["odo"], parts["gps"]
     if args.outage:
         spans = []
         for item in args.outage:
