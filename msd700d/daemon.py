@@ -30,7 +30,9 @@ from .messages import Command, Frame
 from .pipeline import Pipeline
 from .protocol.control import encode
 from .protocol.nmea_encode import checksum
+from .protocol.rosserial import RosserialDecoder
 from .recording.rawlog import LogWriter
+from .rosserial_source import RosserialSource
 from .sinks import PoseOutput
 from .sources import PortSource
 from .systemd import Notifier
@@ -92,6 +94,12 @@ class Daemon:
             "gps": PortSource("gps", gps_port, dec.gps.decode, self.record, self.queue),
             "odo": PortSource("odo", odo_port, dec.odo.decode, self.record, self.queue),
         }
+        # -- rosserial (issue 6): the daemon hosts the firmware's rosserial link --
+        if isinstance(dec.odo, RosserialDecoder):
+            self.sources["odo"] = RosserialSource(
+                odo_port, dec.odo, self.record, self.queue, wall=time.time
+            )
+        # -- end rosserial --
         self.control = ControlServer(cfg.control.socket, self.handle_request, cfg.control.group)
         self._stop = asyncio.Event()
 
@@ -116,7 +124,13 @@ class Daemon:
 
     def record(self, frame: Frame) -> None:
         rec = self.recorder
-        if rec is not None and not rec.write(frame) and not self._record_warned:
+        if rec is None:
+            return
+        if rec.write(frame):
+            # Hand each line to the kernel at once (one write(2), ~µs at 100 Hz): a crash
+            # of the daemon then loses nothing; only a power cut can lose the page cache.
+            rec.flush()
+        elif not self._record_warned:
             self._check_recorder()
 
     def _check_recorder(self) -> None:
