@@ -401,10 +401,18 @@ class OdometryConfig:
     """The motor controller port."""
 
     device: str = _key("/dev/msd700-motor", "Serial device (a symlink is fine).")
-    baud: int = _key(115200, "Baud rate (ignored by USB CDC devices).", "", _positive)
-    protocol: Literal["odom", "csv"] = _key(
+    baud: int = _key(
+        115200,
+        "Baud rate (ignored by USB CDC devices). The MSD700's Arduino Mega speaks rosserial "
+        'at 57600: set baud = 57600 with protocol = "rosserial".',
+        "",
+        _positive,
+    )
+    protocol: Literal["odom", "csv", "rosserial"] = _key(
         "odom",
-        '"odom": $ODOM,<t_ms>,<v_left>,<v_right>*hh lines; "csv": <v_left>,<v_right> lines.',
+        '"odom": $ODOM,<t_ms>,<v_left>,<v_right>*hh lines; "csv": <v_left>,<v_right> lines; '
+        '"rosserial": the MSD700 firmware\'s HardwareState over rosserial, msd700d being '
+        "the host (docs/rosserial.md).",
     )
     require_checksum: bool = _key(True, "Reject $ODOM lines without a *hh checksum.")
     max_wheel_speed_mps: float = _key(
@@ -419,6 +427,22 @@ class OdometryConfig:
         "s",
         _positive,
     )
+    # -- rosserial (issue 6): pulse deltas -> wheel speeds -----------------------------
+    wheel_radius_m: float = _key(
+        0.0275, "rosserial: wheel radius, pulses -> distance.", "m", _positive
+    )
+    counts_per_rev: float = _key(
+        1980.0, "rosserial: encoder pulses per wheel revolution.", "", _positive
+    )
+    swap_sides: bool = _key(
+        False, "rosserial: the firmware's right_motor_pulse_delta is the left wheel."
+    )
+    invert_left: bool = _key(False, "rosserial: left wheel pulses count backwards.")
+    invert_right: bool = _key(False, "rosserial: right wheel pulses count backwards.")
+    rosserial_topic: str = _key(
+        "hardware_state", "rosserial: the HardwareState publisher's topic name."
+    )
+    # -- end rosserial -------------------------------------------------------------------
 
 
 @dataclass(frozen=True)

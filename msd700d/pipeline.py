@@ -17,6 +17,7 @@ from .messages import Command, Frame, Message, Pose
 from .protocol.control import RequestError, parse_request
 from .protocol.nmea import NmeaDecoder
 from .protocol.odom import CsvOdomDecoder, OdomDecoder
+from .protocol.rosserial import RosserialDecoder
 from .protocol.tally import Tally
 
 
@@ -36,8 +37,21 @@ class ControlDecoder:
         return [Command(t, body)]
 
 
-def make_odometry_decoder(cfg: Config) -> OdomDecoder | CsvOdomDecoder:
+def make_odometry_decoder(cfg: Config) -> OdomDecoder | CsvOdomDecoder | RosserialDecoder:
     o = cfg.odometry
+    # -- rosserial (issue 6): units of the rosserial link, see protocol/rosserial.py --
+    if o.protocol == "rosserial":
+        return RosserialDecoder(
+            wheel_radius_m=o.wheel_radius_m,
+            counts_per_rev=o.counts_per_rev,
+            swap_sides=o.swap_sides,
+            invert_left=o.invert_left,
+            invert_right=o.invert_right,
+            topic=o.rosserial_topic,
+            max_dt=cfg.filter.max_dt_s,
+            max_wheel_speed=o.max_wheel_speed_mps,
+        )
+    # -- end rosserial --
     cls = OdomDecoder if o.protocol == "odom" else CsvOdomDecoder
     if cls is CsvOdomDecoder:
         return CsvOdomDecoder(max_dt=cfg.filter.max_dt_s, max_wheel_speed=o.max_wheel_speed_mps)
