@@ -115,6 +115,9 @@ def test_bad_message_checksum_resyncs_inside_the_damaged_bytes():
     units = sp.feed(bytes(damaged) + good)
     assert units == [bytes(damaged), good]
     assert sp.tally == {"rejected:checksum": 1, "used": 1}
+    # Debug text after the damaged frame joins its unit; the reason stays the checksum.
+    units = rs.FrameSplitter().feed(bytes(damaged) + b"1.0\t2.0\r\n" + good)
+    assert [rs.classify(u) for u in units] == ["checksum", rs.classify(good)]
 
 
 def test_lost_bytes_inside_a_frame_do_not_lose_the_next_one():

@@ -130,8 +130,9 @@ def classify(unit: bytes, max_payload: int = MAX_PAYLOAD) -> RawFrame | str:
     Reasons: ``text`` (printable bytes: the firmware's debug prints share the port),
     ``garbage`` (other bytes outside a frame), ``length_checksum``, ``length`` (beyond
     ``max_payload``), ``truncated`` (fewer bytes than announced: bytes were lost and the
-    next frame started inside), ``checksum`` (message checksum), ``overlong`` (more bytes
-    than announced; the splitter never makes such units).
+    next frame started inside), ``checksum`` (message checksum; the unit may go on with
+    the bytes up to the next header), ``overlong`` (a good frame with bytes after it; the
+    splitter never makes such units).
     """
     if len(unit) < 2 or unit[0] != 0xFF or unit[1] != 0xFE:
         return "text" if unit and all(b in _PRINTABLE for b in unit) else "garbage"
@@ -143,12 +144,13 @@ def classify(unit: bytes, max_payload: int = MAX_PAYLOAD) -> RawFrame | str:
     n = lo | hi << 8
     if n > max_payload:
         return "length"
-    if len(unit) < n + OVERHEAD:
+    end = n + OVERHEAD
+    if len(unit) < end:
         return "truncated"
-    if len(unit) > n + OVERHEAD:
+    if sum(unit[5:end]) % 256 != 255:
+        return "checksum"  # (the splitter appends what follows, up to the next header)
+    if len(unit) > end:
         return "overlong"
-    if sum(unit[5:]) % 256 != 255:
-        return "checksum"
     return RawFrame(unit[5] | unit[6] << 8, bytes(unit[7 : 7 + n]))
 
 
