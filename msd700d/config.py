@@ -442,6 +442,22 @@ class OdometryConfig:
     rosserial_topic: str = _key(
         "hardware_state", "rosserial: the HardwareState publisher's topic name."
     )
+    compass_enabled: bool = _key(
+        False,
+        "rosserial: emit the CMPS12 bearing as a heading measurement. Off: the research "
+        "document found the compass unreliable; the estimator does not fuse it yet.",
+    )
+    compass_sigma_deg: float = _key(
+        10.0, "rosserial: 1-sigma of the compass heading.", "deg", _positive
+    )
+    compass_offset_deg: float = _key(
+        0.0,
+        "rosserial: added to the bearing: magnetic declination (east +) plus mounting.",
+        "deg",
+    )
+    compass_rate_hz: float = _key(
+        2.0, "rosserial: at most this many compass headings per second.", "Hz", _positive
+    )
     # -- end rosserial -------------------------------------------------------------------
 
 

@@ -50,6 +50,9 @@ def make_odometry_decoder(cfg: Config) -> OdomDecoder | CsvOdomDecoder | Rosseri
             topic=o.rosserial_topic,
             max_dt=cfg.filter.max_dt_s,
             max_wheel_speed=o.max_wheel_speed_mps,
+            compass_sigma_deg=o.compass_sigma_deg if o.compass_enabled else None,
+            compass_offset_deg=o.compass_offset_deg,
+            compass_rate_hz=o.compass_rate_hz,
         )
     # -- end rosserial --
     cls = OdomDecoder if o.protocol == "odom" else CsvOdomDecoder

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from msd700d import config
 from msd700d.messages import Frame
-from msd700d.pipeline import Decoders
+from msd700d.pipeline import Decoders, Pipeline
 from msd700d.protocol import rosserial as rs
 from msd700d.protocol.rosserial_host import RosserialHost, time_reply
 
@@ -368,3 +368,36 @@ def test_host_renegotiates_after_silence_and_on_reopen():
     out = host.on_open(4.0)  # reconnect: the torn frame is handed out, topics requested
     assert out.units == [half] and out.send == [rs.REQUEST_TOPICS]
     assert host.counts["topic_requests"] == 3
+
+
+# -- compass (optional, off by default) ---------------------------------------------------------
+
+
+def hand_state_heading(heading: float, pitch: float = 1.0) -> bytes:
+    out = b"".join(struct.pack("<f", 0.0) for _ in range(8)) + struct.pack("<ii", 5, 5)
+    return out + struct.pack("<3f", heading, pitch, 0.0) + struct.pack("<9f", *([0.0] * 9))
+
+
+def test_compass_is_off_by_default_and_decimated_with_offset_when_on():
+    off = rs.RosserialDecoder()
+    on = rs.RosserialDecoder(compass_sigma_deg=8.0, compass_offset_deg=181.0, compass_rate_hz=2)
+    got = []
+    for i in range(30):  # 1.5 s at 20 Hz
+        unit = hand_frame(125, hand_state_heading(270.0))
+        assert all(isinstance(m, rs.WheelSpeeds) for m in off.decode(1.0 + i * 0.05, unit))
+        got += [m for m in on.decode(1.0 + i * 0.05, unit) if isinstance(m, rs.CompassHeading)]
+    assert [round(c.t, 2) for c in got] == [1.0, 1.5, 2.0, 2.5][: len(got)] and len(got) == 3
+    assert got[0].heading_deg == pytest.approx(91.0) and got[0].sigma_deg == 8.0
+    assert on.tally == {"used": 30}  # one key per frame, compass or not
+    dead = rs.RosserialDecoder(compass_sigma_deg=8.0)
+    assert len(dead.decode(1.0, hand_frame(125, hand_state_heading(0.0, pitch=0.0)))) == 1
+    assert dead.compass_counts == {"skipped:no_sensor": 1}
+
+
+def test_compass_messages_pass_the_pipeline_without_poses():
+    cfg = config.from_dict({"odometry": {"protocol": "rosserial", "compass_enabled": True}})
+    pipe = Pipeline(cfg)
+    assert pipe.decoders.odo.compass_sigma_deg == 10.0
+    unit = hand_frame(125, hand_state_heading(45.0))
+    assert pipe.feed(Frame(1.0, "odo", unit)) == []  # no fix yet: no pose, no error
+    assert pipe.decoders.odo.compass_counts["sent"] == 1

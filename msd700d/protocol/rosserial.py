@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections import Counter
 from dataclasses import dataclass
 
 from msd700d.messages import WheelSpeeds
@@ -55,6 +56,7 @@ __all__ = [
     "ID_TX_STOP",
     "MAX_PAYLOAD",
     "REQUEST_TOPICS",
+    "CompassHeading",
     "FrameSplitter",
     "HardwareState",
     "MessageLayout",
@@ -410,6 +412,21 @@ def layout_for(info: TopicInfo) -> MessageLayout | None:
 # -- the decoder ---------------------------------------------------------------------------
 
 
+@dataclass(frozen=True, slots=True)
+class CompassHeading:
+    """The CMPS12 bearing as a heading measurement (optional, off by default).
+
+    ``heading_deg``: clockwise from true north in [0, 360), i.e. the compass bearing plus
+    the configured offset (magnetic declination + mounting). ``sigma_deg``: its 1-sigma.
+    Not a :data:`~msd700d.messages.Message` of the contract yet: the estimator ignores
+    it until it learns to fuse it as a yaw measurement.
+    """
+
+    t: float
+    heading_deg: float
+    sigma_deg: float
+
+
 class RosserialDecoder:
     """Units (see :class:`FrameSplitter`) → :class:`WheelSpeeds`; one tally key per unit.
 
@@ -446,6 +463,9 @@ class RosserialDecoder:
         max_dt: float = 0.5,
         min_dt: float = 0.004,
         max_wheel_speed: float = 5.0,
+        compass_sigma_deg: float | None = None,
+        compass_offset_deg: float = 0.0,
+        compass_rate_hz: float = 2.0,
     ) -> None:
         for name, val in (
             ("wheel_radius_m", wheel_radius_m),
@@ -457,6 +477,18 @@ class RosserialDecoder:
                 raise ValueError(f"{name} must be a positive number, got {val!r}")
         if not (math.isfinite(min_dt) and 0 <= min_dt < max_dt):
             raise ValueError(f"min_dt must be in [0, max_dt), got {min_dt!r}")
+        if compass_sigma_deg is not None and not (
+            math.isfinite(compass_sigma_deg) and compass_sigma_deg > 0
+        ):
+            raise ValueError(f"compass_sigma_deg must be > 0, got {compass_sigma_deg!r}")
+        if not (math.isfinite(compass_rate_hz) and compass_rate_hz > 0):
+            raise ValueError(f"compass_rate_hz must be > 0, got {compass_rate_hz!r}")
+        self.compass_sigma_deg = compass_sigma_deg
+        self.compass_offset_deg = compass_offset_deg
+        self._compass_period = 1.0 / compass_rate_hz
+        self._last_compass_t: float | None = None
+        #: Compass samples: sent, or skipped by reason (not per frame: see ``tally``).
+        self.compass_counts: Counter[str] = Counter()
         self.metres_per_count = 2.0 * math.pi * wheel_radius_m / counts_per_rev
         self.swap_sides = swap_sides
         self.sign_left = -1 if invert_left else 1
@@ -490,7 +522,7 @@ class RosserialDecoder:
         if len(self.notes) < _MAX_NOTES:
             self.notes.append(text)
 
-    def decode(self, t: float, unit: bytes) -> list[WheelSpeeds]:
+    def decode(self, t: float, unit: bytes) -> list[WheelSpeeds | CompassHeading]:
         """Decode one unit received at ``t`` (seconds, monotonic)."""
         tally = self.tally
         frame = classify(unit)
@@ -557,7 +589,7 @@ class RosserialDecoder:
 
     def _hardware_state(
         self, t: float, payload: bytes, layout: MessageLayout | None
-    ) -> list[WheelSpeeds]:
+    ) -> list[WheelSpeeds | CompassHeading]:
         tally = self.tally
         if layout is None:
             layout = _BY_SIZE.get(len(payload))
@@ -594,14 +626,37 @@ class RosserialDecoder:
                 dt = diff
         self._last_t = t
         self._carry = (0, 0)
+        out: list[WheelSpeeds | CompassHeading]
         if dt is None:
             # Pulses over an interval we cannot trust: anchor time, do not integrate.
-            tally.used()
-            return [WheelSpeeds(t, 0.0, 0.0, None)]
-        k = self.metres_per_count / dt
-        v_left, v_right = left * k, right * k
-        if abs(v_left) > self.max_wheel_speed or abs(v_right) > self.max_wheel_speed:
-            tally.rejected("range")
-            return []
+            out = [WheelSpeeds(t, 0.0, 0.0, None)]
+        else:
+            k = self.metres_per_count / dt
+            v_left, v_right = left * k, right * k
+            if abs(v_left) > self.max_wheel_speed or abs(v_right) > self.max_wheel_speed:
+                tally.rejected("range")
+                return []
+            out = [WheelSpeeds(t, v_left, v_right, dt)]
         tally.used()
-        return [WheelSpeeds(t, v_left, v_right, dt)]
+        if self.compass_sigma_deg is not None:
+            compass = self._compass(t, state, self.compass_sigma_deg)
+            if compass is not None:
+                out.append(compass)
+        return out
+
+    def _compass(self, t: float, s: HardwareState, sigma: float) -> CompassHeading | None:
+        counts = self.compass_counts
+        last = self._last_compass_t
+        if last is not None and 0.0 <= t - last < self._compass_period:
+            return None  # decimated: successive readings are not independent
+        h = s.heading_deg
+        if not (math.isfinite(h) and 0.0 <= h < 360.0):
+            counts["skipped:range"] += 1
+            return None
+        if h == 0.0 and s.pitch_deg == 0.0 and s.roll_deg == 0.0:
+            # The firmware returns 0 for every register when the I2C read fails.
+            counts["skipped:no_sensor"] += 1
+            return None
+        self._last_compass_t = t
+        counts["sent"] += 1
+        return CompassHeading(t, (h + self.compass_offset_deg) % 360.0, sigma)
