@@ -644,6 +644,14 @@ def _check_cross(cfg: Config) -> None:
         raise ConfigError(f"datum.{missing} is missing: give both datum.lat and datum.lon")
     if d.alt is not None and not given:
         raise ConfigError("datum.alt is set without datum.lat and datum.lon")
+    r = cfg.record
+    if r.max_bytes < 4096:
+        raise ConfigError(f"record.max_bytes = {r.max_bytes}: expected at least 4096 bytes")
+    if r.max_total_bytes < r.max_bytes:
+        raise ConfigError(
+            f"record.max_total_bytes = {r.max_total_bytes}: expected at least "
+            f"record.max_bytes ({r.max_bytes})"
+        )
     b = cfg.bandpass
     if b.low_rad_s >= b.high_rad_s:
         raise ConfigError(

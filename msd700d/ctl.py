@@ -217,7 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("status", help="show the daemon's status")
     st.add_argument("--json", action="store_true", help="raw JSON")
     ca = sub.add_parser("calibrate", help="heading calibration step, or 'guided'")
-    ca.add_argument("step", choices=["a", "move", "b", "finish", "abort", "guided"])
+    from .protocol.control import CAL_STEPS
+
+    ca.add_argument("step", choices=[*CAL_STEPS, "guided"])
     sh = sub.add_parser("set-heading", help="set the heading by hand")
     sh.add_argument("deg", type=float, help="degrees clockwise from true north")
     sub.add_parser("reset", help="forget the state; wait for a new fix and calibration")

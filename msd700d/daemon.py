@@ -110,7 +110,7 @@ class Daemon:
         if not r.dir:
             return
         try:
-            os.makedirs(r.dir, mode=0o750, exist_ok=True)
+            os.makedirs(r.dir, mode=0o700, exist_ok=True)
         except OSError as e:
             self.log.warning("recording disabled: cannot create directory", dir=r.dir, error=str(e))
             return
@@ -197,7 +197,8 @@ class Daemon:
                     continue
                 pose = handle(item)
                 if pose is not None:
-                    publish(pose, est.last_fix)
+                    # A pose comes only from an odometry sample: its speed feeds RMC.
+                    publish(pose, est.last_fix, 0.5 * (item.v_left + item.v_right))
             except Exception:
                 # A bug must not take the robot's position away: count, log once per kind.
                 key = f"internal_error:{type(item).__name__}"
@@ -242,6 +243,11 @@ class Daemon:
         ports = {}
         for name, src in self.sources.items():
             info = src.status(now)
+            port = src.port
+            info["device"] = getattr(port, "device", None)
+            info["baud"] = getattr(port, "baud", None)
+            err = getattr(port, "last_error", None)
+            info["last_error"] = None if err is None else str(err)
             tally = tallies[name]
             info["decoded"] = {
                 "used": tally["used"],

@@ -45,11 +45,21 @@ def toml_value(v: Any) -> str:
 
 
 def write_config(path: Path, sections: dict[str, dict[str, Any]]) -> None:
-    lines = []
+    """Write nested dicts as TOML tables ([noise.before] and the like)."""
+    lines: list[str] = []
+
+    def table(name: str, keys: dict[str, Any]) -> None:
+        leaves = {k: v for k, v in keys.items() if not isinstance(v, dict)}
+        if leaves or not keys:
+            lines.append(f"[{name}]")
+            lines.extend(f"{k} = {toml_value(v)}" for k, v in leaves.items())
+            lines.append("")
+        for k, v in keys.items():
+            if isinstance(v, dict):
+                table(f"{name}.{k}", v)
+
     for name, keys in sections.items():
-        lines.append(f"[{name}]")
-        lines.extend(f"{k} = {toml_value(v)}" for k, v in keys.items())
-        lines.append("")
+        table(name, keys)
     path.write_text("\n".join(lines))
 
 

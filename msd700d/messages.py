@@ -54,9 +54,11 @@ class GpsFix:
     epoch arrives (the estimator does not wait for the epoch to close).
 
     lat/lon in degrees (WGS84), alt in metres above the ellipsoid if known (else MSL if
-    that is all the receiver gives, else None). ``quality`` is the GGA fix quality
-    (0 invalid, 1 GPS, 2 DGPS, 4 RTK fixed, 5 RTK float, 6 dead reckoning …) where known;
-    None when the epoch's first sentence carries none (RMC/GLL: valid status maps to 1).
+    that is all the receiver gives, else None); ``geoid_sep`` the receiver's geoid
+    separation (ellipsoid − MSL) in metres when it gave one, so alt − geoid_sep is MSL.
+    ``quality`` is the GGA fix quality (0 invalid, 1 GPS, 2 DGPS, 4 RTK fixed, 5 RTK
+    float; the decoder passes no dead-reckoned fixes) where known, None when the epoch's
+    first sentence carries none (RMC/GLL: valid status maps to 1).
     ``utc`` is the receiver's time of day in seconds since midnight; ``date`` is
     (year, month, day) where known. Sigmas are 1-sigma metres (from GST) if known.
     """
@@ -77,6 +79,7 @@ class GpsFix:
     sigma_alt: float | None = None
     talker: str = ""
     sentence: str = ""
+    geoid_sep: float | None = None
 
 
 @dataclass(slots=True)

@@ -33,7 +33,12 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
         choices=sorted(presets.PRESETS),
         help="simulated conditions (default nominal)",
     )
-    p.add_argument("--duration", type=float, default=150.0, help="robot seconds (default 150)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="robot seconds (default 150; 240 for outages, which needs room)",
+    )
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.add_argument(
         "--speed", type=float, default=4.0, help="times faster than real time (default 4)"
@@ -104,6 +109,8 @@ def _scenario(args: argparse.Namespace) -> Any:
 
     from .sim import presets
 
+    if args.duration is None:
+        args.duration = 240.0 if args.scenario == "outages" else 150.0
     sc = presets.preset(args.scenario, seed=args.seed, duration_s=args.duration)
     parts = {"robot": sc.robot, "odo": sc.odo, "gps": sc.gps}
     for arg, (part, name) in _OVERRIDES.items():

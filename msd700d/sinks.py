@@ -74,28 +74,28 @@ class PoseOutput:
         self._fix_timeout = cfg.gps.timeout_s
         self._next_json = -math.inf
         self._next_nmea = -math.inf
-        self._prev: Pose | None = None
         self.counts: Counter[str] = Counter()
 
     @property
     def wants_nmea(self) -> bool:
         return self.nmea is not None or self.serial_queue is not None
 
-    def publish(self, pose: Pose, last_fix: GpsFix | None) -> None:
+    def publish(self, pose: Pose, last_fix: GpsFix | None, speed: float = 0.0) -> None:
+        """``speed``: the odometry's forward speed (m/s, negative reversing) for RMC."""
         if self.json is not None and pose.t >= self._next_json:
             self._next_json = pose.t + self._json_period if self._json_period else -math.inf
             self.json.send(encode_pose(pose))
         if self.wants_nmea and pose.t >= self._next_nmea:
             self._next_nmea = pose.t + self._nmea_period
-            self._send_nmea(pose, last_fix)
+            self._send_nmea(pose, last_fix, speed)
 
-    def _send_nmea(self, pose: Pose, last_fix: GpsFix | None) -> None:
-        prev, self._prev = self._prev, pose
-        speed = course = None
-        if prev is not None and pose.t > prev.t:
-            dx, dy = pose.x - prev.x, pose.y - prev.y
-            speed = math.hypot(dx, dy) / (pose.t - prev.t)
-            course = (90.0 - math.degrees(math.atan2(dy, dx))) % 360.0 if speed > 0.05 else None
+    def _send_nmea(self, pose: Pose, last_fix: GpsFix | None, v: float) -> None:
+        # Speed and course over ground from the odometry: differencing fused positions
+        # would spike at every GPS correction. Course needs a heading and some motion.
+        speed = abs(v)
+        course = None
+        if pose.calibrated and speed > 0.05:
+            course = pose.heading if v > 0 else (pose.heading + 180.0) % 360.0
         if last_fix is not None and last_fix.utc is not None:
             # The receiver's clock, advanced by the fix's age: consistent with its epochs.
             utc = last_fix.utc + (pose.t - last_fix.t)

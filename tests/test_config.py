@@ -66,6 +66,7 @@ def test_every_key_has_a_doc():
         ({"noise": {"after": {"gps_sigma_m": True}}}, "noise.after.gps_sigma_m = True"),
         ({"gps": {"require_checksum": 1}}, "gps.require_checksum = 1: expected true or false"),
         ({"robot": 3}, "[robot] must be a table"),
+        ({"record": {"max_bytes": 100}}, "record.max_bytes = 100: expected at least 4096"),
     ],
 )
 def test_errors_name_key_value_and_expectation(data, message):

@@ -49,13 +49,16 @@ def test_guided_calibration(tmp_path):
             reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
             reader.start()
             # Press Enter at the moments an operator would: at A, leaving A, at B, finish.
-            presses = iter([cal["a"] - 1.0, cal["move"], cal["b"], cal["finish"]])
+            presses = iter([cal["a"], cal["move"], cal["b"], cal["finish"]])
             next_press = next(presses)
 
             def on_tick(t):
                 nonlocal next_press
                 while next_press is not None and t >= next_press:
-                    os.write(wfd, b"\n")
+                    try:
+                        os.write(wfd, b"\n")
+                    except BrokenPipeError:
+                        raise AssertionError("".join(lines)) from None
                     next_press = next(presses, None)
 
             speed = 6.0
@@ -110,4 +113,4 @@ def test_fused_nmea_on_a_serial_port(tmp_path):
 
     data = asyncio.run(main())
     out_pty.close()
-    assert b"$GPGGA," in data and b"$GPRMC," in data and b"$GPHDT," in data, data[:300]
+    assert b"$GPGGA," in data and b"$GPRMC," in data and b"$GPGST," in data, data[:300]

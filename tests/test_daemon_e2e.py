@@ -316,7 +316,7 @@ def test_fused_nmea_over_udp(tmp_path, sim_run):
     data = asyncio.run(main())
     lines = data.split(b"\r\n")
     kinds = [ln[3:6] for ln in lines if ln]
-    assert kinds == [b"GGA", b"RMC", b"HDT", b"GST"]
+    assert kinds == [b"GGA", b"RMC", b"GST"]  # no HDT: the heading is not calibrated
     pynmea2 = pytest.importorskip("pynmea2")
     gga = pynmea2.parse(lines[0].decode(), check=True)
     assert abs(gga.latitude - sim_run.datum[0]) < 0.001

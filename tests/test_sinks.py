@@ -1,5 +1,6 @@
 """Pose output: decimation, fan-out over real UDP sockets, fused NMEA content; logging."""
 
+import dataclasses
 import io
 import json
 import math
@@ -89,10 +90,12 @@ def test_fused_nmea_parses_and_says_dead_reckoning_when_stale():
         hdop=0.9,
         utc=3600.0,
         date=(2026, 12, 13),
+        geoid_sep=25.0,
     )
     fresh = fused_sentences(_pose(100.0), 3601.0, (2026, 12, 13), 0.5, 70.0, fix, 3.0)
     gga, rmc, hdt, gst = (pynmea2.parse(s.decode(), check=True) for s in fresh)
     assert gga.gps_qual == 2 and gga.num_sats == "09"
+    assert float(gga.altitude) == pytest.approx(743.0) and float(gga.geo_sep) == 25.0
     assert gga.latitude == pytest.approx(-6.89, abs=1e-7)
     assert rmc.datestamp.isoformat() == "2026-12-13" and rmc.status == "A"
     assert float(hdt.heading) == pytest.approx((90 - math.degrees(0.3)) % 360, abs=0.01)
@@ -100,6 +103,24 @@ def test_fused_nmea_parses_and_says_dead_reckoning_when_stale():
     assert float(gst.std_dev_latitude) == pytest.approx(1.0, abs=1e-3)  # σ north
     stale = fused_sentences(_pose(100.0, fix_age=10.0), 3601.0, (2026, 12, 13), 0.5, 70.0, fix, 3.0)
     assert pynmea2.parse(stale[0].decode()).gps_qual == 6
+    uncal = dataclasses.replace(_pose(100.0), calibrated=False)
+    kinds = [x[3:6] for x in fused_sentences(uncal, 3601.0, None, 0.0, None, fix, 3.0)]
+    assert kinds == [b"GGA", b"RMC", b"GST"]  # no HDT while the heading is a guess
+
+
+def test_rmc_speed_and_course_come_from_odometry():
+    pynmea2 = pytest.importorskip("pynmea2")
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(2.0)
+    cfg = config.from_dict({"output": {"nmea_udp": [_addr(s)], "nmea_rate_hz": 1.0}})
+    out = PoseOutput(cfg)
+    out.publish(_pose(100.0, yaw=0.0), None, speed=-0.8)  # reversing while facing east
+    rmc = pynmea2.parse(s.recv(4096).decode().split("\r\n")[1])
+    assert float(rmc.spd_over_grnd) == pytest.approx(0.8 * 3600 / 1852, abs=1e-3)
+    assert float(rmc.true_course) == pytest.approx(270.0)
+    out.close()
+    s.close()
 
 
 def test_error_ellipse():

@@ -181,6 +181,7 @@ class _Epoch:
     lat: float | None = None
     lon: float | None = None
     alt: float | None = None
+    geoid_sep: float | None = None
     gga_quality: int | None = None
     gns_quality: int | None = None
     status_quality: int | None = None
@@ -421,6 +422,7 @@ class NmeaDecoder:
                 lat=lat,
                 lon=lon,
                 alt=ep.alt,
+                geoid_sep=ep.geoid_sep,
                 quality=ep.quality(),
                 satellites=ep.satellites(),
                 hdop=ep.best_hdop(),
@@ -466,6 +468,7 @@ class NmeaDecoder:
             return NO_FIX
         if alt is not None:
             ep.alt = alt + sep if sep is not None else alt
+            ep.geoid_sep = sep
         self._position(t, ep, lat, lon, f[0], out)
         return USED
 
@@ -562,6 +565,7 @@ class NmeaDecoder:
             return NO_FIX
         if alt is not None and ep.alt is None:
             ep.alt = alt + sep if sep is not None else alt
+            ep.geoid_sep = sep
         self._position(t, ep, lat, lon, f[0], out)
         return USED
 

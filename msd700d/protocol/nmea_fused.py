@@ -1,5 +1,9 @@
 """The fused pose as NMEA (GGA, RMC, HDT, GST), for any NMEA consumer.
 
+HDT is sent only once the heading is calibrated; RMC's speed and course come from the
+odometry (the caller passes them), not from differencing fused positions, which would
+spike at every GPS correction.
+
 Pure: the caller supplies the UTC time and date (the daemon takes them from the
 receiver's last fix advanced by its age, which is an edge concern).
 """
@@ -39,17 +43,19 @@ def fused_sentences(
 ) -> list[bytes]:
     fresh = pose.fix_age is not None and pose.fix_age <= fix_timeout_s
     quality = DEAD_RECKONING
-    sats = hdop = alt = None
+    sats = hdop = alt = sep = None
     if last_fix is not None:
-        sats, hdop, alt = last_fix.satellites, last_fix.hdop, last_fix.alt
+        sats, hdop, alt, sep = last_fix.satellites, last_fix.hdop, last_fix.alt, last_fix.geoid_sep
+        if alt is not None and sep is not None:
+            alt -= sep  # GGA carries MSL altitude plus the separation, as received
         if fresh:
             quality = last_fix.quality or 1
     major, minor, orient = error_ellipse(pose.cov)
     sig_e = math.sqrt(max(pose.cov[0], 0.0))
     sig_n = math.sqrt(max(pose.cov[4], 0.0))
     utc_s %= 86400.0
-    return [
-        enc.gga(utc_s, pose.lat, pose.lon, quality, sats, hdop, alt, talker=talker),
+    out = [
+        enc.gga(utc_s, pose.lat, pose.lon, quality, sats, hdop, alt, sep, talker=talker),
         enc.rmc(
             utc_s,
             date,
@@ -60,7 +66,6 @@ def fused_sentences(
             mode="A" if fresh else "E",
             talker=talker,
         ),
-        enc.hdt(pose.heading, talker=talker),
         enc.gst(
             utc_s,
             math.hypot(sig_e, sig_n),
@@ -73,3 +78,7 @@ def fused_sentences(
             talker=talker,
         ),
     ]
+    if pose.calibrated:
+        # Before calibration the heading is a guess: say nothing rather than mislead.
+        out.insert(2, enc.hdt(pose.heading, talker=talker))
+    return out
