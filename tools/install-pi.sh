@@ -30,8 +30,9 @@ if [ "${1:-}" = "--uninstall" ]; then
     rm -f "$UNIT" "$RULES"
     systemctl daemon-reload
     udevadm control --reload 2>/dev/null || true
-    rm -rf "$PREFIX"
-    echo "msd700d removed; config in $CONF_DIR and logs in /var/lib/msd700d were kept."
+    rm -rf "$PREFIX" /etc/systemd/system/msd700d.service.d/10-proj-data.conf
+    echo "msd700d removed; kept: config in $CONF_DIR, logs in /var/lib/msd700d and the"
+    echo "msd700d user and group (userdel msd700d; groupdel msd700d to remove them)."
     exit 0
 fi
 
@@ -69,10 +70,18 @@ fi
 "$VENV/bin/msd700d" check-config "$CONF_DIR/msd700d.toml"
 
 install -m 0644 "$SRC/systemd/msd700d.service" "$UNIT"
+install -d -m 0755 "$(dirname "$RULES")"
 install -m 0644 "$SRC/systemd/99-msd700d.rules" "$RULES"
+if [ ${#venv_flags[@]} -gt 0 ]; then
+    # Debian's pyproj looks for its data in /usr/share/proj; say so, or it warns at start.
+    install -d -m 0755 /etc/systemd/system/msd700d.service.d
+    printf '[Service]\nEnvironment=PROJ_DATA=/usr/share/proj\n' \
+        > /etc/systemd/system/msd700d.service.d/10-proj-data.conf
+fi
 udevadm control --reload 2>/dev/null || true
 udevadm trigger --subsystem-match=tty 2>/dev/null || true
 systemctl daemon-reload
-systemctl enable --now msd700d.service
+systemctl enable msd700d.service
+systemctl restart msd700d.service   # an upgrade must run the new code
 echo "msd700d installed and started. Operators: add yourself to group msd700d to use"
 echo "msd700ctl (sudo usermod -a -G msd700d \$USER), then: $VENV/bin/msd700ctl status"
