@@ -116,6 +116,12 @@ class ControlServer:
                 except RequestError as e:
                     self.counts["errors"] += 1
                     reply: dict[str, Any] = {"ok": False, "error": str(e)}
+                except Exception as e:  # the codec should raise RequestError only
+                    # e.g. OverflowError from a 400-digit integer: still an error reply,
+                    # not a dropped connection (and counted, so the bug gets noticed).
+                    self.counts["errors"] += 1
+                    self.counts["parser_bugs"] += 1
+                    reply = {"ok": False, "error": f"malformed request ({type(e).__name__})"}
                 else:
                     try:
                         reply = await self.handler(request, peer)
@@ -125,11 +131,20 @@ class ControlServer:
                 writer.write(encode(reply) + b"\n")
                 if writer.transport.get_write_buffer_size() > MAX_UNREAD:
                     self.counts["closed:not_reading"] += 1
+                    # close() would wait for the unread replies to be flushed: forever,
+                    # keeping the socket and its buffers. Drop them.
+                    writer.transport.abort()
                     break
+                # Requests pipelined by one client are all buffered already, and neither
+                # the parser nor a status reply awaits anything: yield, so one client
+                # cannot hold the event loop (and the EKF task) for a whole buffer.
+                await asyncio.sleep(0)
         except (ConnectionError, OSError):
             self.counts["closed:error"] += 1
         finally:
             self._clients.discard(task)
             writer.close()
-            with contextlib.suppress(Exception):
+            try:
                 await asyncio.wait_for(writer.wait_closed(), 1.0)
+            except Exception:
+                writer.transport.abort()  # a peer that stopped reading: do not wait on it
