@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import IO, Any
 
 from ..config import Config
-from ..messages import Frame, Pose
+from ..messages import Frame, GpsFix, Pose
 from ..pipeline import Pipeline
 from ..protocol.pose_json import encode_pose
 from ..protocol.tally import Tally
@@ -26,6 +26,7 @@ class ReplayResult:
     poses: list[Pose] = field(default_factory=list)
     frames: int = 0
     n_poses: int = 0
+    fixes: list[tuple[float, float, float]] = field(default_factory=list)  # t, east, north
     log: LogStats = field(default_factory=LogStats)
     tallies: dict[str, Tally] = field(default_factory=dict)
     estimator: dict[str, Any] = field(default_factory=dict)
@@ -58,7 +59,9 @@ def replay_frames(
     """Run frames through a fresh pipeline; write pose lines to ``out``, keep them if asked."""
     pipe = Pipeline(cfg)
     res = ReplayResult(pipeline=pipe)
-    feed = pipe.feed
+    decode = pipe.decoders.decode
+    est = pipe.estimator
+    handle = est.handle
     write = out.write if out is not None else None
     last_t = 0.0
     n = 0
@@ -67,7 +70,13 @@ def replay_frames(
         if pacer is not None:
             pacer.wait_until(frame.t)
         last_t = frame.t
-        for pose in feed(frame):
+        # Pipeline.feed, unrolled so that a kept replay can also keep the raw fixes.
+        for msg in decode(frame):
+            pose = handle(msg)
+            if pose is None:
+                if keep and isinstance(msg, GpsFix) and est.frame is not None:
+                    res.fixes.append((msg.t, *est.frame.to_local(msg.lat, msg.lon, msg.alt)))
+                continue
             res.n_poses += 1
             if write is not None:
                 write(encode_pose(pose) + b"\n")
