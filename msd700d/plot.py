@@ -112,13 +112,15 @@ def plot_replay(res: Any, path: str, truth_csv: str | None = None) -> None:
 
         truth = read_truth_csv(truth_csv)
         ax.plot(truth.x, truth.y, color="k", lw=1.2, label="truth")
-    ax.plot([p.x for p in poses], [p.y for p in poses], color="tab:blue", lw=1.0, label="fused")
-    _ellipses(ax, poses, 5.0)
-    ax.set_aspect("equal")
-    ax.set_xlabel("east [m]")
-    ax.set_ylabel("north [m]")
-    ax.legend(loc="best")
-    ax.set_title("replayed trajectory (2σ ellipses every 5 s)")
+    if res.fixes:
+        ax.scatter(
+            [f[1] for f in res.fixes],
+            [f[2] for f in res.fixes],
+            s=6,
+            color="tab:orange",
+            label="GPS fixes",
+        )
+    _finish_trajectory(ax, poses, "replayed trajectory (2σ ellipses every 5 s)")
     if poses:
         t = np.array([p.t for p in poses]) - poses[0].t
         ax = axes[1]
