@@ -27,6 +27,7 @@ from .transport.clock import stamp
 __all__ = ["RosserialSource"]
 
 _SEND_QUEUE = 64
+_HINT_AFTER_S = 5.0  # open this long without one good frame: say what is likely wrong
 
 
 class RosserialSource:
@@ -63,6 +64,7 @@ class RosserialSource:
         self.log = logs.get("msd700d.rosserial")
         self._send: asyncio.Queue[bytes] = asyncio.Queue(maxsize=_SEND_QUEUE)
         self._host_state = self.host.state
+        self._opened: tuple[float, int, int] | None = None  # (t, bytes, good frames) at open
 
     # -- events from the port -------------------------------------------------------------
 
@@ -71,8 +73,10 @@ class RosserialSource:
         self.state = new
         t = stamp()
         if new == "open":
+            self._opened = (t, self.counts["bytes"], self.host.splitter.tally["used"])
             self._handle(t, self.host.on_open(t))
         elif old == "open":
+            self._opened = None
             self._handle(t, self.host.on_close(t))
 
     async def run(self) -> None:
@@ -139,6 +143,29 @@ class RosserialSource:
             await asyncio.sleep(self.tick_s)
             t = stamp()
             self._handle(t, self.host.tick(t))
+            self._hint(t)
+
+    def _hint(self, t: float) -> None:
+        """Once per open: no good frame after a while → the likely cause, in the log."""
+        opened = self._opened
+        if opened is None or t - opened[0] < _HINT_AFTER_S:
+            return
+        self._opened = None
+        if self.host.splitter.tally["used"] > opened[2]:
+            return
+        baud = getattr(self.port, "baud", None)
+        if self.counts["bytes"] > opened[1]:
+            self.log.warning(
+                "bytes arrive but no valid rosserial frame: wrong baud rate? "
+                "(the Arduino Mega firmware uses 57600; set [odometry] baud)",
+                baud=baud,
+            )
+        else:
+            self.log.warning(
+                "no bytes from the motor controller since the port opened: powered, the "
+                "right device, firmware running?",
+                baud=baud,
+            )
 
     async def _write_loop(self) -> None:
         while True:
