@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 from collections import Counter
 from collections.abc import Callable
 from typing import Any
@@ -182,7 +183,7 @@ class RosserialSource:
         info = self.host.status(now)
         info["layout"] = None if dec.layout is None else dec.layout.name
         info["sent_frames"] = self.counts["sent_frames"]
-        if state is not None:
+        if state is not None and math.isfinite(state.heading_deg):  # v0 has no compass
             info["compass_heading_deg"] = round(state.heading_deg, 2)
         with contextlib.suppress(AttributeError):
             info["writes_dropped"] = self.port.counters.writes_dropped

@@ -401,3 +401,26 @@ def test_compass_messages_pass_the_pipeline_without_poses():
     unit = hand_frame(125, hand_state_heading(45.0))
     assert pipe.feed(Frame(1.0, "odo", unit)) == []  # no fix yet: no pose, no error
     assert pipe.decoders.odo.compass_counts["sent"] == 1
+
+
+def test_older_v0_layout_by_md5():
+    # ros_msd700_msgs/HardwareState of older firmware: float32[] distances, int32 right, left.
+    payload = struct.pack("<I", 3) + struct.pack("<3f", 1.0, 2.0, 3.0) + struct.pack("<ii", 40, -20)
+    s = rs.decode_hardware_state(payload, rs.HARDWARE_STATE_V0)
+    assert s is not None and (s.right_pulses, s.left_pulses) == (40, -20)
+    assert math.isnan(s.heading_deg)
+    assert rs.decode_hardware_state(payload[:-1], rs.HARDWARE_STATE_V0) is None
+    assert (
+        rs.decode_hardware_state(struct.pack("<I", 10**6) + payload[4:], rs.HARDWARE_STATE_V0)
+        is None
+    )
+    dec = rs.RosserialDecoder(compass_sigma_deg=5.0)
+    info = hand_topic_info(
+        125, "hardware_state", "ros_msd700_msgs/HardwareState", "175a063e8d408168abc6b783eb7af198"
+    )
+    dec.decode(0.0, hand_frame(0, info))
+    assert dec.layout is rs.HARDWARE_STATE_V0
+    dec.decode(1.0, hand_frame(125, payload))
+    (w,) = dec.decode(1.1, hand_frame(125, payload))  # no compass from a record without one
+    assert w.v_right == pytest.approx(_v(40, 0.1)) and w.v_left == pytest.approx(_v(-20, 0.1))
+    assert dec.compass_counts == {"skipped:range": 2}

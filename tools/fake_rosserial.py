@@ -42,7 +42,7 @@ class _Timed(FakePty):
         super().__init__(*a, **k)  # type: ignore[arg-type]
 
     def write(self, data: bytes) -> int:
-        if len(data) > 80:  # a HardwareState frame (TopicInfo and time frames are shorter)
+        if len(data) > 40 and data[5:7] == b"\x7d\x00":  # a HardwareState frame (id 125)
             self.writes.append(time.monotonic())  # before: the daemon may read it at once
         return super().write(data)
 
@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("path", nargs="?", help="symlink to create for the pty (serve mode)")
     ap.add_argument("--rate", type=float, default=50.0, help="publish rate, Hz")
-    ap.add_argument("--version", choices=("v1", "v2"), default="v1")
+    ap.add_argument("--version", choices=("v0", "v1", "v2"), default="v1")
     ap.add_argument("--speed", type=float, nargs=2, default=(0.3, 0.3), metavar=("L", "R"))
     ap.add_argument("--debug-text", action="store_true", help="print firmware debug text too")
     ap.add_argument("--bench", type=float, metavar="SECONDS", help="measure the daemon instead")

@@ -47,6 +47,7 @@ from msd700d.messages import WheelSpeeds
 from msd700d.protocol.tally import Tally
 
 __all__ = [
+    "HARDWARE_STATE_V0",
     "HARDWARE_STATE_V1",
     "HARDWARE_STATE_V2",
     "ID_LOG",
@@ -347,7 +348,12 @@ class MessageLayout:
 
 HARDWARE_STATE_V1 = MessageLayout("v1", "83d55bb473af3c26f97964977e72f906", 88, "<8f2i12f")
 HARDWARE_STATE_V2 = MessageLayout("v2", "e499f21037386982b28d03e8aed8e043", 104, "<8f2i16f")
-_BY_MD5 = {m.md5sum: m for m in (HARDWARE_STATE_V1, HARDWARE_STATE_V2)}
+#: An older ``ros_msd700_msgs/HardwareState``: float32[] ch_ultrasonic_distances (uint32
+#: count + floats), int32 right/left pulse deltas; no IMU. Variable length (size 0),
+#: recognised by md5 only.
+HARDWARE_STATE_V0 = MessageLayout("v0", "175a063e8d408168abc6b783eb7af198", 0, "")
+_MAX_V0_DISTANCES = 64
+_BY_MD5 = {m.md5sum: m for m in (HARDWARE_STATE_V0, HARDWARE_STATE_V1, HARDWARE_STATE_V2)}
 _BY_SIZE = {m.size: m for m in (HARDWARE_STATE_V1, HARDWARE_STATE_V2)}
 
 
@@ -368,6 +374,8 @@ class HardwareState:
 
 def decode_hardware_state(payload: bytes, layout: MessageLayout) -> HardwareState | None:
     """A HardwareState payload of ``layout``; None if the length does not match."""
+    if layout is HARDWARE_STATE_V0:
+        return _decode_v0(payload)
     if len(payload) != layout.size:
         return None
     v = struct.unpack(layout.fmt, payload)
@@ -384,8 +392,21 @@ def decode_hardware_state(payload: bytes, layout: MessageLayout) -> HardwareStat
     )
 
 
+def _decode_v0(payload: bytes) -> HardwareState | None:
+    if len(payload) < 12:
+        return None
+    (n,) = struct.unpack_from("<I", payload)
+    if n > _MAX_V0_DISTANCES or len(payload) != 4 + 4 * n + 8:
+        return None
+    right, left = struct.unpack_from("<ii", payload, 4 + 4 * n)
+    nan = math.nan
+    return HardwareState(right, left, nan, nan, nan, (nan,) * 3, (nan,) * 3, (nan,) * 3)
+
+
 def encode_hardware_state(state: HardwareState, layout: MessageLayout) -> bytes:
     """HardwareState payload (the fake firmware uses it)."""
+    if layout is HARDWARE_STATE_V0:
+        return struct.pack("<I8f2i", 8, *([0.0] * 8), state.right_pulses, state.left_pulses)
     tail: tuple[float, ...] = ()
     if layout.size == HARDWARE_STATE_V2.size:
         tail = state.uwb if state.uwb is not None else (0.0, 0.0, 0.0, 0.0)

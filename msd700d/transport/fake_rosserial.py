@@ -5,7 +5,7 @@ It behaves like rosserial's ``NodeHandle`` on the Arduino (ros_lib ``node_handle
 - silent until the host requests topics; then it sends a time request and the TopicInfo
   of its publisher (``hardware_state``, id 125 as on a Mega) and subscriber
   (``hardware_command``) and is *configured*;
-- while configured, publishes HardwareState (v1 or v2) at ``rate_hz`` with the encoder
+- while configured, publishes HardwareState (v0, v1 or v2) at ``rate_hz`` with the encoder
   pulses counted since the previous publish, and requests the time every
   ``time_request_interval_s`` (SYNC_SECONDS·500 ms = 2.5 s);
 - without a time reply for ``sync_timeout_s`` (SYNC_SECONDS·2200 ms = 11 s) it considers
@@ -25,6 +25,7 @@ from collections import Counter
 from collections.abc import Callable
 
 from ..protocol.rosserial import (
+    HARDWARE_STATE_V0,
     HARDWARE_STATE_V1,
     HARDWARE_STATE_V2,
     ID_PUBLISHER,
@@ -66,12 +67,13 @@ class FakeFirmware:
         debug_text: bool = False,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        if version not in ("v1", "v2"):
-            raise ValueError(f"version must be 'v1' or 'v2', got {version!r}")
+        layouts = {"v0": HARDWARE_STATE_V0, "v1": HARDWARE_STATE_V1, "v2": HARDWARE_STATE_V2}
+        if version not in layouts:
+            raise ValueError(f"version must be one of {sorted(layouts)}, got {version!r}")
         self.pty = pty
         self.period = 1.0 / rate_hz
-        self.layout = HARDWARE_STATE_V1 if version == "v1" else HARDWARE_STATE_V2
-        ns = "msd700_msg" if version == "v1" else "msd700_msgs"
+        self.layout = layouts[version]
+        ns = {"v0": "ros_msd700_msgs", "v1": "msd700_msg", "v2": "msd700_msgs"}[version]
         self.info = TopicInfo(
             topic_id, "hardware_state", f"{ns}/HardwareState", self.layout.md5sum, 512
         )
