@@ -38,12 +38,14 @@ IX, IY, IYAW, IK, IC, IBX, IBY = range(N)
 _sin = math.sin
 _cos = math.cos
 _exp = math.exp
+_dot = np.dot
 _PI = math.pi
 
 # The scales are physical: a track more than 5× the wheel spacing or a speed off by 50 %
 # is a broken sensor, not something to learn; clamping keeps a bad stretch of data from
 # taking the filter somewhere it cannot come back from.
 K_RANGE = (0.2, 1.5)
+_SLOW_DIAG = [IK * (N + 1), IC * (N + 1), IBX * (N + 1), IBY * (N + 1)]
 C_RANGE = (0.5, 1.5)
 
 
@@ -209,7 +211,7 @@ class AugmentedEkf:
         F[0, 4] = base * cp
         F[1, 4] = base * sp
         F[5, 5] = F[6, 6] = fb
-        P = F @ self.P @ F.T
+        P = _dot(_dot(F, self.P), F.T)  # np.dot: ~1 µs less per product than @
 
         if self.document_noise:
             q = self.noise.document_sigma * dt
@@ -254,11 +256,10 @@ class AugmentedEkf:
             P[1, 2] += q12
             P[2, 1] += q12
             P[2, 2] += q22
-        P[3, 3] += self.k_density * dt
-        P[4, 4] += self.c_density * dt
         qb = self.bias_var * (1.0 - fb * fb)
-        P[5, 5] += qb
-        P[6, 6] += qb
+        # The slow states' random walks, on the diagonal in one numpy call (an indexed
+        # scalar += costs ~0.3 µs each).
+        P.flat[_SLOW_DIAG] += (self.k_density * dt, self.c_density * dt, qb, qb)
         self.P = P
 
     # -- updates ------------------------------------------------------------------------
@@ -272,7 +273,13 @@ class AugmentedEkf:
         P = self.P
         PHt = P @ H.T
         S = H @ PHt + R
-        Si = np.linalg.inv(S)
+        # S is 1×1 or 2×2: its inverse in closed form (np.linalg.inv costs ~20 µs).
+        if len(S) == 1:
+            Si = 1.0 / S
+        else:
+            a, b, c, d = S.ravel().tolist()
+            det = a * d - b * c
+            Si = np.array([[d / det, -b / det], [-c / det, a / det]])
         nis = float(y @ Si @ y)
         self.nis = nis
         self.innovation = tuple(y.tolist())
