@@ -424,3 +424,17 @@ def test_older_v0_layout_by_md5():
     (w,) = dec.decode(1.1, hand_frame(125, payload))  # no compass from a record without one
     assert w.v_right == pytest.approx(_v(40, 0.1)) and w.v_left == pytest.approx(_v(-20, 0.1))
     assert dec.compass_counts == {"skipped:range": 2}
+
+
+def test_other_topics_are_noted_and_reserved_ids_refused():
+    dec = rs.RosserialDecoder()
+    dec.decode(0.0, hand_frame(0, hand_topic_info(126, "imu", "sensor_msgs/Imu", "a" * 32)))
+    dec.decode(0.1, hand_frame(0, hand_topic_info(10, "hardware_state", "x/HardwareState", V1_MD5)))
+    assert dec.hardware_id is None
+    assert any("'imu'" in n for n in dec.notes) and any("reserved id 10" in n for n in dec.notes)
+    assert dec.decode(0.2, hand_frame(10, bytes(8))) == []  # still a time request
+    assert dec.tally["ignored:time_request"] == 1
+    host = RosserialHost()
+    host.on_open(0.0)
+    host.on_bytes(0.1, hand_frame(0, hand_topic_info(10, "hardware_state", "x", V1_MD5)), 0.0)
+    assert host.state == "negotiating"

@@ -590,6 +590,17 @@ class RosserialDecoder:
             return
         self.topics[info.topic_id] = info
         if info.topic_name.lstrip("/") != self.topic.lstrip("/"):
+            self._note(
+                f"other:{info.topic_id}:{info.topic_name}",
+                f"device publishes {info.topic_name!r} (topic {info.topic_id}, "
+                f"{info.message_type}); odometry is read from {self.topic!r}",
+            )
+            return
+        if info.topic_id < FIRST_USER_ID:  # would shadow rosserial's own topics
+            self._note(
+                f"bad_id:{info.topic_id}",
+                f"{info.topic_name} announced with reserved id {info.topic_id}: ignored",
+            )
             return
         layout = layout_for(info)
         if self.hardware_id != info.topic_id or self.layout is not layout:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from msd700d.protocol.rosserial import (
+    FIRST_USER_ID,
     ID_PUBLISHER,
     ID_TIME,
     MAX_PAYLOAD,
@@ -112,7 +113,11 @@ class RosserialHost:
                 out.send.append(time_reply(wall))
             elif frame.topic == ID_PUBLISHER:
                 info = parse_topic_info(frame.payload)
-                if info is not None and info.topic_name.lstrip("/") == self.topic:
+                if (
+                    info is not None
+                    and info.topic_name.lstrip("/") == self.topic
+                    and info.topic_id >= FIRST_USER_ID
+                ):
                     self.hardware_id = info.topic_id
                     if self.state != "synced":
                         self.state = "synced"
