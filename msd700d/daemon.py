@@ -153,11 +153,10 @@ class Daemon:
     # -- ports and control -------------------------------------------------------------------
 
     def _port_state(self, name: str, old: str, new: str) -> None:
-        src = self.sources.get(name) if hasattr(self, "sources") else None
-        if src is not None:
-            src.on_state(old, new)
-        stopping = self._stop.is_set() if hasattr(self, "_stop") else False
-        level = "info" if stopping or new in ("open", "waiting", "probing") else "warning"
+        # Ports report states only once run() iterates them, after __init__ is done.
+        self.sources[name].on_state(old, new)
+        quiet = self._stop.is_set() or new in ("open", "waiting", "probing")
+        level = "info" if quiet else "warning"
         getattr(self.log, level)("port state", port=name, state=new, previous=old)
 
     async def handle_request(self, req: dict[str, Any], peer: Peer) -> dict[str, Any]:
