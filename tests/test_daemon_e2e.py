@@ -320,3 +320,32 @@ def test_fused_nmea_over_udp(tmp_path, sim_run):
     pynmea2 = pytest.importorskip("pynmea2")
     gga = pynmea2.parse(lines[0].decode(), check=True)
     assert abs(gga.latitude - sim_run.datum[0]) < 0.001
+
+
+def test_gps_auto_baud_finds_nmea(tmp_path, sim_run):
+    async def main():
+        bench = Bench(tmp_path, {**_datum(sim_run), "gps": {"baud": "auto"}})
+        daemon = DaemonProcess(bench.config_path)
+        try:
+            await daemon.wait_notify("READY=1", timeout=15)
+            r = Running(bench, daemon)
+            gps = [f for f in sim_run.frames if f.stream == "gps"]
+            loop = asyncio.get_running_loop()
+            deadline = loop.time() + 20
+            i = 0
+            while True:  # a receiver talks continuously; the probe listens until it parses
+                bench.gps.write(gps[i % len(gps)].payload + b"\r\n")
+                i += 1
+                st = await r.status()
+                if st["ports"]["gps"]["decoded"]["used"] > 0:
+                    break
+                assert loop.time() < deadline, st["ports"]["gps"]
+                await asyncio.sleep(0.05)
+            assert st["ports"]["gps"]["state"] == "open"
+            assert st["ports"]["gps"]["baud"] in (4800, 9600, 19200, 38400, 57600, 115200)
+            assert daemon.terminate() == 0
+        finally:
+            daemon.close()
+            bench.close()
+
+    asyncio.run(main())
