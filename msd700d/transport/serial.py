@@ -46,6 +46,7 @@ class PortCounters:
     bytes_out: int = 0
     writes_dropped: int = 0  # write() calls dropped: port absent or output buffer full
     probe_rounds_failed: int = 0  # full passes over the baud list without a valid probe
+    reprobes: int = 0  # auto baud: probing again after data stopped looking valid
 
 
 class _Link(asyncio.Protocol):
@@ -103,7 +104,10 @@ class SerialPort:
     ``device`` may be a symlink (udev name, pty link); it is resolved at every open.
     ``baud="auto"`` requires ``probe``: a function of the bytes received so far (at most
     the last 4 KiB) that says whether they look valid at the current rate; each rate gets
-    ``probe_timeout`` seconds. The first rate tried is the last one that passed.
+    ``probe_timeout`` seconds. The first rate tried is the last one that passed. While
+    open, data that keeps arriving but has not passed the probe for ``reprobe_after``
+    seconds (the device came back at another rate without an unplug, e.g. a receiver on
+    a fixed UART reset to its default) starts probing again; silence never does.
 
     Silence is not an error here (a port may legitimately be quiet); the caller tracks
     the age of the last frame. Iterate with ``contextlib.aclosing`` or call
@@ -121,6 +125,7 @@ class SerialPort:
         probe: Callable[[bytes], bool] | None = None,
         bauds: Sequence[int] = DEFAULT_BAUDS,
         probe_timeout: float = 2.5,
+        reprobe_after: float | None = 10.0,
         max_write_buffer: int = 16384,
     ) -> None:
         if baud == "auto":
@@ -142,6 +147,7 @@ class SerialPort:
         self.backoff_max = backoff_max
         self.probe = probe
         self.probe_timeout = probe_timeout
+        self.reprobe_after = reprobe_after
         self.max_write_buffer = max_write_buffer
         self.counters = PortCounters()
         #: The most recent open/read/probe error (kept after recovery, for the status).
@@ -187,6 +193,10 @@ class SerialPort:
                             yield first
                     else:
                         self._set_state("open")
+                    loop = asyncio.get_running_loop()
+                    watch = self.auto and self.reprobe_after is not None
+                    recent = bytearray()
+                    last_ok = next_check = loop.time()
                     while readable:
                         data = await link.next_chunk()
                         if data is None:
@@ -194,6 +204,32 @@ class SerialPort:
                         link.got_data = True
                         self.counters.bytes_in += len(data)
                         yield data
+                        if not watch:
+                            continue
+                        # Auto baud: is what arrives still valid? Checked once a second
+                        # on the last 4 KiB, so the cost is nil at any rate.
+                        recent += data
+                        del recent[:-_PROBE_KEEP]
+                        now = loop.time()
+                        if now < next_check:
+                            continue
+                        next_check = now + 1.0
+                        if self.probe(bytes(recent)):  # type: ignore[misc]
+                            last_ok = now
+                            recent.clear()
+                        elif now - last_ok > self.reprobe_after:  # type: ignore[operator]
+                            self.counters.reprobes += 1
+                            self.last_error = (
+                                f"no valid data for {now - last_ok:.0f} s at {link.rate} baud"
+                            )
+                            self._set_state("probing")
+                            first = await self._find_baud(link)
+                            if first is None:
+                                break
+                            self._set_state("open")
+                            last_ok = next_check = loop.time()
+                            recent.clear()
+                            yield first
                 finally:
                     await self._drop(link)
                 if self._closed:
