@@ -123,11 +123,14 @@ class RosserialSource:
         self._log_changes()
 
     def _log_changes(self) -> None:
-        notes = self.decoder.notes
-        if notes:
-            for note in notes:
+        dec = self.decoder
+        if dec.notes or dec.problems:
+            for note in dec.notes:
                 self.log.info("rosserial", note=note)
-            notes.clear()
+            for problem in dec.problems:
+                self.log.warning("rosserial", problem=problem)
+            dec.notes.clear()
+            dec.problems.clear()
         state = self.host.state
         if state != self._host_state:
             level = "warning" if self._host_state == "synced" else "info"

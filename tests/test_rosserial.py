@@ -280,7 +280,7 @@ def test_v2_by_md5_unknown_type_and_by_length_fallback():
     odd.decode(0.0, hand_frame(0, hand_topic_info(125, "hardware_state", "x/Other", "f" * 32)))
     assert odd.decode(1.0, hand_frame(125, b"\x00" * 92)) == []
     assert odd.tally["rejected:unknown_message"] == 1
-    assert any("92 bytes" in n for n in odd.notes)
+    assert any("92 bytes" in n for n in odd.problems)
     assert len(odd.decode(1.1, hand_frame(125, hand_state_v1(1, 1)))) == 1  # by length
 
     late = rs.RosserialDecoder()  # a log that starts after the negotiation
@@ -431,7 +431,8 @@ def test_other_topics_are_noted_and_reserved_ids_refused():
     dec.decode(0.0, hand_frame(0, hand_topic_info(126, "imu", "sensor_msgs/Imu", "a" * 32)))
     dec.decode(0.1, hand_frame(0, hand_topic_info(10, "hardware_state", "x/HardwareState", V1_MD5)))
     assert dec.hardware_id is None
-    assert any("'imu'" in n for n in dec.notes) and any("reserved id 10" in n for n in dec.notes)
+    assert any("'imu'" in n for n in dec.notes)
+    assert any("reserved id 10" in n for n in dec.problems)
     assert dec.decode(0.2, hand_frame(10, bytes(8))) == []  # still a time request
     assert dec.tally["ignored:time_request"] == 1
     host = RosserialHost()

@@ -466,7 +466,7 @@ class RosserialDecoder:
     seen (a log that starts after the negotiation), a user topic with an 88- or 104-byte
     payload is taken for HardwareState by its length. ``notes`` collects one line per
     notable event (a topic learnt, an unknown type, a device log message) for the edge
-    to log; the decoder itself does no I/O.
+    to log (``problems``: what is wrong, e.g. an unknown type); the decoder does no I/O.
 
     Speeds: ``pulses / counts_per_rev * 2π·wheel_radius_m / dt`` per wheel, after the
     side mapping (``swap_sides``: the firmware's "right" is our left) and the signs.
@@ -523,7 +523,8 @@ class RosserialDecoder:
         self.hardware_id: int | None = None
         self.layout: MessageLayout | None = None
         self.last_state: HardwareState | None = None
-        self.notes: list[str] = []
+        self.notes: list[str] = []  # for the edge's log: information …
+        self.problems: list[str] = []  # … and warnings
         self._warned: set[str] = set()
         self._last_t: float | None = None
         self._carry = (0, 0)  # (left, right) pulses not yet turned into a sample
@@ -533,15 +534,16 @@ class RosserialDecoder:
         self._last_t = None
         self._carry = (0, 0)
 
-    def _note(self, key: str | None, text: str) -> None:
-        """Queue a line for the edge to log: once per ``key`` (None: every time), and at
-        most ``_MAX_NOTES`` waiting (replay never drains them)."""
+    def _note(self, key: str | None, text: str, problem: bool = False) -> None:
+        """Queue a line for the edge to log (``problems`` as warnings): once per ``key``
+        (None: every time), at most ``_MAX_NOTES`` waiting (replay never drains them)."""
         if key is not None:
             if key in self._warned:
                 return
             self._warned.add(key)
-        if len(self.notes) < _MAX_NOTES:
-            self.notes.append(text)
+        queue = self.problems if problem else self.notes
+        if len(queue) < _MAX_NOTES:
+            queue.append(text)
 
     def decode(self, t: float, unit: bytes) -> list[WheelSpeeds | CompassHeading]:
         """Decode one unit received at ``t`` (seconds, monotonic)."""
@@ -600,6 +602,7 @@ class RosserialDecoder:
             self._note(
                 f"bad_id:{info.topic_id}",
                 f"{info.topic_name} announced with reserved id {info.topic_id}: ignored",
+                problem=True,
             )
             return
         layout = layout_for(info)
@@ -617,6 +620,7 @@ class RosserialDecoder:
                 f"{info.topic_name} announces {info.message_type} md5 {info.md5sum}, not a "
                 "known HardwareState: payloads of 88/104 bytes are read by length, others "
                 "rejected",
+                problem=True,
             )
 
     def _hardware_state(
@@ -630,6 +634,7 @@ class RosserialDecoder:
                 self._note(
                     f"unknown_len:{len(payload)}",
                     f"hardware_state payload of {len(payload)} bytes: no known layout",
+                    problem=True,
                 )
                 return []
         state = decode_hardware_state(payload, layout)
@@ -637,7 +642,8 @@ class RosserialDecoder:
             tally.rejected("length")
             self._note(
                 f"len:{len(payload)}",
-                f"hardware_state payload of {len(payload)} bytes, {layout.name} has {layout.size}",
+                f"hardware_state payload of {len(payload)} bytes does not fit {layout.name}",
+                problem=True,
             )
             return []
         self.last_state = state
