@@ -143,9 +143,11 @@ class FilterConfig:
         _non_negative,
     )
     speed_scale_sigma: float = _key(
-        0.03,
+        0.0,
         "1-sigma of the initial odometry speed scale (true speed = c x wheel speed); "
-        "0 = fixed at 1, not learnt.",
+        "0 = fixed at 1, not learnt. Off by default: over the tens of seconds GPS needs to "
+        "see it, a speed scale looks like the receiver's wander, and learning it measured "
+        "worse even with a 3 % scale error (docs/accuracy.md).",
         "",
         _non_negative,
     )
@@ -177,13 +179,13 @@ class NoiseConfig:
         _positive,
     )
     wheel_sigma_mps: float = _key(
-        0.005,
+        0.003,
         "Wheel speed error averaged over 1 s, constant part, per wheel.",
         "m/s",
         _non_negative,
     )
     wheel_sigma_frac: float = _key(
-        0.01, "Wheel speed error, part proportional to the wheel's speed.", "", _non_negative
+        0.005, "Wheel speed error, part proportional to the wheel's speed.", "", _non_negative
     )
     yaw_rate_density: float = _key(
         1e-5,
@@ -192,8 +194,9 @@ class NoiseConfig:
         _non_negative,
     )
     yaw_rate_frac: float = _key(
-        0.1,
-        "Yaw-rate error proportional to the odometry yaw rate (skid in turns), 1-s averaged.",
+        0.03,
+        "Yaw-rate error proportional to the odometry yaw rate (skid in turns), 1-s averaged; "
+        "the systematic part of skid is the filter's yaw-rate scale, this is what varies.",
         "",
         _non_negative,
     )
@@ -232,7 +235,8 @@ class BandpassConfig:
     enabled: bool = _key(
         False,
         "Apply it. Off by default: on the simulated evaluation it raises the heading error "
-        "from ~8° to ~25° (it scales gentle real turns by 0.3 too); see docs/accuracy.md.",
+        "from ~2° to ~13° (it scales gentle real turns by 0.3 too; the learnt yaw-rate "
+        "scale handles skid); see docs/accuracy.md.",
     )
     low_rad_s: float = _key(0.6, "|ω| below this is scaled by gain.", "rad/s", _non_negative)
     high_rad_s: float = _key(2.36, "|ω| above this is scaled by gain.", "rad/s", _positive)

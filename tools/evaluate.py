@@ -64,8 +64,11 @@ def operator_config(run: SimRun, overrides: dict | None = None) -> config.Config
         data["robot"] = {"gps_offset_m": sc.robot.gps_offset_m}
     if sc.name == "latency":
         data["gps"] = {"delay_s": sc.gps.latency_s}
-    for sec, kv in (overrides or {}).items():
-        data.setdefault(sec, {}).update(kv)
+    for sec, kv in (overrides or {}).items():  # "noise.after" → data["noise"]["after"]
+        node = data
+        for part in sec.split("."):
+            node = node.setdefault(part, {})
+        node.update(kv)
     return config.from_dict(data)
 
 
