@@ -195,6 +195,8 @@ async def test_renegotiates_after_silence_and_replug_and_survives_garbage(rig):
     # The firmware resets (no unplug): silent until the daemon asks again.
     t0 = time.monotonic()
     fw.reboot()
+    # Silent past [odometry] timeout_s (1 s) before the 2 s rule asks again: status says so.
+    await rig.wait_status(lambda s: s["ports"]["odo"]["silent"], timeout=5)
     await asyncio.wait_for(fw.configured_event.wait(), 10)
     resync_s = time.monotonic() - t0
     assert resync_s < 5.0
