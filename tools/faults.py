@@ -860,6 +860,8 @@ class Runner:
                             k: {
                                 "injected": v.injected,
                                 "recovery_max_s": max(v.recovery, default=None),
+                                "recovery_s": [round(x, 3) for x in v.recovery],
+                                "notes": v.notes,
                             }
                             for k, v in self.faults.items()
                         },
