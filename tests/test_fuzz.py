@@ -330,11 +330,6 @@ def test_control_parser_edge_cases() -> None:
         _check_request(line)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="protocol/control.py: float() of a 400-digit JSON integer raises OverflowError, "
-    "not RequestError (found by tests/test_control_abuse.py; reported to the lead; the control "
-    "socket now turns it into an error reply)",
-)
+# Found by tests/test_control_abuse.py: float() of a 400-digit integer overflowed.
 def test_control_parser_huge_integer() -> None:
     _check_request(b'{"cmd": "set_heading", "deg": 1' + b"0" * 400 + b"}")

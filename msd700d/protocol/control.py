@@ -58,6 +58,9 @@ def parse_request(line: bytes) -> dict[str, Any]:
         deg = obj.get("deg")
         if isinstance(deg, bool) or not isinstance(deg, int | float):
             raise RequestError('"deg" must be a number (degrees clockwise from north)')
+        # A JSON integer can have any number of digits: float() of a huge one overflows.
+        if isinstance(deg, int) and abs(deg) > 1_000_000:
+            raise RequestError('"deg" must be a finite number of degrees')
         deg = float(deg)
         if not math.isfinite(deg) or abs(deg) > 1e6:
             raise RequestError('"deg" must be a finite number of degrees')
