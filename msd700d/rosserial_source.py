@@ -133,7 +133,8 @@ class RosserialSource:
             dec.problems.clear()
         state = self.host.state
         if state != self._host_state:
-            level = "warning" if self._host_state == "synced" else "info"
+            # Lost sync on an open port is news; a close is the port's own log line.
+            level = "warning" if self._host_state == "synced" and state != "closed" else "info"
             getattr(self.log, level)(
                 "rosserial link",
                 state=state,

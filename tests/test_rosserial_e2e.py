@@ -162,7 +162,9 @@ async def test_drive_through_the_daemon_to_poses_and_replay(rig, tmp_path, versi
 
     # The recording (units of the link, not the host's replies) replays to the same bytes.
     poses = list(rig.poses)
+    t0 = time.monotonic()
     assert rig.daemon.terminate() == 0
+    assert time.monotonic() - t0 < 2.0  # SIGTERM: clean and quick with the link's tasks too
     (log,) = sorted((tmp_path / "logs").glob("msd700d-*.log"))
     out = io.BytesIO()
     res = replay_file(str(log), config.load(bench.config_path), out)
