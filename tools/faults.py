@@ -729,6 +729,11 @@ class Runner:
             if bad in log_text:
                 crashes += 1
                 self.problems.append(f"daemon log has {bad}")
+        if self.tmpfs is not None:
+            # The disk-full fault must have been said out loud, and its end too.
+            for said in ('"recording stopped; the filter keeps running"', '"recording resumed"'):
+                if said not in log_text:
+                    self.problems.append(f"daemon log lacks {said}")
         replay_ok, replay_note = self.replay_logs()
         self.bench.close()
         if self.tmpfs is not None:
@@ -846,6 +851,9 @@ class Runner:
                     f"  {p.name} not in: {p.written_not_in} bytes written while "
                     f"unplugged/reopening, {p.skipped_frames} drive frames skipped\n"
                 )
+        if final is not None:
+            c = final["estimator"].get("counters", {})
+            out.write(f"  estimator counters: {json.dumps(c, sort_keys=True)[:400]}\n")
         out.write(
             f"\ncheckpoints passed: {self.checkpoints}; crashes: {crashes}; "
             f"surviving raw logs replay: {'yes' if replay_ok else 'NO'} ({replay_note})\n"
