@@ -316,3 +316,43 @@ async def test_recorder_never_writes_through_a_planted_symlink(base: Path) -> No
     assert len(real) == 1 and stat.S_IMODE(real[0].lstat().st_mode) == 0o600
     assert Path(rec["path"]) == real[0]
     assert sum(1 for f in read_log(real[0]) if f.stream == "odo") == 20
+
+
+async def test_control_socket_setup_never_follows_a_swapped_in_symlink(
+    base: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An attacker who could write the socket's directory swaps the fresh socket for a
+    symlink to a victim between bind and chown: the daemon (root) must not chown the
+    victim, and must refuse to serve. The swap is done by wrapping the real bind."""
+    from msd700d.transport import control_socket
+
+    victim = base / "victim"
+    victim.write_text("x")
+    before = victim.stat()
+    path = base / "control.sock"
+    real = asyncio.start_unix_server
+
+    async def bind_then_swap(*args, **kwargs):  # type: ignore[no-untyped-def]
+        server = await real(*args, **kwargs)
+        os.unlink(path)
+        os.symlink(victim, path)
+        return server
+
+    monkeypatch.setattr(control_socket.asyncio, "start_unix_server", bind_then_swap)
+    gid = os.getgid() if os.getgid() != before.st_gid else 1
+    group = grp.getgrgid(gid).gr_name
+
+    async def handler(req: dict, peer: object) -> dict:
+        return {"ok": True}
+
+    server = control_socket.ControlServer(str(path), handler, group)
+    with pytest.raises(OSError, match="not our 0660 socket"):
+        await server.start()
+    after = victim.stat()
+    assert (after.st_uid, after.st_gid, after.st_mode) == (
+        before.st_uid,
+        before.st_gid,
+        before.st_mode,
+    )
+    if server._server is not None:
+        server._server.close()

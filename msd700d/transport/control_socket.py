@@ -68,9 +68,13 @@ class ControlServer:
             )
         finally:
             os.umask(old)
+        # The mode is exact already (umask). Never follow a symlink swapped in at the path
+        # since bind: as root, chown/chmod through one would hand out any file.
         if self.group:
-            os.chown(self.path, -1, grp.getgrnam(self.group).gr_gid)
-        os.chmod(self.path, 0o660)
+            os.chown(self.path, -1, grp.getgrnam(self.group).gr_gid, follow_symlinks=False)
+        st = os.lstat(self.path)
+        if not stat.S_ISSOCK(st.st_mode) or stat.S_IMODE(st.st_mode) != 0o660:
+            raise OSError(f"{self.path}: not our 0660 socket after bind; refusing to serve")
 
     async def close(self) -> None:
         if self._server is not None:
