@@ -633,7 +633,6 @@ class Runner:
     # -- main -------------------------------------------------------------------------------
 
     async def run(self) -> int:
-        t_start = time.monotonic()
         tmp = Path(tempfile.mkdtemp(prefix="msd700d-faults-"))
         self.record_dir = tmp / "rec" / "logs"
         self.record_dir.parent.mkdir()
@@ -645,6 +644,18 @@ class Runner:
             )
             if r.returncode == 0:
                 self.tmpfs = self.record_dir.parent
+        try:
+            return await self._run(tmp)
+        finally:
+            # Whatever happened, leave no mount and no work directory behind.
+            if self.tmpfs is not None:
+                subprocess.run(["umount", str(self.tmpfs)], capture_output=True)
+                self.tmpfs = None
+            if not self.args.keep:
+                shutil.rmtree(tmp, ignore_errors=True)
+
+    async def _run(self, tmp: Path) -> int:
+        t_start = time.monotonic()
         duration = 60.0 if self.short else 300.0
         run = simulate(presets.nominal(seed=self.args.seed, duration_s=duration))
         self.frames = run.frames
@@ -736,13 +747,9 @@ class Runner:
                     self.problems.append(f"daemon log lacks {said}")
         replay_ok, replay_note = self.replay_logs()
         self.bench.close()
-        if self.tmpfs is not None:
-            subprocess.run(["umount", str(self.tmpfs)], capture_output=True)
         self.report(crashes, replay_ok, replay_note, time.monotonic() - t_start)
         if self.args.keep:
             print(f"kept {tmp}")
-        else:
-            shutil.rmtree(tmp, ignore_errors=True)
         ok = (
             crashes == 0
             and replay_ok
@@ -901,7 +908,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--short", action="store_true", help="CI form: each fault once (~1 min)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--json", help="also write the results as JSON to this file")
-    ap.add_argument("--keep", action="store_true", help="keep the work directory")
+    ap.add_argument(
+        "--keep",
+        action="store_true",
+        help="keep the work directory (the recording tmpfs is unmounted)",
+    )
     args = ap.parse_args(argv)
     return asyncio.run(Runner(args).run())
 
