@@ -633,7 +633,9 @@ class Runner:
     # -- main -------------------------------------------------------------------------------
 
     async def run(self) -> int:
+        _clean_stale_mounts()
         tmp = Path(tempfile.mkdtemp(prefix="msd700d-faults-"))
+        (tmp / "pid").write_text(str(os.getpid()))
         self.record_dir = tmp / "rec" / "logs"
         self.record_dir.parent.mkdir()
         self.disk_ok = False
@@ -901,6 +903,24 @@ class Runner:
             )
             if j == 0:
                 sys.stdout.write("|" + "|".join("-" * (w + 2) for w in widths) + "|\n")
+
+
+def _clean_stale_mounts() -> None:
+    """Unmount recording tmpfs left by a runner that was killed (its pid is gone)."""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/mounts").read_text().splitlines():
+            point = line.split()[1]
+            work = Path(point).parent
+            if not (work.name.startswith("msd700d-faults-") and Path(point).name == "rec"):
+                continue
+            try:
+                pid = int((work / "pid").read_text())
+                os.kill(pid, 0)
+                continue  # still running
+            except (OSError, ValueError):
+                pass
+            if subprocess.run(["umount", point], capture_output=True).returncode == 0:
+                shutil.rmtree(work, ignore_errors=True)
 
 
 def main(argv: list[str] | None = None) -> int:
