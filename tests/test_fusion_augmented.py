@@ -198,7 +198,7 @@ def test_gate_rejects_without_touching_the_state():
     before = core.copy_state()
     assert not core.update_position(30.0, 0.0, 1.0, gate=13.8)
     assert core.nis > 13.8
-    assert core.s == before[0] and np.array_equal(core.P, before[1])
+    assert core.copy_state() == before
     assert core.update_position(1.0, 0.0, 1.0, gate=13.8)
     assert 0 < core.x < 1.0
 
@@ -206,6 +206,8 @@ def test_gate_rejects_without_touching_the_state():
 def test_scales_are_clamped_to_physical_values():
     core = AugmentedEkf(L2, 0.0, NOISE, tau_b=TAU)
     core.reset([0, 0, 0, 1, 1, 0, 0], [1, 1, 1.0, 100.0, 100.0, 1, 1])
-    core.P[2, 3] = core.P[3, 2] = 9.0  # k tightly tied to the heading
+    P = core.P
+    P[2, 3] = P[3, 2] = 9.0  # k tightly tied to the heading
+    core.P = P
     core.update_yaw(3.0, 1e-4)
     assert augmented.K_RANGE[0] <= core.s[3] <= augmented.K_RANGE[1]

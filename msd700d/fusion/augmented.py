@@ -17,10 +17,10 @@ G = ∂f/∂(v_odo, ω_odo) are written out by hand below and checked against th
 ``motion.augmented_jacobians`` and finite differences in the tests; the FilterPy oracle
 test drives ``filterpy.kalman.ExtendedKalmanFilter`` with the same model.
 
-Covariance algebra is numpy on a 7×7 array: ~10 µs per predict on a desktop core
-(docs/decisions.md has the measured numbers and why this is not hand-unrolled floats).
-The scalar parts (the motion, F's few non-trivial entries, the 3×3 odometry Q) stay in
-plain floats.
+The prediction, which runs per odometry sample (and again for every step a late fix
+rewinds), is plain floats on the covariance stored as a flat row-major list, using F's
+structure (identity but for a few entries); the updates, a few per second, use numpy.
+docs/decisions.md has the measured cost.
 """
 
 from __future__ import annotations
@@ -38,14 +38,12 @@ IX, IY, IYAW, IK, IC, IBX, IBY = range(N)
 _sin = math.sin
 _cos = math.cos
 _exp = math.exp
-_dot = np.dot
 _PI = math.pi
 
 # The scales are physical: a track more than 5× the wheel spacing or a speed off by 50 %
 # is a broken sensor, not something to learn; clamping keeps a bad stretch of data from
 # taking the filter somewhere it cannot come back from.
 K_RANGE = (0.2, 1.5)
-_SLOW_DIAG = [IK * (N + 1), IC * (N + 1), IBX * (N + 1), IBY * (N + 1)]
 C_RANGE = (0.5, 1.5)
 
 
@@ -69,9 +67,8 @@ class AugmentedEkf:
     """7-state EKF; no I/O, no clock — dt arrives with each call."""
 
     __slots__ = (
-        "P",
-        "_F",
         "_I",
+        "_p",
         "bias_var",
         "c_density",
         "document_noise",
@@ -105,8 +102,7 @@ class AugmentedEkf:
         self.c_density = c_density
         self.bias_var = 0.0
         self.s = [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]
-        self.P = np.eye(N)
-        self._F = np.eye(N)
+        self._p = np.eye(N).ravel().tolist()
         self._I = np.eye(N)
         self.innovation: tuple[float, ...] = ()
         self.nis = 0.0
@@ -125,6 +121,15 @@ class AugmentedEkf:
     def yaw(self) -> float:
         return self.s[IYAW]
 
+    @property
+    def P(self) -> np.ndarray:
+        """The 7×7 covariance (a copy: assign it back to change it)."""
+        return np.array(self._p).reshape(N, N)
+
+    @P.setter
+    def P(self, value: np.ndarray) -> None:
+        self._p = np.asarray(value, dtype=float).ravel().tolist()
+
     def reset(self, s: list[float], variances: list[float]) -> None:
         """Start from state ``s`` with a diagonal covariance."""
         self.s = [float(v) for v in s]
@@ -142,24 +147,28 @@ class AugmentedEkf:
             P[:, i] = 0.0
         P[IX, IX] = P[IY, IY] = var_xy
         P[IBX, IBX] = P[IBY, IBY] = bias_var
+        self.P = P
 
     def set_yaw(self, yaw: float, var_yaw: float) -> None:
         """Replace the heading (set by hand): its correlations are dropped."""
         self.s[IYAW] = wrap_angle(yaw)
-        self.P[IYAW, :] = 0.0
-        self.P[:, IYAW] = 0.0
-        self.P[IYAW, IYAW] = var_yaw
+        P = self.P
+        P[IYAW, :] = 0.0
+        P[:, IYAW] = 0.0
+        P[IYAW, IYAW] = var_yaw
+        self.P = P
 
     def cov3(self) -> tuple[float, float, float, float, float, float, float, float, float]:
         """The 3×3 covariance of (x, y, yaw), row-major."""
-        return tuple(self.P[:3, :3].ravel().tolist())  # type: ignore[return-value]
+        p = self._p
+        return (p[0], p[1], p[2], p[7], p[8], p[9], p[14], p[15], p[16])
 
-    def copy_state(self) -> tuple[list[float], np.ndarray]:
-        return list(self.s), self.P.copy()
+    def copy_state(self) -> tuple[list[float], list[float]]:
+        return list(self.s), list(self._p)
 
-    def restore(self, snap: tuple[list[float], np.ndarray]) -> None:
+    def restore(self, snap: tuple[list[float], list[float]]) -> None:
         self.s = list(snap[0])
-        self.P = snap[1].copy()
+        self._p = list(snap[1])
 
     # -- predict ------------------------------------------------------------------------
 
@@ -202,23 +211,52 @@ class AugmentedEkf:
         dchord_dw = c * v_odo * dt * dsc * hdt
         gw0 = cp * dchord_dw - dy * hdt  # ∂(x, y)/∂ω
         gw1 = sp * dchord_dw + dx * hdt
-        F = self._F
-        F[0, 2] = -dy
-        F[1, 2] = dx
-        F[0, 3] = gw0 * w_odo
-        F[1, 3] = gw1 * w_odo
-        F[2, 3] = dt * w_odo
-        F[0, 4] = base * cp
-        F[1, 4] = base * sp
-        F[5, 5] = F[6, 6] = fb
-        P = _dot(_dot(F, self.P), F.T)  # np.dot: ~1 µs less per product than @
+        f02 = -dy
+        f12 = dx
+        f03 = gw0 * w_odo
+        f13 = gw1 * w_odo
+        f23 = dt * w_odo
+        f04 = base * cp
+        f14 = base * sp
+        # P ← F P Fᵀ on the flat row-major list: F is the identity but for the yaw, k and
+        # c columns of the first three rows and the wander's decay, so A = F P is three
+        # row combinations and two scalings, and A Fᵀ the same on columns.
+        p = self._p
+        r2 = p[14:21]
+        r3 = p[21:28]
+        r4 = p[28:35]
+        a0 = [
+            x0 + f02 * x2 + f03 * x3 + f04 * x4
+            for x0, x2, x3, x4 in zip(p[0:7], r2, r3, r4, strict=True)
+        ]
+        a1 = [
+            x1 + f12 * x2 + f13 * x3 + f14 * x4
+            for x1, x2, x3, x4 in zip(p[7:14], r2, r3, r4, strict=True)
+        ]
+        a2 = [x2 + f23 * x3 for x2, x3 in zip(r2, r3, strict=True)]
+        a5 = [fb * x for x in p[35:42]]
+        a6 = [fb * x for x in p[42:49]]
+        P: list[float] = []
+        ext = P.extend
+        for b0, b1, b2, b3, b4, b5, b6 in (a0, a1, a2, r3, r4, a5, a6):
+            ext(
+                (
+                    b0 + f02 * b2 + f03 * b3 + f04 * b4,
+                    b1 + f12 * b2 + f13 * b3 + f14 * b4,
+                    b2 + f23 * b3,
+                    b3,
+                    b4,
+                    fb * b5,
+                    fb * b6,
+                )
+            )
 
         if self.document_noise:
             q = self.noise.document_sigma * dt
             hq = self.noise.document_sigma / self.l2
-            P[0, 0] += q * q
-            P[1, 1] += q * q
-            P[2, 2] += hq * hq
+            P[0] += q * q
+            P[8] += q * q
+            P[16] += hq * hq
         else:
             n = self.noise
             sl = n.wheel_sigma_mps + n.wheel_sigma_frac * abs(v_left)
@@ -241,26 +279,24 @@ class AugmentedEkf:
             m01 = svw * g00 + sw * g01
             m10 = sv * g10 + svw * g11
             m11 = svw * g10 + sw * g11
-            q00 = g00 * m00 + g01 * m01
             q01 = g10 * m00 + g11 * m01
-            q11 = g10 * m10 + g11 * m11
             q02 = g21 * m01
             q12 = g21 * m11
-            q22 = g21 * g21 * sw
-            P[0, 0] += q00
-            P[0, 1] += q01
-            P[1, 0] += q01
-            P[1, 1] += q11
-            P[0, 2] += q02
-            P[2, 0] += q02
-            P[1, 2] += q12
-            P[2, 1] += q12
-            P[2, 2] += q22
+            P[0] += g00 * m00 + g01 * m01
+            P[1] += q01
+            P[7] += q01
+            P[8] += g10 * m10 + g11 * m11
+            P[2] += q02
+            P[14] += q02
+            P[9] += q12
+            P[15] += q12
+            P[16] += g21 * g21 * sw
         qb = self.bias_var * (1.0 - fb * fb)
-        # The slow states' random walks, on the diagonal in one numpy call (an indexed
-        # scalar += costs ~0.3 µs each).
-        P.flat[_SLOW_DIAG] += (self.k_density * dt, self.c_density * dt, qb, qb)
-        self.P = P
+        P[24] += self.k_density * dt
+        P[32] += self.c_density * dt
+        P[40] += qb
+        P[48] += qb
+        self._p = P
 
     # -- updates ------------------------------------------------------------------------
 

@@ -294,9 +294,20 @@ class Estimator:
         if abs(v) < h.min_speed_mps or abs(w) > h.max_yaw_rate_rad_s:
             return
         sigma = max(math.atan2(h.speed_sigma_mps, speed), math.radians(h.sigma_floor_deg))
-        z = heading_to_yaw(course_deg)
+        # The course is ~one GPS period old when its epoch closes. Rather than rewinding a
+        # whole period (~50 re-predictions, most of a replay's cost), carry it to now by
+        # the heading change the filter itself predicted since then: the odometry turn
+        # over a second of straight driving is known to a small fraction of a degree,
+        # and a yaw correction fused now instead of then moves the position by
+        # (speed × period × correction), ~3 cm for a 2° correction at 1 m/s.
+        turn = 0.0  # predicted by the odometry alone, not by updates since then
+        for e in self.history.events_after(t_meas):
+            if e[1] == "odo":
+                turn += e[3][0][IK] * e[2][1] * e[2][2]
+        z = wrap_angle(heading_to_yaw(course_deg) + turn)
+        t_now = self._last_odo_t if self._last_odo_t is not None else t
         ok = self.history.insert(
-            self.ekf, t_meas, "crs", (z, sigma * sigma, v, w, h.gate_nis), self._apply
+            self.ekf, t_now, "crs", (z, sigma * sigma, v, w, h.gate_nis), self._apply
         )
         if ok is None:
             self.stats["course_late"] += 1
@@ -334,8 +345,10 @@ class Estimator:
             ],
         )
         # One fix pins position + wander, not each alone: they are anti-correlated.
-        ekf.P[IX, IBX] = ekf.P[IBX, IX] = -bias_var
-        ekf.P[IY, IBY] = ekf.P[IBY, IY] = -bias_var
+        P = ekf.P
+        P[IX, IBX] = P[IBX, IX] = -bias_var
+        P[IY, IBY] = P[IBY, IY] = -bias_var
+        ekf.P = P
         self.history.clear()
         self.initialised = True
 

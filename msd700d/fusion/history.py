@@ -61,6 +61,10 @@ class History:
                 return e
         return None
 
+    def events_after(self, t: float) -> list[Event]:
+        """The events later than ``t``, oldest first."""
+        return self._events[bisect_right(self._times, t) :]
+
     def insert(
         self,
         ekf: AugmentedEkf,
