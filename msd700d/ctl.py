@@ -108,6 +108,15 @@ def _fmt_status(s: dict[str, Any]) -> str:
             f"port {name:4} {p['state']}{silent}: {p['frames']} frames, used "
             f"{p['decoded']['used']}, rejected: {rej_s}"
         )
+        if p.get("last_error") and p["state"] != "open":
+            lines.append(f"          last error: {p['last_error']}")
+        ros = p.get("rosserial")
+        if ros:
+            lines.append(
+                f"          rosserial {ros.get('state')}, hardware_state id "
+                f"{ros.get('hardware_state_id')}, layout {ros.get('layout')}, last time request "
+                f"{ros.get('last_time_request_age_s')} s ago"
+            )
     cal = s.get("estimator", {}).get("calibration", {})
     if cal:
         lines.append(
