@@ -1,0 +1,55 @@
+"""msd700ctl's human-readable status covers what an operator needs to see."""
+
+from msd700d.ctl import _fmt_status
+
+
+def _port(**extra):
+    return {
+        "state": "waiting",
+        "frames": 0,
+        "silent": True,
+        "last_error": "[Errno 2] No such file or directory: '/dev/msd700-motor'",
+        "decoded": {"used": 0, "ignored": {}, "rejected": {"checksum": 3}},
+        **extra,
+    }
+
+
+def test_status_text():
+    st = {
+        "version": "0.1.0",
+        "uptime_s": 12.0,
+        "pose": None,
+        "fix": None,
+        "gps_silent": True,
+        "estimator": {
+            "initialised": False,
+            "calibrated": False,
+            "calibration": {
+                "state": "idle",
+                "fixes_a": 0,
+                "fixes_b": 0,
+                "distance_m": 0.0,
+                "dyaw_deg": 0.0,
+                "result": None,
+            },
+        },
+        "ports": {
+            "gps": _port(),
+            "odo": _port(
+                rosserial={
+                    "state": "negotiating",
+                    "hardware_state_id": None,
+                    "layout": None,
+                    "last_time_request_age_s": None,
+                }
+            ),
+        },
+        "queue_depth": 0,
+        "recording": {"active": False, "path": None, "error": "disk full"},
+    }
+    text = _fmt_status(st)
+    assert "waiting for the first fix, heading NOT calibrated" in text
+    assert "(SILENT)" in text and "rejected: checksum 3" in text
+    assert "last error: [Errno 2] No such file" in text
+    assert "rosserial negotiating" in text
+    assert "NOT recording (disk full)" in text
