@@ -307,6 +307,14 @@ class HeadingAidingConfig:
     )
     sigma_floor_deg: float = _key(1.0, "Smallest course sigma believed.", "deg", _positive)
     gate_nis: float = _key(16.0, "Innovation gate for the course (16 = 4 sigma).", "", _positive)
+    course_recent_s: float = _key(
+        120.0,
+        "While a course was fused within this long, fixes correct position and GPS wander "
+        "but not the heading (their slow error would be read as a heading error); "
+        "without course, fixes keep observing the heading through the motion.",
+        "s",
+        _positive,
+    )
     reject_limit: int = _key(
         5,
         "After this many consecutive rejected courses the heading is reset to the course.",

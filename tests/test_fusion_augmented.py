@@ -211,3 +211,18 @@ def test_scales_are_clamped_to_physical_values():
     core.P = P
     core.update_yaw(3.0, 1e-4)
     assert augmented.K_RANGE[0] <= core.s[3] <= augmented.K_RANGE[1]
+
+
+def test_a_fix_can_leave_the_heading_alone():
+    """With course aiding on, fixes are Schmidt updates for yaw and k: those keep their
+    value, and the Joseph form keeps the covariance a valid (PSD) one for that gain."""
+    core = AugmentedEkf(L2, L1, NOISE, tau_b=TAU)
+    core.reset([0, 0, 0.3, 1, 1, 0, 0], [1, 1, 0.05, 0.01, 0.001, 2, 2])
+    for _ in range(100):
+        core.predict(1.0, 0.1, 0.02, 0.98, 1.02)
+    yaw, k = core.yaw, core.s[3]
+    assert core.update_position(core.x + 2.0, core.y - 1.0, 1.0, heading_from_position=False)
+    assert core.yaw == yaw and core.s[3] == k
+    assert np.linalg.eigvalsh(core.P).min() > -1e-12
+    assert core.update_position(core.x + 2.0, core.y - 1.0, 1.0)
+    assert core.yaw != yaw

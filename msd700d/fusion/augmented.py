@@ -300,7 +300,14 @@ class AugmentedEkf:
 
     # -- updates ------------------------------------------------------------------------
 
-    def _update(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, gate: float) -> bool:
+    def _update(
+        self,
+        y: np.ndarray,
+        H: np.ndarray,
+        R: np.ndarray,
+        gate: float,
+        frozen: tuple[int, ...] = (),
+    ) -> bool:
         """The EKF update for innovation y, Jacobian H and noise R (Joseph form).
 
         The innovation and its NIS y'S⁻¹y are kept; a NIS above ``gate`` leaves the
@@ -322,6 +329,10 @@ class AugmentedEkf:
         if not nis <= gate:  # NaN-safe: a NaN NIS is rejected, never fused
             return False
         K = PHt @ Si
+        if frozen:
+            # Schmidt ("consider") update: these states keep their value; the Joseph form
+            # below gives the right covariance for this suboptimal gain.
+            K[list(frozen), :] = 0.0
         dx = (K @ y).tolist()
         s = self.s
         for i in range(N):
@@ -334,7 +345,14 @@ class AugmentedEkf:
         self.P = 0.5 * (P + P.T)
         return True
 
-    def update_position(self, zx: float, zy: float, r_var: float, gate: float = math.inf) -> bool:
+    def update_position(
+        self,
+        zx: float,
+        zy: float,
+        r_var: float,
+        gate: float = math.inf,
+        heading_from_position: bool = True,
+    ) -> bool:
         """Fuse an antenna fix (east, north) whose white error has variance r_var (m²)
         per axis; h = position of the antenna L1 ahead of the axle + the wander."""
         s = self.s
@@ -348,7 +366,8 @@ class AugmentedEkf:
                 [0.0, 1.0, l1 * cy, 0.0, 0.0, 0.0, 1.0],
             ]
         )
-        return self._update(y, H, np.array([[r_var, 0.0], [0.0, r_var]]), gate)
+        frozen = () if heading_from_position else (IYAW, IK)
+        return self._update(y, H, np.array([[r_var, 0.0], [0.0, r_var]]), gate, frozen)
 
     def course_prediction(self, v_odo: float, w_odo: float) -> tuple[float, list[float]]:
         """(h, H row) of the antenna's course over ground; see motion.course_measurement."""

@@ -90,6 +90,7 @@ class Estimator:
         self._rejects = 0
         self._reject_since: float | None = None
         self._course_rejects = 0
+        self._last_course_t: float | None = None
 
     def _new_calibration(self) -> None:
         c = self.cfg.calibration
@@ -140,7 +141,7 @@ class Estimator:
             ekf.predict(d[0], d[1], d[2], d[3], d[4])
             return None
         if kind == "pos":
-            return ekf.update_position(d[0], d[1], d[2], d[3])
+            return ekf.update_position(d[0], d[1], d[2], d[3], d[4])
         if kind == "crs":
             return ekf.update_course(d[0], d[1], d[2], d[3], d[4])
         return None  # pragma: no cover
@@ -235,12 +236,13 @@ class Estimator:
             accepted = True
         else:
             t_meas = m.t - g.delay_s
+            hfp = self._heading_from_position(m.t)
             accepted = self.history.insert(
-                ekf, t_meas, "pos", (zx, zy, r_white, g.gate_nis), self._apply
+                ekf, t_meas, "pos", (zx, zy, r_white, g.gate_nis, hfp), self._apply
             )
             if accepted is None:  # older than the history: fuse it now
                 self.stats["fixes_late"] += 1
-                accepted = ekf.update_position(zx, zy, r_white, g.gate_nis)
+                accepted = ekf.update_position(zx, zy, r_white, g.gate_nis, hfp)
         if accepted:
             self.stats["fixes_used"] += 1
             self._rejects = 0
@@ -267,6 +269,17 @@ class Estimator:
             self._reject_since = None
             self.last_fix_t = m.t
             self.last_fix = m
+
+    def _heading_from_position(self, t: float) -> bool:
+        """Whether a fix may correct the heading (through its correlation with position).
+
+        While the course over ground is being fused it observes the heading directly;
+        a fix then only moves position and wander (a Schmidt update), because a fix's
+        slow error, showing up as a position innovation after an outage or a long stop,
+        would otherwise be read as a heading error and yank the heading by degrees.
+        """
+        last = self._last_course_t
+        return last is None or t - last > self.cfg.heading_aiding.course_recent_s
 
     def on_epoch(self, m: GpsEpoch) -> None:
         self.stats["epochs"] += 1
@@ -315,6 +328,7 @@ class Estimator:
         if ok:
             self.stats["course_used"] += 1
             self._course_rejects = 0
+            self._last_course_t = t
             return
         self.stats["course_rejected"] += 1
         self._course_rejects += 1
