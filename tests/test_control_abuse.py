@@ -240,3 +240,30 @@ async def _abuse(tmp_path: Path) -> None:
     assert _pct(every, 99) < P99_BOUND_S, report
     assert rss1 - rss0 < RSS_GROWTH_BOUND_MB
     assert os.environ.get("MSD700D_ABUSE_STRICT") is None or _pct(every, 99) < 0.05, report
+
+
+async def test_sigterm_with_clients_connected_is_clean(tmp_path) -> None:
+    """Regression: stopping with clients connected used to cancel their handler tasks,
+    and asyncio logged a CancelledError traceback per client into the journal."""
+    bench = Bench(tmp_path)
+    daemon = DaemonProcess(bench.config_path)
+    clients: list[ControlClient] = []
+    try:
+        async with asyncio.timeout(60):
+            await daemon.wait_notify("READY=1", timeout=15)
+            for _ in range(5):
+                c = await ControlClient.connect(bench.socket_path)
+                assert (await c.request({"cmd": "status"}))["ok"]
+                clients.append(c)
+            t0 = time.monotonic()
+            assert daemon.terminate() == 0
+            assert time.monotonic() - t0 < 2.0
+            for c in clients:  # the daemon closed them: EOF, not a hang
+                assert await asyncio.wait_for(c.reader.read(), 5) == b""
+    finally:
+        for c in clients:
+            await c.close()
+        daemon.close()
+        bench.close()
+    log = daemon.log_path.read_text()
+    assert "Traceback" not in log and "Exception in callback" not in log, log[-2000:]

@@ -51,6 +51,7 @@ class ControlServer:
         self.counts: Counter[str] = Counter()
         self._server: asyncio.AbstractServer | None = None
         self._clients: set[asyncio.Task[None]] = set()
+        self._writers: dict[asyncio.Task[None], asyncio.StreamWriter] = {}
 
     async def start(self) -> None:
         d = os.path.dirname(self.path)
@@ -79,8 +80,15 @@ class ControlServer:
     async def close(self) -> None:
         if self._server is not None:
             self._server.close()
+            # End each client by dropping its connection, not by cancelling its task:
+            # asyncio (3.11) logs a CancelledError traceback for a cancelled handler
+            # task, which in the journal looks like a crash at every stop.
+            for w in list(self._writers.values()):
+                w.transport.abort()
+            if self._clients:
+                await asyncio.wait(list(self._clients), timeout=1.0)
             for t in list(self._clients):
-                t.cancel()
+                t.cancel()  # still waiting on a reply after 1 s: no choice left
             await asyncio.gather(*self._clients, return_exceptions=True)
             await self._server.wait_closed()
             self._server = None
@@ -100,6 +108,7 @@ class ControlServer:
             writer.close()
             return
         self._clients.add(task)
+        self._writers[task] = writer
         self.counts["connections"] += 1
         peer = Peer(writer.get_extra_info("socket"))
         try:
@@ -147,6 +156,7 @@ class ControlServer:
             self.counts["closed:error"] += 1
         finally:
             self._clients.discard(task)
+            self._writers.pop(task, None)
             writer.close()
             try:
                 await asyncio.wait_for(writer.wait_closed(), 1.0)
