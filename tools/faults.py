@@ -42,6 +42,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import traceback
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -705,6 +706,9 @@ class Runner:
             for kind, arg in self.schedule():
                 if self.daemon.proc.poll() is not None:
                     break
+                for t in tasks:
+                    if t.done() and not t.cancelled() and t.exception() is not None:
+                        raise RuntimeError(f"runner task {t} failed") from t.exception()
                 await self.run_event(kind, arg)
                 await asyncio.sleep(self.rng.uniform(0.1, 0.5 if self.short else 2.0))
             await disk
@@ -725,8 +729,9 @@ class Runner:
             os.kill(self.daemon.proc.pid, signal.SIGKILL)
             killed_rc = self.daemon.proc.wait(10)
             self.faults["SIGKILL while recording"].injected += 1
-        except (TimeoutError, ConnectionError, OSError, RuntimeError) as e:
-            self.problems.append(f"run aborted: {type(e).__name__}: {e}")
+        except Exception as e:  # any failure of the run is reported, with where it was
+            where = traceback.format_exception(e)[-3:]
+            self.problems.append(f"run aborted: {type(e).__name__}: {e}; {''.join(where)}")
             if self.daemon.proc.poll() is not None:
                 crashes += 1
         finally:
