@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from msd700d.fusion import motion
-from msd700d.fusion.ekf import Ekf, NoiseParams
+from msd700d.fusion.augmented import AugmentedEkf, AugmentedNoise
 
 L2 = 0.325
 
@@ -114,76 +114,17 @@ def test_input_jacobian_matches_finite_differences(s):
             assert g[i][j] == pytest.approx(fd[i][j], abs=1e-6)
 
 
-def _reference_predict(e_state, p, vl, vr, dt, noise):
-    """F P Fᵀ + G Σ Gᵀ written with the readable functions and plain matrix products."""
-    x, y, yaw = e_state
-    v, w = motion.body_rates(vl, vr, L2)
-    f = motion.state_jacobian(yaw, v, w, dt)
-    g = motion.input_jacobian(yaw, v, w, dt)
-    sv, svw, sw = motion.wheel_input_covariance(
-        vl,
-        vr,
-        L2,
-        dt,
-        noise.wheel_sigma_mps,
-        noise.wheel_sigma_frac,
-        noise.yaw_rate_density,
-        noise.yaw_rate_frac,
-    )
-    sig = [[sv, svw], [svw, sw]]
-
-    def mm(a, b):
-        return [
-            [sum(a[i][k] * b[k][j] for k in range(len(b))) for j in range(len(b[0]))]
-            for i in range(len(a))
-        ]
-
-    def tr(a):
-        return [list(r) for r in zip(*a, strict=True)]
-
-    fpf = mm(mm(f, p), tr(f))
-    gsg = mm(mm(g, sig), tr(g))
-    pn = [[fpf[i][j] + gsg[i][j] for j in range(3)] for i in range(3)]
-    return motion.predict_state(x, y, yaw, v, w, dt), pn
-
-
-@settings(max_examples=200, deadline=None)
-@given(states, st.floats(-1.5, 1.5))
-def test_fast_predict_equals_readable_model(s, dv):
-    x, y, yaw, v, _w, dt = s
-    vl, vr = v - dv, v + dv
-    noise = NoiseParams(0.03, 0.05, 0.001, 0.1, 0.2)
-    e = Ekf(L2, 0.0, noise, document_noise=False)
-    e.reset(x, y, yaw, 2.0, 0.3)
-    e.p01, e.p02, e.p12 = 0.1, -0.05, 0.02
-    p = [[2.0, 0.1, -0.05], [0.1, 2.0, 0.02], [-0.05, 0.02, 0.3]]
-    (rx, ry, ryaw), pn = _reference_predict((x, y, yaw), p, vl, vr, dt, noise)
-    vv, ww = motion.body_rates(vl, vr, L2)
-    e.predict(vv, ww, dt, vl, vr)
-    assert (e.x, e.y) == pytest.approx((rx, ry), abs=1e-12)
-    assert motion.wrap_angle(e.yaw - ryaw) == pytest.approx(0.0, abs=1e-12)
-    c = e.cov()
-    for i in range(3):
-        for j in range(3):
-            assert c[3 * i + j] == pytest.approx(pn[i][j], rel=1e-9, abs=1e-12)
-
-
 def test_wheel_noise_scales_with_dt():
     """Heading variance after 1 s must not depend on the odometry rate (unlike the document)."""
-    noise = NoiseParams(0.03, 0.05, 0.001, 0.1)
-    growth = {}
-    for rate in (10, 50, 100):
-        e = Ekf(L2, 0.0, noise, document_noise=False)
-        e.reset(0, 0, 0, 1.0, 0.01)
+    noise = AugmentedNoise(0.03, 0.05, 0.001, 0.1, 0.1)
+
+    def growth(rate: int, document: bool) -> float:
+        e = AugmentedEkf(L2, 0.0, noise, document_noise=document)
+        e.reset([0, 0, 0, 1, 1, 0, 0], [1, 1, 0.01, 0, 0, 0, 0])
         for _ in range(rate):
             e.predict(0.5, 0.2, 1.0 / rate, 0.5 - 0.2 * L2 / 2, 0.5 + 0.2 * L2 / 2)
-        growth[rate] = e.p22 - 0.01
-    assert growth[10] == pytest.approx(growth[100], rel=1e-9)
-    doc = {}
-    for rate in (10, 100):
-        e = Ekf(L2, 0.0, noise, document_noise=True)
-        e.reset(0, 0, 0, 1.0, 0.01)
-        for _ in range(rate):
-            e.predict(0.5, 0.2, 1.0 / rate, 0.45, 0.55)
-        doc[rate] = e.p22 - 0.01
-    assert doc[100] == pytest.approx(10 * doc[10])  # the document's flaw, kept as an option
+        return float(e.P[2, 2]) - 0.01
+
+    assert growth(10, False) == pytest.approx(growth(100, False), rel=1e-9)
+    # The document's Q, kept as an option, adds its heading term per step whatever dt is.
+    assert growth(100, True) == pytest.approx(10 * growth(10, True))

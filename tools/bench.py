@@ -4,9 +4,10 @@
     python tools/bench.py [--steps N] [--hours H]
 
 Prints µs per predict and per update for:
-- msd700d's core (plain floats, analytic Jacobians),
+- msd700d's filter as the daemon runs it (7 states: pose, yaw-rate and speed scales, GPS
+  wander; predict in floats, updates in numpy; analytic Jacobians),
 - the research document's filter in numpy with numerical Jacobians (tools/document_ekf.py),
-- FilterPy's ExtendedKalmanFilter driven with the same model,
+- FilterPy's ExtendedKalmanFilter driven with the 3-state arc model,
 all on the same inputs, and the time to replay one hour of a simulated drive (50 Hz
 odometry + 1 Hz GPS, decoding included) through ``msd700d replay``'s code path.
 This is a benchmark, not a test: the numbers depend on the machine.
@@ -33,7 +34,7 @@ from document_ekf import DocumentEkf  # noqa: E402
 
 from msd700d import config  # noqa: E402
 from msd700d.fusion import motion  # noqa: E402
-from msd700d.fusion.ekf import Ekf, NoiseParams  # noqa: E402
+from msd700d.fusion.augmented import AugmentedEkf, AugmentedNoise  # noqa: E402
 
 L2, L1 = 0.325, 0.3
 
@@ -59,10 +60,13 @@ def best_of(fn, repeat: int = 5) -> float:
 
 
 def bench_core(data) -> tuple[float, float]:
-    e = Ekf(L2, L1, NoiseParams(0.005, 0.01, 1e-5, 0.1, 0.1), document_noise=False)
-    e.reset(0.0, 0.0, 0.5, 4.0, 0.1)
+    """The daemon's filter: 7 states (pose, yaw-rate and speed scales, GPS wander)."""
+    e = AugmentedEkf(
+        L2, L1, AugmentedNoise(0.003, 0.005, 1e-5, 0.03, 0.1), k_density=1e-6, c_density=0.0
+    )
+    e.reset([0.0, 0.0, 0.5, 1.0, 1.0, 0.0, 0.0], [4.0, 4.0, 0.1, 0.01, 1e-6, 1.0, 1.0])
     predict = e.predict
-    update = e.update
+    update = e.update_position
     inv_l2 = 1.0 / L2
     prepared = [
         (0.5 * (vr + vl), (vr - vl) * inv_l2, dt, vl, vr, zx, zy) for vl, vr, dt, zx, zy in data
@@ -175,13 +179,13 @@ def main(argv: list[str] | None = None) -> int:
     core = bench_core(data)
     doc = bench_document(small)
     fp = bench_filterpy(small)
-    print(f"{'implementation':44} {'predict µs':>11} {'update µs':>10} {'step µs':>9} {'×core':>7}")
+    print(f"{'implementation':44} {'predict µs':>11} {'update µs':>10} {'step µs':>9} {'×ours':>7}")
     rows = [
-        ("msd700d core (floats, analytic Jacobians)", core),
-        ("document filter, numpy + numerical Jacobians", doc),
+        ("msd700d filter (7 states, analytic Jac.)", core),
+        ("document filter (3 states), numpy, num. Jac.", doc),
     ]
     if fp is not None:
-        rows.append(("FilterPy ExtendedKalmanFilter, same model", fp))
+        rows.append(("FilterPy EKF, 3-state arc model", fp))
     base = core[0] + core[1]
     for name, (p, u) in rows:
         print(f"{name:44} {p:11.2f} {u:10.2f} {p + u:9.2f} {(p + u) / base:7.1f}")
