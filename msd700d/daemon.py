@@ -217,7 +217,8 @@ class Daemon:
                 if rec.error is not None:
                     self._check_recorder()
                     self.counts["record_retry"] += 1
-                    if self.counts["record_retry"] % 30 == 0 and rec.retry():
+                    # Retry every ~5 s: soon after space is back, not a busy loop.
+                    if self.counts["record_retry"] % max(int(5 / interval), 1) == 0 and rec.retry():
                         self._check_recorder()
 
     async def serial_out_loop(self) -> None:

@@ -42,6 +42,9 @@ class UdpSender:
             if family not in self._socks:
                 s = socket.socket(family, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
                 s.setblocking(False)
+                # Send-only: nobody reads this socket, so give stray datagrams (any host
+                # may answer an ephemeral port) the smallest buffer the kernel allows.
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1)
                 self._socks[family] = s
 
     def send(self, data: bytes) -> None:

@@ -467,6 +467,11 @@ class _OpenLog:
         # close() flushes again and fails again on a full disk; the fd is closed anyway.
         with contextlib.suppress(OSError):
             self.file.close()
+        # A file that never got past its header holds no frame: don't leave one such file
+        # per retry while the disk stays full.
+        with contextlib.suppress(OSError):
+            if self.path.stat().st_size <= len(HEADER):
+                self.path.unlink()
 
 
 def _fsync_dir(directory: Path) -> None:
