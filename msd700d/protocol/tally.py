@@ -31,4 +31,4 @@ class Tally(Counter[str]):
     def by_kind(self, kind: str) -> dict[str, int]:
         """``{reason: count}`` for kind ``"ignored"`` or ``"rejected"``."""
         prefix = kind + ":"
-        return {k[len(prefix):]: v for k, v in sorted(self.items()) if k.startswith(prefix)}
+        return {k[len(prefix) :]: v for k, v in sorted(self.items()) if k.startswith(prefix)}
