@@ -290,3 +290,48 @@ async def play(
             bench.device(frame.stream).write(frame.payload + line_end)
         n += 1
     return n, t0_log if t0_log is not None else 0.0, t0_wall
+
+
+class Harness:
+    """A running daemon and its bench, with the waits end-to-end tests need: poses
+    collected from UDP, status through the control socket, predicates with a timeout."""
+
+    def __init__(self, bench: Bench, daemon: DaemonProcess) -> None:
+        self.bench = bench
+        self.daemon = daemon
+        self.poses: list[bytes] = []
+
+    def collect(self) -> list[bytes]:
+        self.poses.extend(d for _, d in self.bench.poses.drain())
+        return self.poses
+
+    async def wait_poses(self, n: int, timeout: float = 10.0) -> list[bytes]:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+        while len(self.collect()) < n:
+            if loop.time() > deadline:
+                raise TimeoutError(f"{len(self.poses)} poses, wanted {n}")
+            with contextlib.suppress(TimeoutError):
+                self.poses.append(await self.bench.poses.recv(deadline - loop.time()))
+        return self.poses
+
+    async def status(self) -> dict[str, Any]:
+        c = await ControlClient.connect(self.bench.socket_path)
+        try:
+            return await c.request({"cmd": "status"})
+        finally:
+            await c.close()
+
+    async def wait_status(
+        self, pred: Callable[[dict[str, Any]], bool], timeout: float = 10.0
+    ) -> dict[str, Any]:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout
+        while True:
+            st = await self.status()
+            self.collect()
+            if pred(st):
+                return st
+            if loop.time() > deadline:
+                raise TimeoutError(json.dumps(st)[:3000])
+            await asyncio.sleep(0.05)

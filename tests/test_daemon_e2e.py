@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import io
 import json
 import os
@@ -15,7 +14,7 @@ import time
 import pytest
 
 from msd700d import config
-from msd700d.hil import Bench, ControlClient, DaemonProcess, play
+from msd700d.hil import Bench, ControlClient, DaemonProcess, Harness, play
 from msd700d.protocol.odom import encode_odom
 from msd700d.protocol.pose_json import decode_pose
 from msd700d.recording.replay import replay_file
@@ -34,43 +33,7 @@ def _datum(run):
     return {"datum": {"lat": lat, "lon": lon, "alt": alt}}
 
 
-class Running:
-    def __init__(self, bench: Bench, daemon: DaemonProcess) -> None:
-        self.bench = bench
-        self.daemon = daemon
-        self.poses: list[bytes] = []
-
-    def collect(self) -> list[bytes]:
-        self.poses.extend(d for _, d in self.bench.poses.drain())
-        return self.poses
-
-    async def wait_poses(self, n: int, timeout: float = 10.0) -> list[bytes]:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout
-        while len(self.collect()) < n:
-            if loop.time() > deadline:
-                raise TimeoutError(f"{len(self.poses)} poses, wanted {n}")
-            with contextlib.suppress(TimeoutError):
-                self.poses.append(await self.bench.poses.recv(deadline - loop.time()))
-        return self.poses
-
-    async def status(self) -> dict:
-        c = await ControlClient.connect(self.bench.socket_path)
-        try:
-            return await c.request({"cmd": "status"})
-        finally:
-            await c.close()
-
-    async def wait_status(self, pred, timeout: float = 10.0) -> dict:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout
-        while True:
-            st = await self.status()
-            if pred(st):
-                return st
-            if loop.time() > deadline:
-                raise TimeoutError(json.dumps(st)[:2000])
-            await asyncio.sleep(0.05)
+Running = Harness
 
 
 @pytest.fixture

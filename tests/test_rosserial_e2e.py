@@ -9,14 +9,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import io
-import json
 import math
 import time
 
 import pytest
 
 from msd700d import config
-from msd700d.hil import Bench, ControlClient, DaemonProcess
+from msd700d.hil import Bench, DaemonProcess, Harness
 from msd700d.protocol.nmea_encode import gga
 from msd700d.protocol.pose_json import decode_pose
 from msd700d.protocol.rosserial import encode_frame
@@ -30,34 +29,10 @@ RADIUS, CPR = 0.0275, 1980.0
 SYNC_TIMEOUT = 1.5  # the fake gives up this long after the last time reply (real: 11 s)
 
 
-class Rig:
+class Rig(Harness):
     def __init__(self, bench: Bench, daemon: DaemonProcess) -> None:
-        self.bench = bench
-        self.daemon = daemon
-        self.poses: list[bytes] = []
+        super().__init__(bench, daemon)
         self.tasks: list[asyncio.Task[None]] = []
-
-    def collect(self) -> list[bytes]:
-        self.poses.extend(d for _, d in self.bench.poses.drain())
-        return self.poses
-
-    async def status(self) -> dict:
-        c = await ControlClient.connect(self.bench.socket_path)
-        try:
-            return await c.request({"cmd": "status"})
-        finally:
-            await c.close()
-
-    async def wait_status(self, pred, timeout: float = 10.0) -> dict:
-        deadline = time.monotonic() + timeout
-        while True:
-            st = await self.status()
-            self.collect()
-            if pred(st):
-                return st
-            if time.monotonic() > deadline:
-                raise TimeoutError(json.dumps(st["ports"]["odo"])[:3000])
-            await asyncio.sleep(0.05)
 
     def start(self, fw: FakeFirmware) -> None:
         self.tasks.append(asyncio.create_task(fw.run()))
