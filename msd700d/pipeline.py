@@ -13,10 +13,10 @@ from __future__ import annotations
 
 from .config import Config
 from .fusion.estimator import Estimator
-from .messages import Command, Frame, Message, Pose
+from .messages import Command, Frame, GpsFix, Message, Pose
 from .protocol.control import RequestError, parse_request
 from .protocol.nmea import NmeaDecoder
-from .protocol.odom import CsvOdomDecoder, OdomDecoder
+from .protocol.odom import DECODERS, CsvOdomDecoder, OdomDecoder
 from .protocol.rosserial import RosserialDecoder
 from .protocol.tally import Tally
 
@@ -55,10 +55,7 @@ def make_odometry_decoder(cfg: Config) -> OdomDecoder | CsvOdomDecoder | Rosseri
             compass_rate_hz=o.compass_rate_hz,
         )
     # -- end rosserial --
-    cls = OdomDecoder if o.protocol == "odom" else CsvOdomDecoder
-    if cls is CsvOdomDecoder:
-        return CsvOdomDecoder(max_dt=cfg.filter.max_dt_s, max_wheel_speed=o.max_wheel_speed_mps)
-    return OdomDecoder(
+    return DECODERS[o.protocol](
         max_dt=cfg.filter.max_dt_s,
         max_wheel_speed=o.max_wheel_speed_mps,
         require_checksum=o.require_checksum,
@@ -75,7 +72,7 @@ class Decoders:
 
     def decode(self, frame: Frame) -> list[Message]:
         if frame.stream == "odo":
-            return list(self.odo.decode(frame.t, frame.payload))
+            return self.odo.decode(frame.t, frame.payload)  # type: ignore[return-value]
         if frame.stream == "gps":
             return self.gps.decode(frame.t, frame.payload)
         return self.ctl.decode(frame.t, frame.payload)
@@ -92,13 +89,17 @@ class Pipeline:
         self.decoders = Decoders(cfg)
         self.estimator = Estimator(cfg)
 
-    def feed(self, frame: Frame) -> list[Pose]:
+    def feed(self, frame: Frame, fixes: list[GpsFix] | None = None) -> list[Pose]:
+        """The poses one frame yields; the GPS fixes it carried go to ``fixes`` if given
+        (replay keeps them for its plot)."""
         poses = []
         handle = self.estimator.handle
         for msg in self.decoders.decode(frame):
             pose = handle(msg)
             if pose is not None:
                 poses.append(pose)
+            elif fixes is not None and type(msg) is GpsFix:
+                fixes.append(msg)
         return poses
 
     def finish(self, t: float) -> None:

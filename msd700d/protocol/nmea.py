@@ -50,6 +50,7 @@ from __future__ import annotations
 import datetime as _dt
 import math
 from collections.abc import Callable
+from typing import Any
 
 from msd700d.messages import GpsEpoch, GpsFix, Message
 from msd700d.protocol.checksum import xor_checksum
@@ -224,6 +225,24 @@ class _Epoch:
     def best_hdop(self) -> float | None:
         return self.hdop if self.hdop is not None else self.gsa_hdop
 
+    def known(self) -> dict[str, Any]:
+        """What the epoch knows so far, as the fields GpsFix and GpsEpoch share."""
+        return {
+            "utc": self.utc,
+            "date": self.date,
+            "lat": self.lat,
+            "lon": self.lon,
+            "alt": self.alt,
+            "quality": self.quality(),
+            "satellites": self.satellites(),
+            "hdop": self.best_hdop(),
+            "speed_mps": self.speed,
+            "course_deg": self.course,
+            "sigma_lat": self.sigma_lat,
+            "sigma_lon": self.sigma_lon,
+            "sigma_alt": self.sigma_alt,
+        }
+
 
 class NmeaDecoder:
     """Decode framed NMEA 0183 lines; see the module docstring for the rules.
@@ -388,19 +407,7 @@ class NmeaDecoder:
         out.append(
             GpsEpoch(
                 t=ep.t,
-                utc=ep.utc,
-                date=ep.date,
-                lat=ep.lat,
-                lon=ep.lon,
-                alt=ep.alt,
-                quality=ep.quality(),
-                satellites=ep.satellites(),
-                hdop=ep.best_hdop(),
-                speed_mps=ep.speed,
-                course_deg=ep.course,
-                sigma_lat=ep.sigma_lat,
-                sigma_lon=ep.sigma_lon,
-                sigma_alt=ep.sigma_alt,
+                **ep.known(),
                 status=ep.status,
                 mode=ep.mode,
                 sentences=tuple(ep.sentences),
@@ -419,20 +426,8 @@ class NmeaDecoder:
         out.append(
             GpsFix(
                 t=t,
-                lat=lat,
-                lon=lon,
-                alt=ep.alt,
+                **ep.known(),
                 geoid_sep=ep.geoid_sep,
-                quality=ep.quality(),
-                satellites=ep.satellites(),
-                hdop=ep.best_hdop(),
-                utc=ep.utc,
-                date=ep.date,
-                speed_mps=ep.speed,
-                course_deg=ep.course,
-                sigma_lat=ep.sigma_lat,
-                sigma_lon=ep.sigma_lon,
-                sigma_alt=ep.sigma_alt,
                 talker=f0[:2].decode("ascii"),
                 sentence=f0[2:].decode("ascii"),
             )

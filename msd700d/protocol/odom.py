@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import re
+from typing import Any
 
 from msd700d.messages import WheelSpeeds
 from msd700d.protocol.checksum import xor_checksum
@@ -95,19 +96,8 @@ def _speeds(
     return v_left, v_right
 
 
-class OdomDecoder:
-    """Decoder for the ``odom`` protocol (``$ODOM,<t_ms>,<v_left>,<v_right>*hh``).
-
-    Tally keys: ``used``; ``ignored:empty``, ``ignored:sentence`` (another ``$XXX``
-    sentence with a valid checksum: not for us); ``rejected:syntax``,
-    ``rejected:checksum``, ``rejected:no_checksum``, ``rejected:non_finite``,
-    ``rejected:range``, ``rejected:duplicate`` (same ``t_ms`` as the previous sample).
-
-    dt = (t_ms - previous t_ms) mod 2**32 / 1000 against the last *accepted* sample, so a
-    rejected line's interval is covered by the next good sample instead of being lost.
-    The first sample, or a difference beyond ``max_dt`` (lost lines, or a controller
-    restart whose counter jumped back to 0), gives ``dt=None``.
-    """
+class _LineDecoder:
+    """What both text protocols share: their limits and their tally."""
 
     def __init__(
         self,
@@ -121,8 +111,26 @@ class OdomDecoder:
         self.max_wheel_speed = max_wheel_speed
         self.require_checksum = require_checksum
         self.tally = Tally()
+
+
+class OdomDecoder(_LineDecoder):
+    """Decoder for the ``odom`` protocol (``$ODOM,<t_ms>,<v_left>,<v_right>*hh``).
+
+    Tally keys: ``used``; ``ignored:empty``, ``ignored:sentence`` (another ``$XXX``
+    sentence with a valid checksum: not for us); ``rejected:syntax``,
+    ``rejected:checksum``, ``rejected:no_checksum``, ``rejected:non_finite``,
+    ``rejected:range``, ``rejected:duplicate`` (same ``t_ms`` as the previous sample).
+
+    dt = (t_ms - previous t_ms) mod 2**32 / 1000 against the last *accepted* sample, so a
+    rejected line's interval is covered by the next good sample instead of being lost.
+    The first sample, or a difference beyond ``max_dt`` (lost lines, or a controller
+    restart whose counter jumped back to 0), gives ``dt=None``.
+    """
+
+    def __init__(self, **limits: Any) -> None:
+        super().__init__(**limits)
         self._last_ms: int | None = None
-        self._max_ms = max_dt * 1000.0  # compared with integer millisecond differences
+        self._max_ms = self.max_dt * 1000.0  # compared with integer millisecond differences
 
     def reset(self) -> None:
         """Forget the time anchor (e.g. after a reconnect): the next sample has dt=None."""
@@ -187,7 +195,7 @@ class OdomDecoder:
         return [WheelSpeeds(t, speeds[0], speeds[1], dt)]
 
 
-class CsvOdomDecoder:
+class CsvOdomDecoder(_LineDecoder):
     """Decoder for the ``csv`` protocol (``<v_left>,<v_right>``), dt from receive times.
 
     Tally keys: ``used``; ``ignored:empty``; ``rejected:syntax``, ``rejected:non_finite``,
@@ -199,18 +207,8 @@ class CsvOdomDecoder:
     ``require_checksum`` is accepted for a uniform interface; the protocol has none.
     """
 
-    def __init__(
-        self,
-        *,
-        max_dt: float = 0.5,
-        max_wheel_speed: float = 5.0,
-        require_checksum: bool = True,
-    ) -> None:
-        _check_limits(max_dt, max_wheel_speed)
-        self.max_dt = max_dt
-        self.max_wheel_speed = max_wheel_speed
-        self.require_checksum = require_checksum
-        self.tally = Tally()
+    def __init__(self, **limits: Any) -> None:
+        super().__init__(**limits)
         self._last_t: float | None = None
 
     def reset(self) -> None:

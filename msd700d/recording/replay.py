@@ -59,9 +59,8 @@ def replay_frames(
     """Run frames through a fresh pipeline; write pose lines to ``out``, keep them if asked."""
     pipe = Pipeline(cfg)
     res = ReplayResult(pipeline=pipe)
-    decode = pipe.decoders.decode
-    est = pipe.estimator
-    handle = est.handle
+    feed = pipe.feed
+    fixes: list[GpsFix] | None = [] if keep else None
     write = out.write if out is not None else None
     last_t = 0.0
     n = 0
@@ -70,19 +69,16 @@ def replay_frames(
         if pacer is not None:
             pacer.wait_until(frame.t)
         last_t = frame.t
-        # Pipeline.feed, unrolled so that a kept replay can also keep the raw fixes.
-        for msg in decode(frame):
-            pose = handle(msg)
-            if pose is None:
-                if keep and isinstance(msg, GpsFix) and est.frame is not None:
-                    res.fixes.append((msg.t, *est.frame.to_local(msg.lat, msg.lon, msg.alt)))
-                continue
+        for pose in feed(frame, fixes):
             res.n_poses += 1
             if write is not None:
                 write(encode_pose(pose) + b"\n")
             if keep:
                 res.poses.append(pose)
     pipe.finish(last_t)
+    frame_local = pipe.estimator.frame
+    if fixes and frame_local is not None:
+        res.fixes = [(f.t, *frame_local.to_local(f.lat, f.lon, f.alt)) for f in fixes]
     res.frames = n
     res.tallies = pipe.decoders.tallies()
     res.estimator = pipe.estimator.status()
