@@ -182,6 +182,16 @@ class DaemonProcess:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(loop.sock_recv(self.notify, 0), min(left, 0.5))
 
+    async def serving(self, socket_path: Path | str, timeout: float = 15.0) -> ControlClient:
+        """Wait for READY=1, then until both input ports are open (bytes written before
+        the daemon opens a port are flushed by the open); returns a control client."""
+        self.poll_notify()
+        if not any(f == "READY=1" for _, f in self.messages):
+            await self.wait_notify("READY=1", timeout=timeout)
+        ctl = await ControlClient.connect(socket_path)
+        await ctl.wait_ports_open()
+        return ctl
+
     def log_text(self) -> str:
         self._log.flush()
         return self.log_path.read_text(errors="replace")[-4000:]

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .hil import Bench, ControlClient, DaemonProcess, play
+from .hil import Bench, DaemonProcess, play
 from .protocol.pose_json import decode_pose
 
 
@@ -217,9 +217,7 @@ async def _sim(args: argparse.Namespace) -> int:
 
     t_start = time.monotonic()
     try:
-        await daemon.wait_notify("READY=1", timeout=15)
-        ctl = await ControlClient.connect(bench.socket_path)
-        await ctl.wait_ports_open()
+        ctl = await daemon.serving(bench.socket_path)
         rx = asyncio.create_task(receive())
         st = asyncio.create_task(status_line())
         try:

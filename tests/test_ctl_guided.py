@@ -9,7 +9,7 @@ import threading
 
 import pytest
 
-from msd700d.hil import Bench, ControlClient, DaemonProcess, play
+from msd700d.hil import Bench, DaemonProcess, play
 from msd700d.sim import presets, simulate
 
 pytestmark = pytest.mark.e2e
@@ -26,9 +26,7 @@ def test_guided_calibration(tmp_path):
         bench = Bench(tmp_path, {"datum": {"lat": lat, "lon": lon, "alt": alt}})
         daemon = DaemonProcess(bench.config_path)
         try:
-            await daemon.wait_notify("READY=1", timeout=15)
-            ctl = await ControlClient.connect(bench.socket_path)
-            await ctl.wait_ports_open()
+            ctl = await daemon.serving(bench.socket_path)
             rfd, wfd = os.pipe()
             proc = subprocess.Popen(
                 [
@@ -100,10 +98,7 @@ def test_fused_nmea_on_a_serial_port(tmp_path):
         )
         daemon = DaemonProcess(bench.config_path)
         try:
-            await daemon.wait_notify("READY=1", timeout=15)
-            ctl = await ControlClient.connect(bench.socket_path)
-            await ctl.wait_ports_open()
-            await ctl.close()
+            await (await daemon.serving(bench.socket_path)).close()
             frames = [f for f in run.frames if f.stream != "ctl"]
             await play(frames[:400], bench, speed=4.0)
             return await asyncio.to_thread(out_pty.read_until, b"GST", 10.0)

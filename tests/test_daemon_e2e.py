@@ -60,8 +60,7 @@ async def test_ready_fast_and_watchdog_pings(running):
 
 async def test_full_drive_poses_calibration_and_replay_identical(running, sim_run, tmp_path):
     bench = running.bench
-    ctl = await ControlClient.connect(bench.socket_path)
-    await ctl.wait_ports_open()
+    ctl = await running.daemon.serving(bench.socket_path)
     replies = []
     rx_stop = False
 
@@ -263,10 +262,7 @@ def test_fused_nmea_over_udp(tmp_path, sim_run):
         )
         daemon = DaemonProcess(bench.config_path)
         try:
-            await daemon.wait_notify("READY=1", timeout=15)
-            ctl = await ControlClient.connect(bench.socket_path)
-            await ctl.wait_ports_open()
-            await ctl.close()
+            await (await daemon.serving(bench.socket_path)).close()
             frames = [f for f in sim_run.frames if f.stream != "ctl"][:600]
             await play(frames, bench, speed=5.0)
             data = await nmea.recv(10.0)

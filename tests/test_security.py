@@ -61,10 +61,7 @@ class Daemon:
         self.proc = DaemonProcess(self.bench.config_path)
 
     async def start(self) -> ControlClient:
-        await self.proc.wait_notify("READY=1", timeout=15)
-        ctl = await ControlClient.connect(self.bench.socket_path)
-        await ctl.wait_ports_open()
-        return ctl
+        return await self.proc.serving(self.bench.socket_path)
 
     def close(self) -> None:
         self.proc.close()

@@ -24,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from msd700d.hil import Bench, ControlClient, DaemonProcess  # noqa: E402
+from msd700d.hil import Bench, DaemonProcess  # noqa: E402
 from msd700d.protocol.pose_json import decode_pose  # noqa: E402
 from msd700d.sim import presets, simulate  # noqa: E402
 
@@ -61,11 +61,8 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float) -> None:
         bench = Bench(Path(d), {"datum": {"lat": lat, "lon": lon, "alt": alt}})
         daemon = DaemonProcess(bench.config_path)
         try:
-            t_ready = await daemon.wait_notify("READY=1", timeout=15)
-            ready_s = t_ready - daemon.started
-            ctl = await ControlClient.connect(bench.socket_path)
-            await ctl.wait_ports_open()
-            await ctl.close()
+            await (await daemon.serving(bench.socket_path)).close()
+            ready_s = next(t for t, f in daemon.messages if f == "READY=1") - daemon.started
             pid = daemon.proc.pid
             odo_writes: list[float] = []
             received: list[tuple[float, bytes]] = []
