@@ -10,6 +10,7 @@ to a default on a robot).
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import textwrap
 import tomllib
@@ -721,13 +722,14 @@ def iter_keys(cls: type = Config, prefix: str = "") -> list[tuple[str, dataclass
     return out
 
 
-def _toml_value(v: Any) -> str:
+def toml_value(v: Any) -> str:
+    """A value as TOML (strings escaped: JSON's escapes are TOML's)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
-        return f'"{v}"'
+        return json.dumps(v, ensure_ascii=False)
     if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
     return repr(v)
 
 
@@ -761,7 +763,7 @@ def render_toml() -> str:
             if value is None:
                 lines.append(f"# {f.name} =   (absent by default)")
             else:
-                lines.append(f"{f.name} = {_toml_value(value)}")
+                lines.append(f"{f.name} = {toml_value(value)}")
 
     for f in dataclasses.fields(Config):
         section(get_type_hints(Config)[f.name], getattr(defaults, f.name), f.name)
@@ -795,7 +797,7 @@ def render_markdown() -> str:
             out += ["| key | default | unit | meaning |", "| --- | --- | --- | --- |"]
             for g in dataclasses.fields(c):
                 value = getattr(o, g.name)
-                shown = "(absent)" if value is None else f"`{_toml_value(value)}`"
+                shown = "(absent)" if value is None else f"`{toml_value(value)}`"
                 doc = g.metadata.get("doc", "").replace("|", "\\|")
                 out.append(f"| `{g.name}` | {shown} | {g.metadata.get('unit', '')} | {doc} |")
     return "\n".join(out) + "\n"
