@@ -48,7 +48,8 @@ def _stats(name: str, err: np.ndarray, herr: np.ndarray | None) -> Errors:
     )
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
+def wrap_array(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [−π, π), element-wise."""
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
@@ -57,7 +58,7 @@ def track_errors(
 ) -> Errors:
     tx, ty, tyaw = run.truth_at(t)
     err = np.hypot(x - tx, y - ty)
-    herr = None if yaw is None else _wrap(yaw - tyaw)
+    herr = None if yaw is None else wrap_array(yaw - tyaw)
     return _stats(name, err, herr)
 
 

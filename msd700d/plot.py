@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from .evaluation import wrap_array
 from .messages import Pose
 
 
@@ -71,7 +72,7 @@ def plot_run(run: Any, poses: Sequence[Pose], path: str) -> None:
     tx, ty, tyaw = run.truth_at(t)
     err = np.hypot(np.array([p.x for p in poses]) - tx, np.array([p.y for p in poses]) - ty)
     yaw = np.array([p.yaw for p in poses])
-    herr = np.degrees((yaw - tyaw + np.pi) % (2 * np.pi) - np.pi)
+    herr = np.degrees(wrap_array(yaw - tyaw))
     f = run.fixes
     gerr = np.hypot(f.x - f.x_true, f.y - f.y_true)
     t0 = run.frames[0].t
