@@ -26,6 +26,7 @@ from typing import Any
 
 from . import __version__, logs
 from .config import Config
+from .fusion.augmented import IMPLEMENTATION as FILTER_CORE
 from .messages import Command, Frame
 from .pipeline import Pipeline
 from .protocol.control import encode
@@ -262,6 +263,7 @@ class Daemon:
         rec = self.recorder
         return {
             "version": __version__,
+            "filter_core": FILTER_CORE,
             "uptime_s": round(now - self.started, 3),
             "ports": ports,
             "fix": None
@@ -342,6 +344,7 @@ class Daemon:
         self.log.info(
             "started",
             version=__version__,
+            filter_core=FILTER_CORE,
             gps=self.cfg.gps.device,
             odometry=self.cfg.odometry.device,
             control=self.cfg.control.socket,

@@ -14,6 +14,7 @@ import time
 import pytest
 
 from msd700d import config
+from msd700d.fusion import augmented
 from msd700d.hil import Bench, ControlClient, DaemonProcess, Harness, play
 from msd700d.protocol.odom import encode_odom
 from msd700d.protocol.pose_json import decode_pose
@@ -175,6 +176,8 @@ async def test_control_protocol_errors_and_many_clients(running):
         await cl.close()
     st = await running.status()
     assert st["ok"] and "uptime_s" in st and "queue_depth" in st
+    # The daemon runs the compiled filter core the install built (the status says so).
+    assert st["filter_core"] == augmented.IMPLEMENTATION
 
 
 async def test_msd700ctl_status_and_set_heading(running, sim_run):

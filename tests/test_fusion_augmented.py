@@ -1,7 +1,9 @@
-"""The estimator's 7-state filter: Jacobians against finite differences, the fast predict
-against the readable model, and FilterPy's ExtendedKalmanFilter as an oracle."""
+"""The estimator's 7-state filter: Jacobians against finite differences, both cores (the
+compiled one and the pure-Python one) against FilterPy's ExtendedKalmanFilter driven with
+the readable model, and against each other."""
 
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -9,9 +11,31 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from msd700d.fusion import augmented, motion
-from msd700d.fusion.augmented import AugmentedEkf, AugmentedNoise
+from msd700d.fusion.augmented import AugmentedNoise, PyAugmentedEkf
 
 filterpy_ekf = pytest.importorskip("filterpy.kalman")
+
+CORES = [pytest.param(PyAugmentedEkf, id="python")]
+if augmented.IMPLEMENTATION == "c":
+    CORES.append(pytest.param(augmented.CAugmentedEkf, id="c"))
+
+
+@pytest.fixture(params=CORES)
+def Ekf(request):
+    """Each filter core in turn."""
+    return request.param
+
+
+@pytest.mark.skipif(
+    shutil.which("cc") is None and shutil.which("gcc") is None,
+    reason="no C compiler: the install fell back to the pure-Python core",
+)
+def test_the_compiled_core_is_built():
+    """Where there is a compiler the install builds the extension (the pure-Python core is
+    only the fallback for a machine without one), so the daemon runs the fast one."""
+    assert augmented.IMPLEMENTATION == "c"
+    assert augmented.AugmentedEkf is augmented.CAugmentedEkf
+
 
 L2, L1, TAU = 0.325, 0.35, 30.0
 NOISE = AugmentedNoise(0.03, 0.05, 0.002, 0.15, 0.1)
@@ -125,12 +149,11 @@ def _angle_residual(a, b):
     return d
 
 
-def test_core_matches_filterpy_over_thousands_of_steps(monkeypatch):
-    # The scale clamps are a guard outside the EKF's algebra; FilterPy has none.
-    monkeypatch.setattr(augmented, "K_RANGE", (-math.inf, math.inf))
-    monkeypatch.setattr(augmented, "C_RANGE", (-math.inf, math.inf))
+def test_core_matches_filterpy_over_thousands_of_steps(Ekf):
     rng = np.random.default_rng(5)
-    core = AugmentedEkf(L2, L1, NOISE, tau_b=TAU, k_density=K_DENS, c_density=C_DENS)
+    core = Ekf(L2, L1, NOISE, tau_b=TAU, k_density=K_DENS, c_density=C_DENS)
+    # The scale clamps are a guard outside the EKF's algebra; FilterPy has none.
+    core.k_range = core.c_range = (-math.inf, math.inf)
     core.bias_var = BIAS_VAR
     s0 = [3.0, -2.0, 1.0, 0.9, 1.02, 0.5, -0.3]
     var0 = [4.0, 4.0, 0.5, 0.04, 0.001, 2.0, 2.0]
@@ -183,8 +206,8 @@ def test_core_matches_filterpy_over_thousands_of_steps(monkeypatch):
     assert n_course > 30
 
 
-def test_document_noise_option_still_matches_the_document_q():
-    core = AugmentedEkf(L2, 0.0, NOISE, document_noise=True, tau_b=TAU)
+def test_document_noise_option_still_matches_the_document_q(Ekf):
+    core = Ekf(L2, 0.0, NOISE, document_noise=True, tau_b=TAU)
     core.reset([0, 0, 0, 1, 1, 0, 0], [1, 1, 0.01, 0, 0, 0, 0])
     core.predict(0.0, 0.0, 0.02, 0.0, 0.0)
     q = motion.document_process_noise(NOISE.document_sigma, L2, 0.02)
@@ -192,8 +215,8 @@ def test_document_noise_option_still_matches_the_document_q():
     assert core.P[2, 2] == pytest.approx(0.01 + q[2])
 
 
-def test_gate_rejects_without_touching_the_state():
-    core = AugmentedEkf(L2, L1, NOISE, tau_b=TAU)
+def test_gate_rejects_without_touching_the_state(Ekf):
+    core = Ekf(L2, L1, NOISE, tau_b=TAU)
     core.reset([0, 0, 0, 1, 1, 0, 0], [1, 1, 0.01, 0.01, 0.001, 1, 1])
     before = core.copy_state()
     assert not core.update_position(30.0, 0.0, 1.0, gate=13.8)
@@ -203,8 +226,8 @@ def test_gate_rejects_without_touching_the_state():
     assert 0 < core.x < 1.0
 
 
-def test_scales_are_clamped_to_physical_values():
-    core = AugmentedEkf(L2, 0.0, NOISE, tau_b=TAU)
+def test_scales_are_clamped_to_physical_values(Ekf):
+    core = Ekf(L2, 0.0, NOISE, tau_b=TAU)
     core.reset([0, 0, 0, 1, 1, 0, 0], [1, 1, 1.0, 100.0, 100.0, 1, 1])
     P = core.P
     P[2, 3] = P[3, 2] = 9.0  # k tightly tied to the heading
@@ -213,10 +236,10 @@ def test_scales_are_clamped_to_physical_values():
     assert augmented.K_RANGE[0] <= core.s[3] <= augmented.K_RANGE[1]
 
 
-def test_a_fix_can_leave_the_heading_alone():
+def test_a_fix_can_leave_the_heading_alone(Ekf):
     """With course aiding on, fixes are Schmidt updates for yaw and k: those keep their
     value, and the Joseph form keeps the covariance a valid (PSD) one for that gain."""
-    core = AugmentedEkf(L2, L1, NOISE, tau_b=TAU)
+    core = Ekf(L2, L1, NOISE, tau_b=TAU)
     core.reset([0, 0, 0.3, 1, 1, 0, 0], [1, 1, 0.05, 0.01, 0.001, 2, 2])
     for _ in range(100):
         core.predict(1.0, 0.1, 0.02, 0.98, 1.02)
@@ -226,3 +249,112 @@ def test_a_fix_can_leave_the_heading_alone():
     assert np.linalg.eigvalsh(core.P).min() > -1e-12
     assert core.update_position(core.x + 2.0, core.y - 1.0, 1.0)
     assert core.yaw != yaw
+
+
+def _flat(value):
+    """Nested tuples/lists of numbers as one flat list."""
+    if isinstance(value, (tuple, list)):
+        return [x for item in value for x in _flat(item)]
+    return [float(value)]
+
+
+def _drive(core, rng, steps):
+    """Random manoeuvres with every operation the estimator uses, recorded as results."""
+    out = []
+    vl = vr = 0.0
+    for k in range(steps):
+        if k % 150 == 0:
+            base, turn = rng.uniform(-1.2, 1.2), rng.uniform(-0.4, 0.4)
+            vl, vr = [(base, base), (base - turn, base + turn), (-turn, turn), (0.0, 0.0)][
+                int(rng.integers(4))
+            ]
+        dt = float(rng.uniform(0.005, 0.06))
+        wl, wr = vl + rng.normal(0, 0.02), vr + rng.normal(0, 0.02)
+        v, w = motion.body_rates(wl, wr, L2)
+        core.predict(v, w, dt, wl, wr)
+        if k % 7 == 3:
+            z = (core.x + rng.normal(0, 2.0), core.y + rng.normal(0, 2.0))
+            hfp = bool(k % 3)
+            out.append(core.update_position(z[0], z[1], 1.5, 13.8, hfp))
+            out.append(core.innovation)
+        if k % 11 == 5 and abs(v) > 0.1:
+            out.append(core.update_course(core.yaw + rng.normal(0, 0.1), 0.01, v, w, gate=9.0))
+            out.append(core.course_prediction(v, w))
+        if k % 97 == 50:
+            out.append(core.update_yaw(core.yaw + rng.normal(0, 0.3), 0.02))
+        if k % 401 == 200:
+            core.reset_position(core.x + 5.0, core.y - 3.0, 4.0, 2.0)
+        if k % 503 == 300:
+            core.set_yaw(core.yaw + 0.5, 0.05)
+        if k % 250 == 100:  # the history's rewind
+            snap = core.copy_state()
+            out.append([core.snapshot_value(snap, i) for i in range(7)])
+            assert out[-1] == core.s
+            core.predict(1.0, 0.5, 0.1, 0.9, 1.1)
+            core.restore(snap)
+        out.append((core.nis, core.cov3()))
+    return out, core.s, core.p_flat
+
+
+@pytest.mark.skipif(augmented.IMPLEMENTATION != "c", reason="the extension is not built")
+@pytest.mark.parametrize("document", [False, True])
+def test_compiled_and_python_cores_agree_step_by_step(document):
+    args = dict(document_noise=document, tau_b=TAU, k_density=K_DENS, c_density=C_DENS)
+    runs = []
+    for cls in (PyAugmentedEkf, augmented.CAugmentedEkf):
+        core = cls(L2, L1, NOISE, **args)
+        core.bias_var = BIAS_VAR
+        core.reset([3.0, -2.0, 2.9, 0.9, 1.02, 0.5, -0.3], [4, 4, 0.5, 0.04, 0.001, 2, 2])
+        runs.append(_drive(core, np.random.default_rng(11), 3000))
+    (py_out, py_s, py_p), (c_out, c_s, c_p) = runs
+    assert len(py_out) == len(c_out) > 3000
+    for a, b in zip(py_out, c_out, strict=True):
+        assert type(a) is type(b)
+        if isinstance(a, bool):
+            assert a == b
+        else:
+            assert np.allclose(_flat(a), _flat(b), rtol=1e-9, atol=1e-12)
+    assert np.allclose(py_s, c_s, rtol=1e-9, atol=1e-12)
+    assert np.allclose(py_p, c_p, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.skipif(augmented.IMPLEMENTATION != "c", reason="the extension is not built")
+def test_compiled_core_refuses_bad_arguments_clearly():
+    core = augmented.CAugmentedEkf(L2, L1, NOISE)
+    with pytest.raises(TypeError, match="predict"):
+        core.predict(1.0, 0.0)
+    with pytest.raises(TypeError):
+        core.predict(1.0, 0.0, "x", 0.0, 0.0)
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        core.update_position(1.0, 2.0, 1.0, gat=3.0)
+    with pytest.raises(ValueError, match="expected 49"):
+        core.p_flat = [1.0] * 48
+    with pytest.raises(TypeError, match="snapshot"):
+        core.restore(b"short")
+    assert core.s == [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]  # nothing half-applied
+
+
+@pytest.mark.skipif(augmented.IMPLEMENTATION != "c", reason="the extension is not built")
+def test_compiled_core_does_not_leak_references():
+    """Every object the extension hands out is owned by the caller: a leak of one float a
+    call would show as ~0.5 MB here."""
+    import tracemalloc
+
+    core = augmented.CAugmentedEkf(L2, L1, NOISE)
+
+    def calls(n):
+        for _ in range(n):
+            core.predict(0.5, 0.1, 0.02, 0.45, 0.55)
+            core.update_position(0.1, 0.2, 2.0, gate=1e9, heading_from_position=False)
+            core.update_course(0.1, 0.01, 0.5, 0.1)
+            core.course_prediction(0.5, 0.1)
+            core.restore(core.copy_state())
+            _ = (core.s, core.p_flat, core.innovation, core.cov3(), core.k_range, core.yaw)
+
+    calls(100)
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    calls(20000)
+    grown = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    assert grown < 50_000, grown

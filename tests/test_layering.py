@@ -4,6 +4,7 @@ Only the edge (transport/ and the daemon's task modules) may read a clock.
 """
 
 import ast
+import re
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "msd700d"
@@ -88,3 +89,27 @@ def test_only_the_edge_reads_a_clock():
             ):
                 offenders.append(f"{rel}:{node.lineno}: {node.func.value.id}.{node.func.attr}()")
     assert not offenders, offenders
+
+
+def test_the_compiled_filter_core_is_pure_too():
+    """_ekf7.c includes the Python API and the maths, nothing that does I/O or reads a
+    clock, and calls none of the functions that would."""
+    src = (PKG / "fusion" / "_ekf7.c").read_text()
+    includes = set(re.findall(r"^#include\s+[<\"]([^>\"]+)[>\"]", src, re.M))
+    assert includes == {"Python.h", "structmember.h", "math.h", "string.h"}, includes
+    calls = set(re.findall(r"\b(\w+)\s*\(", src))
+    banned = {
+        "time",
+        "clock",
+        "clock_gettime",
+        "gettimeofday",
+        "fopen",
+        "open",
+        "read",
+        "write",
+        "printf",
+        "fprintf",
+        "malloc",
+        "PyImport_ImportModule",
+    }
+    assert not calls & banned, calls & banned

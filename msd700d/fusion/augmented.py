@@ -17,20 +17,28 @@ G = ∂f/∂(v_odo, ω_odo) are written out by hand below and checked against th
 ``motion.augmented_jacobians`` and finite differences in the tests; the FilterPy oracle
 test drives ``filterpy.kalman.ExtendedKalmanFilter`` with the same model.
 
-The prediction, which runs per odometry sample (and again for every step a late fix
-rewinds), is plain floats on the covariance stored as a flat row-major list, using F's
-structure (identity but for a few entries); the updates, a few per second, use numpy.
-docs/decisions.md has the measured cost.
+Two cores carry the same algebra behind one interface: the compiled ``_ekf7.Core``
+(``_ekf7.c``, ~0.3 µs a predict) and :class:`PyCore` below, plain floats on a flat
+row-major covariance for the prediction and numpy for the updates (~20 µs a predict),
+used where the extension could not be built. :class:`AugmentedEkf` is the filter on the
+compiled core when there is one; ``IMPLEMENTATION`` says which. The tests hold both cores
+to the readable model, to FilterPy and to each other. docs/decisions.md has the costs.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from .motion import wrap_angle
+
+try:
+    from . import _ekf7  # type: ignore[attr-defined]
+except ImportError:  # pragma: no cover - built without a compiler
+    _ekf7 = None
 
 N = 7
 IX, IY, IYAW, IK, IC, IBX, IBY = range(N)
@@ -63,51 +71,64 @@ class AugmentedNoise:
     document_sigma: float
 
 
-class AugmentedEkf:
-    """7-state EKF; no I/O, no clock — dt arrives with each call."""
+class PyCore:
+    """The filter core in Python: the state, the covariance and the hot paths.
+
+    The same interface as the compiled ``_ekf7.Core``: ``s`` (state), ``p_flat`` (the
+    covariance, row-major), the model parameters as attributes, ``predict``, the updates,
+    ``copy_state`` / ``restore`` snapshots.
+    """
 
     __slots__ = (
         "_I",
+        "_noise",
         "_p",
         "bias_var",
         "c_density",
+        "c_range",
         "document_noise",
         "innovation",
         "k_density",
+        "k_range",
         "l1",
         "l2",
         "nis",
-        "noise",
         "s",
         "tau_b",
     )
 
-    def __init__(
-        self,
-        wheel_base: float,
-        gps_offset: float,
-        noise: AugmentedNoise,
-        *,
-        document_noise: bool = False,
-        tau_b: float = 30.0,
-        k_density: float = 0.0,
-        c_density: float = 0.0,
-    ) -> None:
-        self.l2 = wheel_base
-        self.l1 = gps_offset
-        self.noise = noise
-        self.document_noise = document_noise
-        self.tau_b = tau_b
-        self.k_density = k_density
-        self.c_density = c_density
+    def __init__(self) -> None:
+        self.l2 = 0.325
+        self.l1 = 0.0
+        self.tau_b = 30.0
+        self.k_density = 0.0
+        self.c_density = 0.0
         self.bias_var = 0.0
+        self.document_noise = False
+        self.k_range = (-math.inf, math.inf)
+        self.c_range = (-math.inf, math.inf)
+        self._noise = (0.0, 0.0, 0.0, 0.0, 0.0)
         self.s = [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]
         self._p = np.eye(N).ravel().tolist()
         self._I = np.eye(N)
         self.innovation: tuple[float, ...] = ()
         self.nis = 0.0
 
-    # -- state access -------------------------------------------------------------------
+    def set_noise(
+        self,
+        wheel_sigma_mps: float,
+        wheel_sigma_frac: float,
+        yaw_rate_density: float,
+        yaw_rate_frac: float,
+        document_sigma: float,
+    ) -> None:
+        self._noise = (
+            wheel_sigma_mps,
+            wheel_sigma_frac,
+            yaw_rate_density,
+            yaw_rate_frac,
+            document_sigma,
+        )
 
     @property
     def x(self) -> float:
@@ -122,41 +143,12 @@ class AugmentedEkf:
         return self.s[IYAW]
 
     @property
-    def P(self) -> np.ndarray:
-        """The 7×7 covariance (a copy: assign it back to change it)."""
-        return np.array(self._p).reshape(N, N)
+    def p_flat(self) -> list[float]:
+        return list(self._p)
 
-    @P.setter
-    def P(self, value: np.ndarray) -> None:
-        self._p = np.asarray(value, dtype=float).ravel().tolist()
-
-    def reset(self, s: list[float], variances: list[float]) -> None:
-        """Start from state ``s`` with a diagonal covariance."""
-        self.s = [float(v) for v in s]
-        self.s[IYAW] = wrap_angle(self.s[IYAW])
-        self.P = np.diag(np.asarray(variances, dtype=float))
-
-    def reset_position(self, x: float, y: float, var_xy: float, bias_var: float) -> None:
-        """Jump the position (the glitch recovery): the wander restarts from zero and the
-        position forgets its correlations; heading and scales are kept."""
-        s = self.s
-        s[IX], s[IY], s[IBX], s[IBY] = x, y, 0.0, 0.0
-        P = self.P
-        for i in (IX, IY, IBX, IBY):
-            P[i, :] = 0.0
-            P[:, i] = 0.0
-        P[IX, IX] = P[IY, IY] = var_xy
-        P[IBX, IBX] = P[IBY, IBY] = bias_var
-        self.P = P
-
-    def set_yaw(self, yaw: float, var_yaw: float) -> None:
-        """Replace the heading (set by hand): its correlations are dropped."""
-        self.s[IYAW] = wrap_angle(yaw)
-        P = self.P
-        P[IYAW, :] = 0.0
-        P[:, IYAW] = 0.0
-        P[IYAW, IYAW] = var_yaw
-        self.P = P
+    @p_flat.setter
+    def p_flat(self, value: list[float]) -> None:
+        self._p = [float(v) for v in value]
 
     def cov3(self) -> tuple[float, float, float, float, float, float, float, float, float]:
         """The 3×3 covariance of (x, y, yaw), row-major."""
@@ -169,6 +161,10 @@ class AugmentedEkf:
     def restore(self, snap: tuple[list[float], list[float]]) -> None:
         self.s = list(snap[0])
         self._p = list(snap[1])
+
+    def snapshot_value(self, snap: tuple[list[float], list[float]], i: int) -> float:
+        """State entry ``i`` as it was in a snapshot from :meth:`copy_state`."""
+        return snap[0][i]
 
     # -- predict ------------------------------------------------------------------------
 
@@ -251,24 +247,24 @@ class AugmentedEkf:
                 )
             )
 
+        wheel_mps, wheel_frac, yaw_density, yaw_frac, document_sigma = self._noise
         if self.document_noise:
-            q = self.noise.document_sigma * dt
-            hq = self.noise.document_sigma / self.l2
+            q = document_sigma * dt
+            hq = document_sigma / self.l2
             P[0] += q * q
             P[8] += q * q
             P[16] += hq * hq
         else:
-            n = self.noise
-            sl = n.wheel_sigma_mps + n.wheel_sigma_frac * abs(v_left)
-            sr = n.wheel_sigma_mps + n.wheel_sigma_frac * abs(v_right)
+            sl = wheel_mps + wheel_frac * abs(v_left)
+            sr = wheel_mps + wheel_frac * abs(v_right)
             inv_dt = 1.0 / dt
             ql = sl * sl * inv_dt
             qr = sr * sr * inv_dt
             inv_l2 = 1.0 / self.l2
             sv = 0.25 * (ql + qr)
             svw = 0.5 * (qr - ql) * inv_l2
-            wk = n.yaw_rate_frac * (v_right - v_left) * inv_l2
-            sw = (ql + qr) * inv_l2 * inv_l2 + (n.yaw_rate_density + wk * wk) * inv_dt
+            wk = yaw_frac * (v_right - v_left) * inv_l2
+            sw = (ql + qr) * inv_l2 * inv_l2 + (yaw_density + wk * wk) * inv_dt
             # G = ∂f/∂(v_odo, ω_odo): the (v, ω) columns scaled by c and k.
             g00 = cp * dt * sc * c
             g10 = sp * dt * sc * c
@@ -313,7 +309,7 @@ class AugmentedEkf:
         The innovation and its NIS y'S⁻¹y are kept; a NIS above ``gate`` leaves the
         state untouched and returns False.
         """
-        P = self.P
+        P = np.array(self._p).reshape(N, N)
         PHt = P @ H.T
         S = H @ PHt + R
         # S is 1×1 or 2×2: its inverse in closed form (np.linalg.inv costs ~20 µs).
@@ -338,11 +334,11 @@ class AugmentedEkf:
         for i in range(N):
             s[i] += dx[i]
         s[IYAW] = wrap_angle(s[IYAW])
-        s[IK] = min(max(s[IK], K_RANGE[0]), K_RANGE[1])
-        s[IC] = min(max(s[IC], C_RANGE[0]), C_RANGE[1])
+        s[IK] = min(max(s[IK], self.k_range[0]), self.k_range[1])
+        s[IC] = min(max(s[IC], self.c_range[0]), self.c_range[1])
         IKH = self._I - K @ H
         P = IKH @ P @ IKH.T + K @ R @ K.T
-        self.P = 0.5 * (P + P.T)
+        self._p = (0.5 * (P + P.T)).ravel().tolist()
         return True
 
     def update_position(
@@ -394,3 +390,121 @@ class AugmentedEkf:
         row = np.zeros((1, N))
         row[0, IYAW] = 1.0
         return self._update(y, row, np.array([[r_var]]), gate)
+
+
+class _Filter:
+    """What both cores share: construction from the model's parameters, the noise set,
+    the covariance as a matrix and the rare state surgery (resets, heading by hand)."""
+
+    __slots__ = ()
+
+    # Provided by the core (declared for the type checker).
+    s: list[float]
+    p_flat: list[float]
+    l1: float
+    l2: float
+    tau_b: float
+    k_density: float
+    c_density: float
+    document_noise: bool
+    k_range: tuple[float, float]
+    c_range: tuple[float, float]
+    set_noise: Callable[..., None]
+
+    def __init__(
+        self,
+        wheel_base: float,
+        gps_offset: float,
+        noise: AugmentedNoise,
+        *,
+        document_noise: bool = False,
+        tau_b: float = 30.0,
+        k_density: float = 0.0,
+        c_density: float = 0.0,
+    ) -> None:
+        super().__init__()
+        self.l2 = wheel_base
+        self.l1 = gps_offset
+        self.noise = noise
+        self.document_noise = document_noise
+        self.tau_b = tau_b
+        self.k_density = k_density
+        self.c_density = c_density
+        self.k_range = K_RANGE
+        self.c_range = C_RANGE
+
+    @property
+    def noise(self) -> AugmentedNoise:
+        return self._noise_set  # type: ignore[attr-defined]
+
+    @noise.setter
+    def noise(self, n: AugmentedNoise) -> None:
+        self._noise_set = n  # type: ignore[attr-defined]
+        self.set_noise(
+            n.wheel_sigma_mps,
+            n.wheel_sigma_frac,
+            n.yaw_rate_density,
+            n.yaw_rate_frac,
+            n.document_sigma,
+        )
+
+    @property
+    def P(self) -> np.ndarray:
+        """The 7×7 covariance (a copy: assign it back to change it)."""
+        return np.array(self.p_flat).reshape(N, N)
+
+    @P.setter
+    def P(self, value: np.ndarray) -> None:
+        self.p_flat = np.asarray(value, dtype=float).ravel().tolist()
+
+    def reset(self, s: list[float], variances: list[float]) -> None:
+        """Start from state ``s`` with a diagonal covariance."""
+        state = [float(v) for v in s]
+        state[IYAW] = wrap_angle(state[IYAW])
+        self.s = state
+        self.P = np.diag(np.asarray(variances, dtype=float))
+
+    def reset_position(self, x: float, y: float, var_xy: float, bias_var: float) -> None:
+        """Jump the position (the glitch recovery): the wander restarts from zero and the
+        position forgets its correlations; heading and scales are kept."""
+        s = self.s
+        s[IX], s[IY], s[IBX], s[IBY] = x, y, 0.0, 0.0
+        self.s = s
+        P = self.P
+        for i in (IX, IY, IBX, IBY):
+            P[i, :] = 0.0
+            P[:, i] = 0.0
+        P[IX, IX] = P[IY, IY] = var_xy
+        P[IBX, IBX] = P[IBY, IBY] = bias_var
+        self.P = P
+
+    def set_yaw(self, yaw: float, var_yaw: float) -> None:
+        """Replace the heading (set by hand): its correlations are dropped."""
+        s = self.s
+        s[IYAW] = wrap_angle(yaw)
+        self.s = s
+        P = self.P
+        P[IYAW, :] = 0.0
+        P[:, IYAW] = 0.0
+        P[IYAW, IYAW] = var_yaw
+        self.P = P
+
+
+class PyAugmentedEkf(_Filter, PyCore):
+    """The 7-state EKF on the pure-Python core."""
+
+    __slots__ = ("_noise_set",)
+
+
+if _ekf7 is not None:
+
+    class CAugmentedEkf(_Filter, _ekf7.Core):
+        """The 7-state EKF on the compiled core."""
+
+        __slots__ = ("_noise_set",)
+
+    AugmentedEkf: type[PyAugmentedEkf] | type[CAugmentedEkf] = CAugmentedEkf
+    IMPLEMENTATION = "c"
+else:  # pragma: no cover - the build without a compiler
+    AugmentedEkf = PyAugmentedEkf
+    IMPLEMENTATION = "python"

@@ -316,7 +316,7 @@ class Estimator:
         turn = 0.0  # predicted by the odometry alone, not by updates since then
         for e in self.history.events_after(t_meas):
             if e[1] == "odo":
-                turn += e[3][0][IK] * e[2][1] * e[2][2]
+                turn += self.ekf.snapshot_value(e[3], IK) * e[2][1] * e[2][2]
         z = wrap_angle(heading_to_yaw(course_deg) + turn)
         t_now = self._last_odo_t if self._last_odo_t is not None else t
         ok = self.history.insert(

@@ -1,0 +1,697 @@
+/* The estimator's 7-state EKF core in C: the same algebra as augmented.PyCore, line for
+ * line, so a predict is ~0.3 µs and an update ~0.5 µs instead of ~20 / ~55 µs in Python.
+ *
+ * State s = [x, y, yaw, k, c, bx, by], covariance p (7×7, row-major). See augmented.py for
+ * the model; motion.py has it written readably, and the tests hold this file to both and to
+ * FilterPy. Pure like the rest of fusion/: no I/O, no clock, no allocation in the hot path
+ * (only the Python objects a caller asks for). Built as an optional extension: without a
+ * compiler the pure-Python core is used.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <structmember.h>
+#include <math.h>
+#include <string.h>
+
+#define N 7
+/* π as Python's math.pi (M_PI is not standard C). */
+#define PI 3.141592653589793
+enum { IX, IY, IYAW, IK, IC, IBX, IBY };
+
+typedef struct {
+    PyObject_HEAD
+    double s[N];
+    double p[N * N];
+    double l2, l1, tau_b, k_density, c_density, bias_var;
+    double wheel_sigma_mps, wheel_sigma_frac, yaw_rate_density, yaw_rate_frac, document_sigma;
+    double k_lo, k_hi, c_lo, c_hi;
+    double nis;
+    double innov[2];
+    int n_innov;
+    char document_noise;
+} Core;
+
+/* Python's math.remainder(a, 2π) with π kept for −π: (−π, π]. */
+static double wrap_angle(double a)
+{
+    double r = remainder(a, 2.0 * PI);
+    return r == -PI ? PI : r;
+}
+
+static int get_doubles(PyObject *const *args, Py_ssize_t nargs, Py_ssize_t want,
+                       double *out, const char *name)
+{
+    if (nargs != want) {
+        PyErr_Format(PyExc_TypeError, "%s() takes %zd arguments (%zd given)", name, want, nargs);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < want; i++) {
+        PyObject *o = args[i];
+        if (PyFloat_CheckExact(o)) {
+            out[i] = PyFloat_AS_DOUBLE(o);
+        } else {
+            out[i] = PyFloat_AsDouble(o);
+            if (out[i] == -1.0 && PyErr_Occurred())
+                return -1;
+        }
+    }
+    return 0;
+}
+
+static void reset_defaults(Core *self)
+{
+    memset(self->s, 0, sizeof self->s);
+    memset(self->p, 0, sizeof self->p);
+    self->s[IK] = self->s[IC] = 1.0;
+    for (int i = 0; i < N; i++)
+        self->p[i * N + i] = 1.0;
+    self->tau_b = 30.0;
+    self->l2 = 0.325;
+    self->k_lo = -INFINITY;
+    self->k_hi = INFINITY;
+    self->c_lo = -INFINITY;
+    self->c_hi = INFINITY;
+}
+
+static PyObject *Core_new(PyTypeObject *type, PyObject *args, PyObject *kw)
+{
+    (void)args;
+    (void)kw;
+    Core *self = (Core *)type->tp_alloc(type, 0);
+    if (self)
+        reset_defaults(self);
+    return (PyObject *)self;
+}
+
+/* -- predict ------------------------------------------------------------------------ */
+
+static void predict(Core *self, double v_odo, double w_odo, double dt, double v_left,
+                    double v_right)
+{
+    double *s = self->s;
+    double yaw = s[IYAW], k = s[IK], c = s[IC];
+    double w = k * w_odo;
+    double half = 0.5 * w * dt;
+    double sn_h, sc;
+    if (half != 0.0) {
+        sn_h = sin(half);
+        sc = sn_h / half;
+    } else {
+        sn_h = 0.0;
+        sc = 1.0;
+    }
+    double base = v_odo * dt * sc; /* the chord per unit speed scale */
+    double chord = c * base;
+    double phi = yaw + half;
+    double cp = cos(phi), sp = sin(phi);
+    double dx = chord * cp, dy = chord * sp;
+    s[IX] += dx;
+    s[IY] += dy;
+    yaw += w * dt;
+    if (yaw > PI || yaw <= -PI)
+        yaw = wrap_angle(yaw);
+    s[IYAW] = yaw;
+    double fb = exp(-dt / self->tau_b);
+    s[IBX] *= fb;
+    s[IBY] *= fb;
+
+    /* ∂chord/∂ω through sinc, then the Jacobian's yaw, k and c columns. */
+    double dsc;
+    if (-1e-2 < half && half < 1e-2) {
+        double h2 = half * half;
+        dsc = half * (-1.0 / 3.0 + h2 * (1.0 / 30.0 - h2 / 840.0));
+    } else {
+        dsc = (half * cos(half) - sn_h) / (half * half);
+    }
+    double hdt = 0.5 * dt;
+    double dchord_dw = c * v_odo * dt * dsc * hdt;
+    double gw0 = cp * dchord_dw - dy * hdt; /* ∂(x, y)/∂ω */
+    double gw1 = sp * dchord_dw + dx * hdt;
+    double f02 = -dy, f12 = dx;
+    double f03 = gw0 * w_odo, f13 = gw1 * w_odo, f23 = dt * w_odo;
+    double f04 = base * cp, f14 = base * sp;
+
+    /* P ← F P Fᵀ: F is the identity but for those columns and the wander's decay, so
+     * A = F P is three row combinations and two scalings, and A Fᵀ the same on columns. */
+    double *p = self->p;
+    double a[N * N];
+    for (int j = 0; j < N; j++) {
+        double x2 = p[2 * N + j], x3 = p[3 * N + j], x4 = p[4 * N + j];
+        a[0 * N + j] = p[0 * N + j] + f02 * x2 + f03 * x3 + f04 * x4;
+        a[1 * N + j] = p[1 * N + j] + f12 * x2 + f13 * x3 + f14 * x4;
+        a[2 * N + j] = x2 + f23 * x3;
+        a[3 * N + j] = x3;
+        a[4 * N + j] = x4;
+        a[5 * N + j] = fb * p[5 * N + j];
+        a[6 * N + j] = fb * p[6 * N + j];
+    }
+    for (int i = 0; i < N; i++) {
+        const double *b = a + i * N;
+        double *r = p + i * N;
+        r[0] = b[0] + f02 * b[2] + f03 * b[3] + f04 * b[4];
+        r[1] = b[1] + f12 * b[2] + f13 * b[3] + f14 * b[4];
+        r[2] = b[2] + f23 * b[3];
+        r[3] = b[3];
+        r[4] = b[4];
+        r[5] = fb * b[5];
+        r[6] = fb * b[6];
+    }
+
+    if (self->document_noise) {
+        double q = self->document_sigma * dt;
+        double hq = self->document_sigma / self->l2;
+        p[0] += q * q;
+        p[8] += q * q;
+        p[16] += hq * hq;
+    } else {
+        double sl = self->wheel_sigma_mps + self->wheel_sigma_frac * fabs(v_left);
+        double sr = self->wheel_sigma_mps + self->wheel_sigma_frac * fabs(v_right);
+        double inv_dt = 1.0 / dt;
+        double ql = sl * sl * inv_dt, qr = sr * sr * inv_dt;
+        double inv_l2 = 1.0 / self->l2;
+        double sv = 0.25 * (ql + qr);
+        double svw = 0.5 * (qr - ql) * inv_l2;
+        double wk = self->yaw_rate_frac * (v_right - v_left) * inv_l2;
+        double sw = (ql + qr) * inv_l2 * inv_l2 + (self->yaw_rate_density + wk * wk) * inv_dt;
+        /* G = ∂f/∂(v_odo, ω_odo): the (v, ω) columns scaled by c and k. */
+        double g00 = cp * dt * sc * c, g10 = sp * dt * sc * c;
+        double g01 = gw0 * k, g11 = gw1 * k, g21 = dt * k;
+        double m00 = sv * g00 + svw * g01, m01 = svw * g00 + sw * g01;
+        double m10 = sv * g10 + svw * g11, m11 = svw * g10 + sw * g11;
+        double q01 = g10 * m00 + g11 * m01, q02 = g21 * m01, q12 = g21 * m11;
+        p[0] += g00 * m00 + g01 * m01;
+        p[1] += q01;
+        p[7] += q01;
+        p[8] += g10 * m10 + g11 * m11;
+        p[2] += q02;
+        p[14] += q02;
+        p[9] += q12;
+        p[15] += q12;
+        p[16] += g21 * g21 * sw;
+    }
+    double qb = self->bias_var * (1.0 - fb * fb);
+    p[24] += self->k_density * dt;
+    p[32] += self->c_density * dt;
+    p[40] += qb;
+    p[48] += qb;
+}
+
+static PyObject *Core_predict(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a[5];
+    if (get_doubles(args, nargs, 5, a, "predict") < 0)
+        return NULL;
+    predict(self, a[0], a[1], a[2], a[3], a[4]);
+    Py_RETURN_NONE;
+}
+
+/* -- updates ------------------------------------------------------------------------ */
+
+/* The EKF update for m (1 or 2) measurements: innovation y, Jacobian H (m×N), noise R
+ * (m×m), Joseph form. The innovation and its NIS are kept; a NIS above gate (or NaN)
+ * leaves the state untouched. Rows of K flagged in frozen stay zero (a Schmidt update).
+ * Returns whether the measurement was fused. */
+static int update(Core *self, int m, const double *y, const double *H, const double *R,
+                  double gate, const char *frozen)
+{
+    double *p = self->p;
+    double pht[N * 2], S[4], Si[4], K[N * 2];
+    for (int i = 0; i < N; i++)
+        for (int r = 0; r < m; r++) {
+            double acc = 0.0;
+            for (int j = 0; j < N; j++)
+                acc += p[i * N + j] * H[r * N + j];
+            pht[i * m + r] = acc;
+        }
+    for (int r = 0; r < m; r++)
+        for (int q = 0; q < m; q++) {
+            double acc = R[r * m + q];
+            for (int j = 0; j < N; j++)
+                acc += H[r * N + j] * pht[j * m + q];
+            S[r * m + q] = acc;
+        }
+    double nis;
+    if (m == 1) {
+        Si[0] = 1.0 / S[0];
+        nis = y[0] * Si[0] * y[0];
+    } else {
+        double det = S[0] * S[3] - S[1] * S[2];
+        Si[0] = S[3] / det;
+        Si[1] = -S[1] / det;
+        Si[2] = -S[2] / det;
+        Si[3] = S[0] / det;
+        nis = y[0] * (Si[0] * y[0] + Si[1] * y[1]) + y[1] * (Si[2] * y[0] + Si[3] * y[1]);
+    }
+    self->nis = nis;
+    self->n_innov = m;
+    for (int r = 0; r < m; r++)
+        self->innov[r] = y[r];
+    if (!(nis <= gate))
+        return 0;
+
+    for (int i = 0; i < N; i++)
+        for (int q = 0; q < m; q++) {
+            double acc = 0.0;
+            if (!(frozen && frozen[i]))
+                for (int r = 0; r < m; r++)
+                    acc += pht[i * m + r] * Si[r * m + q];
+            K[i * m + q] = acc;
+        }
+    double *s = self->s;
+    for (int i = 0; i < N; i++) {
+        double acc = 0.0;
+        for (int r = 0; r < m; r++)
+            acc += K[i * m + r] * y[r];
+        s[i] += acc;
+    }
+    s[IYAW] = wrap_angle(s[IYAW]);
+    s[IK] = fmin(fmax(s[IK], self->k_lo), self->k_hi);
+    s[IC] = fmin(fmax(s[IC], self->c_lo), self->c_hi);
+
+    /* The Joseph form P ← (I − KH) P (I − KH)ᵀ + K R Kᵀ, grouped so that no N×N×N
+     * product is formed (K and H have m ≤ 2 columns / rows): T = P − K (H P),
+     * U = T Hᵀ, P = T + (K R − U) Kᵀ; then symmetrised. */
+    double hp[2 * N], t[N * N], u[N * 2], kru[N * 2], np_[N * N];
+    for (int r = 0; r < m; r++)
+        for (int j = 0; j < N; j++) {
+            double acc = 0.0;
+            for (int l = 0; l < N; l++)
+                acc += H[r * N + l] * p[l * N + j];
+            hp[r * N + j] = acc;
+        }
+    for (int i = 0; i < N; i++)
+        for (int j = 0; j < N; j++) {
+            double acc = p[i * N + j];
+            for (int r = 0; r < m; r++)
+                acc -= K[i * m + r] * hp[r * N + j];
+            t[i * N + j] = acc;
+        }
+    for (int i = 0; i < N; i++)
+        for (int r = 0; r < m; r++) {
+            double acc = 0.0;
+            for (int j = 0; j < N; j++)
+                acc += t[i * N + j] * H[r * N + j];
+            u[i * m + r] = acc;
+        }
+    for (int i = 0; i < N; i++)
+        for (int q = 0; q < m; q++) {
+            double acc = -u[i * m + q];
+            for (int r = 0; r < m; r++)
+                acc += K[i * m + r] * R[r * m + q];
+            kru[i * m + q] = acc;
+        }
+    for (int i = 0; i < N; i++)
+        for (int j = 0; j < N; j++) {
+            double acc = t[i * N + j];
+            for (int q = 0; q < m; q++)
+                acc += kru[i * m + q] * K[j * m + q];
+            np_[i * N + j] = acc;
+        }
+    for (int i = 0; i < N; i++)
+        for (int j = 0; j < N; j++)
+            p[i * N + j] = 0.5 * (np_[i * N + j] + np_[j * N + i]);
+    return 1;
+}
+
+/* The update methods' arguments: `fixed` numbers, then gate (default inf) and, for
+ * update_position, heading_from_position (default True), positionally or by keyword. */
+static int update_args(PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames,
+                       Py_ssize_t fixed, double *a, double *gate, int *flag, const char *name)
+{
+    Py_ssize_t max = fixed + (flag ? 2 : 1);
+    if (nargs < fixed || nargs > max) {
+        PyErr_Format(PyExc_TypeError, "%s() takes %zd to %zd arguments (%zd given)", name,
+                     fixed, max, nargs);
+        return -1;
+    }
+    if (get_doubles(args, fixed, fixed, a, name) < 0)
+        return -1;
+    PyObject *gate_obj = nargs > fixed ? args[fixed] : NULL;
+    PyObject *flag_obj = flag && nargs > fixed + 1 ? args[fixed + 1] : NULL;
+    Py_ssize_t nk = kwnames ? PyTuple_GET_SIZE(kwnames) : 0;
+    for (Py_ssize_t i = 0; i < nk; i++) {
+        PyObject *key = PyTuple_GET_ITEM(kwnames, i);
+        PyObject **slot;
+        if (PyUnicode_CompareWithASCIIString(key, "gate") == 0)
+            slot = &gate_obj;
+        else if (flag && PyUnicode_CompareWithASCIIString(key, "heading_from_position") == 0)
+            slot = &flag_obj;
+        else {
+            PyErr_Format(PyExc_TypeError, "%s() got an unexpected keyword argument %R", name,
+                         key);
+            return -1;
+        }
+        if (*slot) {
+            PyErr_Format(PyExc_TypeError, "%s() got multiple values for %R", name, key);
+            return -1;
+        }
+        *slot = args[nargs + i];
+    }
+    *gate = INFINITY;
+    if (gate_obj) {
+        *gate = PyFloat_AsDouble(gate_obj);
+        if (*gate == -1.0 && PyErr_Occurred())
+            return -1;
+    }
+    if (flag) {
+        *flag = flag_obj ? PyObject_IsTrue(flag_obj) : 1;
+        if (*flag < 0)
+            return -1;
+    }
+    return 0;
+}
+
+static PyObject *Core_update_position(Core *self, PyObject *const *args, Py_ssize_t nargs,
+                                      PyObject *kwnames)
+{
+    double a[3], gate;
+    int hfp;
+    if (update_args(args, nargs, kwnames, 3, a, &gate, &hfp, "update_position") < 0)
+        return NULL;
+    const double *s = self->s;
+    double l1 = self->l1, cy = cos(s[IYAW]), sy = sin(s[IYAW]);
+    double y[2] = {a[0] - (s[IX] + l1 * cy + s[IBX]), a[1] - (s[IY] + l1 * sy + s[IBY])};
+    double H[2 * N] = {1.0, 0.0, -l1 * sy, 0.0, 0.0, 1.0, 0.0,
+                       0.0, 1.0, l1 * cy,  0.0, 0.0, 0.0, 1.0};
+    double R[4] = {a[2], 0.0, 0.0, a[2]};
+    static const char freeze_heading[N] = {0, 0, 1, 1, 0, 0, 0};
+    return PyBool_FromLong(update(self, 2, y, H, R, gate, hfp ? NULL : freeze_heading));
+}
+
+static void course_prediction(const Core *self, double v_odo, double w_odo, double *h,
+                              double *row)
+{
+    const double *s = self->s;
+    double a = s[IK] * w_odo * self->l1;
+    double b = s[IC] * v_odo;
+    double d = a * a + b * b;
+    *h = wrap_angle(s[IYAW] + atan2(a, b));
+    memset(row, 0, N * sizeof(double));
+    row[IYAW] = 1.0;
+    row[IK] = d > 0 ? (w_odo * self->l1 * b) / d : 0.0;
+    row[IC] = d > 0 ? (-a * v_odo) / d : 0.0;
+}
+
+static PyObject *Core_course_prediction(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a[2], h, row[N];
+    if (get_doubles(args, nargs, 2, a, "course_prediction") < 0)
+        return NULL;
+    course_prediction(self, a[0], a[1], &h, row);
+    PyObject *lst = PyList_New(N);
+    if (!lst)
+        return NULL;
+    for (int i = 0; i < N; i++) {
+        PyObject *f = PyFloat_FromDouble(row[i]);
+        if (!f) {
+            Py_DECREF(lst);
+            return NULL;
+        }
+        PyList_SET_ITEM(lst, i, f);
+    }
+    return Py_BuildValue("(dN)", h, lst);
+}
+
+static PyObject *Core_update_course(Core *self, PyObject *const *args, Py_ssize_t nargs,
+                                    PyObject *kwnames)
+{
+    /* (course, r_var, v_odo, w_odo, gate=inf) */
+    double a[4], gate, h, row[N];
+    if (update_args(args, nargs, kwnames, 4, a, &gate, NULL, "update_course") < 0)
+        return NULL;
+    course_prediction(self, a[2], a[3], &h, row);
+    double y = wrap_angle(a[0] - h);
+    return PyBool_FromLong(update(self, 1, &y, row, &a[1], gate, NULL));
+}
+
+static PyObject *Core_update_yaw(Core *self, PyObject *const *args, Py_ssize_t nargs,
+                                 PyObject *kwnames)
+{
+    /* (yaw, r_var, gate=inf) */
+    double a[2], gate;
+    if (update_args(args, nargs, kwnames, 2, a, &gate, NULL, "update_yaw") < 0)
+        return NULL;
+    double y = wrap_angle(a[0] - self->s[IYAW]);
+    double row[N] = {0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0};
+    return PyBool_FromLong(update(self, 1, &y, row, &a[1], gate, NULL));
+}
+
+/* -- state access ------------------------------------------------------------------- */
+
+static PyObject *list_of(const double *v, int n)
+{
+    PyObject *lst = PyList_New(n);
+    if (!lst)
+        return NULL;
+    for (int i = 0; i < n; i++) {
+        PyObject *f = PyFloat_FromDouble(v[i]);
+        if (!f) {
+            Py_DECREF(lst);
+            return NULL;
+        }
+        PyList_SET_ITEM(lst, i, f);
+    }
+    return lst;
+}
+
+static int fill_from(PyObject *seq, double *out, Py_ssize_t n, const char *what)
+{
+    PyObject *fast = PySequence_Fast(seq, what);
+    if (!fast)
+        return -1;
+    if (PySequence_Fast_GET_SIZE(fast) != n) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd numbers, got %zd", what, n,
+                     PySequence_Fast_GET_SIZE(fast));
+        Py_DECREF(fast);
+        return -1;
+    }
+    PyObject **items = PySequence_Fast_ITEMS(fast);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double v = PyFloat_AsDouble(items[i]);
+        if (v == -1.0 && PyErr_Occurred()) {
+            Py_DECREF(fast);
+            return -1;
+        }
+        out[i] = v;
+    }
+    Py_DECREF(fast);
+    return 0;
+}
+
+static PyObject *Core_get_s(Core *self, void *closure)
+{
+    (void)closure;
+    return list_of(self->s, N);
+}
+
+static int Core_set_s(Core *self, PyObject *value, void *closure)
+{
+    (void)closure;
+    if (!value) {
+        PyErr_SetString(PyExc_AttributeError, "cannot delete s");
+        return -1;
+    }
+    return fill_from(value, self->s, N, "s");
+}
+
+static PyObject *Core_get_p(Core *self, void *closure)
+{
+    (void)closure;
+    return list_of(self->p, N * N);
+}
+
+static int Core_set_p(Core *self, PyObject *value, void *closure)
+{
+    (void)closure;
+    if (!value) {
+        PyErr_SetString(PyExc_AttributeError, "cannot delete p_flat");
+        return -1;
+    }
+    return fill_from(value, self->p, N * N, "p_flat");
+}
+
+static PyObject *Core_get_x(Core *self, void *c) { (void)c; return PyFloat_FromDouble(self->s[IX]); }
+static PyObject *Core_get_y(Core *self, void *c) { (void)c; return PyFloat_FromDouble(self->s[IY]); }
+static PyObject *Core_get_yaw(Core *self, void *c) { (void)c; return PyFloat_FromDouble(self->s[IYAW]); }
+
+static PyObject *Core_get_innovation(Core *self, void *closure)
+{
+    (void)closure;
+    if (self->n_innov == 1)
+        return Py_BuildValue("(d)", self->innov[0]);
+    if (self->n_innov == 2)
+        return Py_BuildValue("(dd)", self->innov[0], self->innov[1]);
+    return PyTuple_New(0);
+}
+
+static PyObject *get_range(double lo, double hi) { return Py_BuildValue("(dd)", lo, hi); }
+
+static int set_range(PyObject *value, double *lo, double *hi, const char *what)
+{
+    double v[2];
+    if (!value) {
+        PyErr_Format(PyExc_AttributeError, "cannot delete %s", what);
+        return -1;
+    }
+    if (fill_from(value, v, 2, what) < 0)
+        return -1;
+    *lo = v[0];
+    *hi = v[1];
+    return 0;
+}
+
+static PyObject *Core_get_k_range(Core *self, void *c) { (void)c; return get_range(self->k_lo, self->k_hi); }
+static int Core_set_k_range(Core *self, PyObject *v, void *c) { (void)c; return set_range(v, &self->k_lo, &self->k_hi, "k_range"); }
+static PyObject *Core_get_c_range(Core *self, void *c) { (void)c; return get_range(self->c_lo, self->c_hi); }
+static int Core_set_c_range(Core *self, PyObject *v, void *c) { (void)c; return set_range(v, &self->c_lo, &self->c_hi, "c_range"); }
+
+static PyObject *Core_cov3(Core *self, PyObject *unused)
+{
+    (void)unused;
+    const double *p = self->p;
+    return Py_BuildValue("(ddddddddd)", p[0], p[1], p[2], p[7], p[8], p[9], p[14], p[15],
+                         p[16]);
+}
+
+/* A snapshot is the raw state and covariance as bytes: cheap to take per odometry
+ * sample for the latency history, and equal exactly when the filter is. */
+static PyObject *Core_copy_state(Core *self, PyObject *unused)
+{
+    (void)unused;
+    PyObject *b = PyBytes_FromStringAndSize(NULL, sizeof self->s + sizeof self->p);
+    if (!b)
+        return NULL;
+    char *dst = PyBytes_AS_STRING(b);
+    memcpy(dst, self->s, sizeof self->s);
+    memcpy(dst + sizeof self->s, self->p, sizeof self->p);
+    return b;
+}
+
+static PyObject *Core_restore(Core *self, PyObject *snap)
+{
+    if (!PyBytes_Check(snap) ||
+        PyBytes_GET_SIZE(snap) != (Py_ssize_t)(sizeof self->s + sizeof self->p)) {
+        PyErr_SetString(PyExc_TypeError, "restore() takes a snapshot from copy_state()");
+        return NULL;
+    }
+    const char *src = PyBytes_AS_STRING(snap);
+    memcpy(self->s, src, sizeof self->s);
+    memcpy(self->p, src + sizeof self->s, sizeof self->p);
+    Py_RETURN_NONE;
+}
+
+static PyObject *Core_snapshot_value(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 2 || !PyBytes_Check(args[0]) ||
+        PyBytes_GET_SIZE(args[0]) != (Py_ssize_t)(sizeof self->s + sizeof self->p)) {
+        PyErr_SetString(PyExc_TypeError,
+                        "snapshot_value() takes a snapshot from copy_state() and an index");
+        return NULL;
+    }
+    Py_ssize_t i = PyLong_AsSsize_t(args[1]);
+    if (i == -1 && PyErr_Occurred())
+        return NULL;
+    if (i < 0 || i >= N) {
+        PyErr_Format(PyExc_IndexError, "state index %zd out of range", i);
+        return NULL;
+    }
+    double v;
+    memcpy(&v, PyBytes_AS_STRING(args[0]) + i * sizeof(double), sizeof v);
+    return PyFloat_FromDouble(v);
+}
+
+static PyObject *Core_set_noise(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a[5];
+    if (get_doubles(args, nargs, 5, a, "set_noise") < 0)
+        return NULL;
+    self->wheel_sigma_mps = a[0];
+    self->wheel_sigma_frac = a[1];
+    self->yaw_rate_density = a[2];
+    self->yaw_rate_frac = a[3];
+    self->document_sigma = a[4];
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef Core_methods[] = {
+    {"predict", (PyCFunction)(void (*)(void))Core_predict, METH_FASTCALL,
+     "predict(v_odo, w_odo, dt, v_left, v_right): one odometry step."},
+    {"update_position", (PyCFunction)(void (*)(void))Core_update_position,
+     METH_FASTCALL | METH_KEYWORDS,
+     "update_position(zx, zy, r_var, gate=inf, heading_from_position=True) -> bool"},
+    {"update_course", (PyCFunction)(void (*)(void))Core_update_course,
+     METH_FASTCALL | METH_KEYWORDS,
+     "update_course(course, r_var, v_odo, w_odo, gate=inf) -> bool"},
+    {"update_yaw", (PyCFunction)(void (*)(void))Core_update_yaw,
+     METH_FASTCALL | METH_KEYWORDS,
+     "update_yaw(yaw, r_var, gate=inf) -> bool"},
+    {"course_prediction", (PyCFunction)(void (*)(void))Core_course_prediction, METH_FASTCALL,
+     "course_prediction(v_odo, w_odo) -> (h, H row)"},
+    {"cov3", (PyCFunction)Core_cov3, METH_NOARGS, "The 3×3 covariance of (x, y, yaw)."},
+    {"copy_state", (PyCFunction)Core_copy_state, METH_NOARGS, "An opaque snapshot."},
+    {"restore", (PyCFunction)Core_restore, METH_O, "Go back to a snapshot."},
+    {"snapshot_value", (PyCFunction)(void (*)(void))Core_snapshot_value, METH_FASTCALL,
+     "snapshot_value(snapshot, i): state entry i as it was in the snapshot."},
+    {"set_noise", (PyCFunction)(void (*)(void))Core_set_noise, METH_FASTCALL,
+     "set_noise(wheel_sigma_mps, wheel_sigma_frac, yaw_rate_density, yaw_rate_frac, "
+     "document_sigma)"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyMemberDef Core_members[] = {
+    {"l2", T_DOUBLE, offsetof(Core, l2), 0, "wheel spacing L2, m"},
+    {"l1", T_DOUBLE, offsetof(Core, l1), 0, "antenna offset L1, m"},
+    {"tau_b", T_DOUBLE, offsetof(Core, tau_b), 0, "wander time constant, s"},
+    {"k_density", T_DOUBLE, offsetof(Core, k_density), 0, "yaw-rate scale random walk, 1/s"},
+    {"c_density", T_DOUBLE, offsetof(Core, c_density), 0, "speed scale random walk, 1/s"},
+    {"bias_var", T_DOUBLE, offsetof(Core, bias_var), 0, "wander stationary variance, m²"},
+    {"document_noise", T_BOOL, offsetof(Core, document_noise), 0, "the document's Q"},
+    {"nis", T_DOUBLE, offsetof(Core, nis), READONLY, "the last update's NIS"},
+    {NULL, 0, 0, 0, NULL},
+};
+
+static PyGetSetDef Core_getset[] = {
+    {"s", (getter)Core_get_s, (setter)Core_set_s, "the state (a copy)", NULL},
+    {"p_flat", (getter)Core_get_p, (setter)Core_set_p, "P row-major (a copy)", NULL},
+    {"x", (getter)Core_get_x, NULL, "east, m", NULL},
+    {"y", (getter)Core_get_y, NULL, "north, m", NULL},
+    {"yaw", (getter)Core_get_yaw, NULL, "yaw, rad CCW from east", NULL},
+    {"innovation", (getter)Core_get_innovation, NULL, "the last update's innovation", NULL},
+    {"k_range", (getter)Core_get_k_range, (setter)Core_set_k_range, "clamp of k", NULL},
+    {"c_range", (getter)Core_get_c_range, (setter)Core_set_c_range, "clamp of c", NULL},
+    {NULL, NULL, NULL, NULL, NULL},
+};
+
+static PyTypeObject CoreType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "msd700d.fusion._ekf7.Core",
+    .tp_basicsize = sizeof(Core),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_BASETYPE,
+    .tp_doc = "The 7-state EKF core (see msd700d.fusion.augmented).",
+    .tp_new = Core_new,
+    .tp_methods = Core_methods,
+    .tp_members = Core_members,
+    .tp_getset = Core_getset,
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_ekf7", "The estimator's 7-state EKF core, compiled.", -1,
+    NULL, NULL, NULL, NULL, NULL,
+};
+
+PyMODINIT_FUNC PyInit__ekf7(void)
+{
+    if (PyType_Ready(&CoreType) < 0)
+        return NULL;
+    PyObject *m = PyModule_Create(&module);
+    if (!m)
+        return NULL;
+    Py_INCREF(&CoreType);
+    if (PyModule_AddObject(m, "Core", (PyObject *)&CoreType) < 0) {
+        Py_DECREF(&CoreType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}
