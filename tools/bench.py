@@ -5,7 +5,7 @@
 
 Prints µs per predict and per update for:
 - msd700d's filter as the daemon runs it (7 states: pose, yaw-rate and speed scales, GPS
-  wander; predict in floats, updates in numpy; analytic Jacobians),
+  wander; analytic Jacobians) on its compiled core, and on the pure-Python fallback core,
 - the research document's filter in numpy with numerical Jacobians (tools/document_ekf.py),
 - FilterPy's ExtendedKalmanFilter driven with the 3-state arc model,
 all on the same inputs, and the time to replay one hour of a simulated drive (50 Hz
@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 from document_ekf import DocumentEkf  # noqa: E402
 
 from msd700d import config  # noqa: E402
-from msd700d.fusion import motion  # noqa: E402
+from msd700d.fusion import augmented, motion  # noqa: E402
 from msd700d.fusion.augmented import AugmentedEkf, AugmentedNoise  # noqa: E402
 
 L2, L1 = 0.325, 0.3
@@ -59,11 +59,9 @@ def best_of(fn, repeat: int = 5) -> float:
     return best
 
 
-def bench_core(data) -> tuple[float, float]:
+def bench_core(data, cls=AugmentedEkf) -> tuple[float, float]:
     """The daemon's filter: 7 states (pose, yaw-rate and speed scales, GPS wander)."""
-    e = AugmentedEkf(
-        L2, L1, AugmentedNoise(0.003, 0.005, 1e-5, 0.03, 0.1), k_density=1e-6, c_density=0.0
-    )
+    e = cls(L2, L1, AugmentedNoise(0.003, 0.005, 1e-5, 0.03, 0.1), k_density=1e-6, c_density=0.0)
     e.reset([0.0, 0.0, 0.5, 1.0, 1.0, 0.0, 0.0], [4.0, 4.0, 0.1, 0.01, 1e-6, 1.0, 1.0])
     predict = e.predict
     update = e.update_position
@@ -177,11 +175,13 @@ def main(argv: list[str] | None = None) -> int:
     data = inputs(args.steps)
     small = data[: max(args.steps // 10, 1000)]
     core = bench_core(data)
+    py_core = bench_core(small, augmented.PyAugmentedEkf)
     doc = bench_document(small)
     fp = bench_filterpy(small)
     print(f"{'implementation':44} {'predict µs':>11} {'update µs':>10} {'step µs':>9} {'×ours':>7}")
     rows = [
-        ("msd700d filter (7 states, analytic Jac.)", core),
+        (f"msd700d filter (7 states), {augmented.IMPLEMENTATION} core", core),
+        ("msd700d filter (7 states), Python core", py_core),
         ("document filter (3 states), numpy, num. Jac.", doc),
     ]
     if fp is not None:

@@ -37,7 +37,9 @@ if [ "${1:-}" = "--uninstall" ]; then
 fi
 
 arch=$(uname -m)
-apt_pkgs=(python3-venv python3-pip)
+# gcc and the headers build the compiled filter core (without them pip falls back to the
+# pure-Python core, ~100x slower per step but correct).
+apt_pkgs=(python3-venv python3-pip python3-dev gcc)
 venv_flags=()
 if [ "$arch" = "armv7l" ] || [ "$arch" = "armv6l" ]; then
     apt_pkgs+=(python3-pyproj python3-numpy)
