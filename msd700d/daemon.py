@@ -120,6 +120,7 @@ class Daemon:
             datetime.now(UTC),
             max_bytes=r.max_bytes,
             max_total_bytes=max(r.max_total_bytes, r.max_bytes),
+            sync_in_background=True,  # an fsync must not stall the filter
         )
         self._check_recorder()
 
@@ -303,6 +304,7 @@ class Daemon:
                 "path": str(rec.path) if rec.path else None,
                 "frames_written": rec.frames_written,
                 "frames_dropped": rec.frames_dropped,
+                "sync_errors": rec.sync_errors,
                 "error": None if rec.error is None else str(rec.error),
             },
             "internal_errors": {k: v for k, v in self.counts.items() if k.startswith("internal")},

@@ -252,11 +252,18 @@ def test_flush_makes_lines_visible_before_close(tmp_path: Path) -> None:
     w.close()
 
 
-def test_rotation_by_size_keeps_every_frame_in_order(tmp_path: Path) -> None:
+@pytest.mark.parametrize("background", [False, True], ids=["fsync-inline", "fsync-thread"])
+def test_rotation_by_size_keeps_every_frame_in_order(tmp_path: Path, background: bool) -> None:
     frames = [Frame(i * 0.01, "odo", b"$ODOM,%d,0.1000,0.1000*00" % i) for i in range(2000)]
-    with LogWriter(tmp_path, "rot", max_bytes=4096, max_total_bytes=1 << 30) as w:
+    with LogWriter(
+        tmp_path, "rot", max_bytes=4096, max_total_bytes=1 << 30, sync_in_background=background
+    ) as w:
         for f in frames:
             assert w.write(f)
+    # close() has waited for the background fsyncs: every rotated file is closed.
+    assert w.sync_errors == 0 and w.sync_error is None
+    if background:
+        assert w._syncer is not None and w._syncer._shutdown
     files = log_files(tmp_path)
     assert len(files) == w.files_opened > 10
     for p in files:

@@ -31,7 +31,8 @@ import math
 import os
 import re
 from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -258,6 +259,13 @@ class LogWriter:
     in the directory (by mtime, then name) are deleted until the others plus a full new
     file fit in ``max_total_bytes``.
 
+    With ``sync_in_background`` the fsyncs (of a file rotated away, and of the directory
+    after a new name) run on a worker thread, so the caller's loop never waits for the
+    storage: on an SD card the fsync of a 64 MiB file can take a tenth of a second or more,
+    i.e. ten odometry samples. :meth:`close` waits for them. An fsync that fails there is
+    counted in ``sync_errors`` (the lines were already handed to the OS; only their
+    durability across a power cut is in doubt) and kept in :attr:`sync_error`.
+
     On any OSError (disk full, unwritable, deleted directory) the writer stops recording,
     keeps the error in :attr:`error` and counts frames it could not write in
     ``frames_dropped``; :meth:`retry` starts a new file. The caller calls :meth:`flush`
@@ -278,6 +286,7 @@ class LogWriter:
         max_bytes: int = 64 * _MIB,
         max_total_bytes: int = 1024 * _MIB,
         buffer_size: int = 64 * 1024,
+        sync_in_background: bool = False,
     ) -> None:
         if max_bytes < 4096:
             raise ValueError(f"max_bytes must be at least 4096, got {max_bytes!r}")
@@ -301,6 +310,13 @@ class LogWriter:
         self._unflushed = 0
         self.files_opened = 0
         self.files_deleted = 0
+        self.sync_errors = 0
+        self.sync_error: OSError | None = None
+        self._syncer = (
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="rawlog-fsync")
+            if sync_in_background
+            else None
+        )
         self._start()
 
     # -- public --
@@ -363,7 +379,8 @@ class LogWriter:
         return self._file is not None
 
     def close(self) -> None:
-        """Flush, fsync and close; later writes are dropped. Idempotent."""
+        """Flush, fsync and close (waiting for background fsyncs); later writes are
+        dropped. Idempotent."""
         self._closed = True
         f, self._file = self._file, None
         if f is not None:
@@ -373,6 +390,8 @@ class LogWriter:
                 self._error = exc
                 self.frames_lost += self._unflushed
             self._unflushed = 0
+        if self._syncer is not None:
+            self._syncer.shutdown(wait=True)
 
     def __enter__(self) -> LogWriter:
         return self
@@ -393,9 +412,25 @@ class LogWriter:
     def _rotate(self) -> None:
         f, self._file = self._file, None
         if f is not None:
-            f.finish()
+            if self._syncer is None:
+                f.finish()
+            else:
+                f.file.flush()  # a full disk still fails here, on the caller's side
+                self._sync_later(f.finish)
         self._unflushed = 0
         self._open_next()
+
+    def _sync_later(self, fn: Callable[[], None]) -> None:
+        assert self._syncer is not None
+
+        def run() -> None:
+            try:
+                fn()
+            except OSError as exc:
+                self.sync_errors += 1
+                self.sync_error = exc
+
+        self._syncer.submit(run)
 
     def _fail(self, exc: OSError) -> None:
         self._error = exc
@@ -429,7 +464,12 @@ class LogWriter:
         file.write(HEADER)
         file.flush()
         log.size = len(HEADER)
-        _fsync_dir(self.directory)  # the new name survives a power cut
+        # The new name survives a power cut.
+        if self._syncer is None:
+            _fsync_dir(self.directory)
+        else:
+            directory = self.directory
+            self._sync_later(lambda: _fsync_dir(directory))
 
     def _enforce_cap(self, reserve: int) -> None:
         logs = []
