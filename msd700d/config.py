@@ -306,8 +306,12 @@ class HeadingAidingConfig:
         "m/s",
         _positive,
     )
-    sigma_floor_deg: float = _key(1.0, "Smallest course sigma believed.", "deg", _positive)
-    gate_nis: float = _key(16.0, "Innovation gate for the course (16 = 4 sigma).", "", _positive)
+    sigma_floor_deg: float = _key(
+        1.0, "Smallest course (or chord) sigma believed.", "deg", _positive
+    )
+    gate_nis: float = _key(
+        16.0, "Innovation gate for the course and the chord (16 = 4 sigma).", "", _positive
+    )
     course_recent_s: float = _key(
         120.0,
         "While a course was fused within this long, fixes correct position and GPS wander "
@@ -320,6 +324,42 @@ class HeadingAidingConfig:
         5,
         "After this many consecutive rejected courses the heading is reset to the course.",
         "",
+        _positive,
+    )
+    chord_enabled: bool = _key(
+        True,
+        "For receivers that send no course (GGA only, or an empty RMC course): fuse the "
+        "direction of the chord between two fixes on a straight drive as a heading "
+        "measurement. Not used while a course was fused within course_recent_s.",
+    )
+    chord_min_length_m: float = _key(
+        6.0,
+        "Shortest chord used (antenna travel between the two fixes, by odometry). Its "
+        "sigma is ~sqrt(2) x the fixes' white sigma / length, so a chord must be several "
+        "fix sigmas long to mean anything.",
+        "m",
+        _positive,
+    )
+    chord_max_span_s: float = _key(
+        60.0,
+        "Longest time between a chord's two fixes (the receiver's wander cancels less "
+        "the further apart they are).",
+        "s",
+        _positive,
+    )
+    chord_reject_limit: int = _key(
+        2,
+        "After this many consecutive rejected chords the heading is reset to the chord "
+        "(chords are minutes apart on long straights; two in a row refused at the gate "
+        "mean the heading is wrong).",
+        "",
+        _positive,
+    )
+    chord_max_yaw_rate_rad_s: float = _key(
+        0.1,
+        "Largest odometry yaw rate, averaged over any 1 s between the chord's fixes, at "
+        "which the drive counts as straight.",
+        "rad/s",
         _positive,
     )
 

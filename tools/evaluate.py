@@ -2,6 +2,7 @@
 """Accuracy of the fused pose against ground truth on the simulated scenarios (issue 5).
 
     python tools/evaluate.py [--seeds 101 102 103] [--duration 300] [--presets ...]
+                             [--set heading_aiding.chord_enabled=false ...]
 
 For every preset and seed: simulate the run, feed its frames through ``msd700d replay``'s
 code path (the daemon's decoders and estimator) with the config an operator would write
@@ -23,6 +24,7 @@ import argparse
 import math
 import sys
 import time
+import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,6 +72,19 @@ def operator_config(run: SimRun, overrides: dict | None = None) -> config.Config
             node = node.setdefault(part, {})
         node.update(kv)
     return config.from_dict(data)
+
+
+def parse_override(text: str) -> tuple[str, str, object]:
+    """``section.key=value`` (value in TOML: 1.5, true, "text") → (section, key, value)."""
+    name, sep, value = text.partition("=")
+    section, dot, key = name.strip().rpartition(".")
+    if not sep or not dot or not section or not key:
+        raise argparse.ArgumentTypeError(f"expected SECTION.KEY=VALUE, got {text!r}")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError as e:
+        raise argparse.ArgumentTypeError(f"bad value in {text!r}: {e}") from None
+    return section, key, parsed
 
 
 def _fused_error_series(run: SimRun, poses: list, t_from: float) -> tuple[np.ndarray, np.ndarray]:
@@ -148,7 +163,7 @@ def _fmt(v: float | None, w: int = 6, p: int = 2) -> str:
 
 def table(results: list[Result], names: list[str]) -> str:
     head = (
-        f"{'scenario':<10} | {'fused RMSE':>10} {'p95':>6} {'max':>6} {'hdg°':>6} | "
+        f"{'scenario':<11} | {'fused RMSE':>10} {'p95':>6} {'max':>6} {'hdg°':>6} | "
         f"{'GPS RMSE':>8} {'p95':>6} {'max':>6} | {'doc RMSE':>8} {'p95':>6} {'max':>6} "
         f"{'hdg°':>6} | {'fused/GPS':>9} | {'extra':<22}"
     )
@@ -167,7 +182,7 @@ def table(results: list[Result], names: list[str]) -> str:
         if mp:
             extra = f"jump moves est. {max(mp):.2f} m"
         lines.append(
-            f"{name:<10} | {f_rmse:10.2f} {_fmt(_mean([r.fused.p95 for r in rs]))} "
+            f"{name:<11} | {f_rmse:10.2f} {_fmt(_mean([r.fused.p95 for r in rs]))} "
             f"{_fmt(max(r.fused.max for r in rs))} "
             f"{_fmt(_mean([r.fused.heading_rmse_deg or math.nan for r in rs]))} | "
             f"{g_rmse:8.2f} {_fmt(_mean([r.gps.p95 for r in rs]))} "
@@ -182,16 +197,17 @@ def table(results: list[Result], names: list[str]) -> str:
 
 def per_seed(results: list[Result]) -> str:
     lines = [
-        f"{'scenario':<10} {'seed':>5} {'fused':>6} {'hdg°':>6} {'GPS':>6} {'doc':>6} "
-        f"{'doc hdg°':>8} {'rejected':>8} {'resets':>6} {'course':>6}"
+        f"{'scenario':<11} {'seed':>5} {'fused':>6} {'hdg°':>6} {'GPS':>6} {'doc':>6} "
+        f"{'doc hdg°':>8} {'rejected':>8} {'resets':>6} {'course':>6} {'chord':>5}"
     ]
     for r in results:
         c = r.counters
         lines.append(
-            f"{r.preset:<10} {r.seed:>5} {r.fused.rmse:6.2f} "
+            f"{r.preset:<11} {r.seed:>5} {r.fused.rmse:6.2f} "
             f"{_fmt(r.fused.heading_rmse_deg)} {r.gps.rmse:6.2f} {r.doc.rmse:6.2f} "
             f"{_fmt(r.doc.heading_rmse_deg, 8)} {c.get('fixes_rejected', 0):8d} "
-            f"{c.get('position_resets', 0):6d} {c.get('course_used', 0):6d}"
+            f"{c.get('position_resets', 0):6d} {c.get('course_used', 0):6d} "
+            f"{c.get('chord_used', 0):5d}"
         )
     return "\n".join(lines)
 
@@ -203,16 +219,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--presets", nargs="+", default=list(presets.PRESETS))
     ap.add_argument("--per-seed", action="store_true", help="also print one row per run")
     ap.add_argument("--jobs", type=int, default=0, help="worker processes (0: one per CPU)")
+    ap.add_argument(
+        "--set",
+        type=parse_override,
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a config key for every run (TOML value), e.g. gps.uere_m=2.5",
+    )
     args = ap.parse_args(argv)
+    overrides: dict[str, dict] = {}
+    for section, key, value in args.set:
+        overrides.setdefault(section, {})[key] = value
     jobs = [(p, s) for p in args.presets for s in args.seeds]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs or None) as ex:
-        futs = [ex.submit(evaluate_one, p, s, args.duration) for p, s in jobs]
+        futs = [ex.submit(evaluate_one, p, s, args.duration, overrides or None) for p, s in jobs]
         results = [f.result() for f in futs]
     print(
         f"# {len(args.seeds)} seeds ({' '.join(map(str, args.seeds))}), {args.duration:g} s "
         f"each; errors in metres after the calibration, means over seeds (max: largest)"
     )
+    for section, key, value in args.set:
+        print(f"# {section}.{key} = {value!r}")
     print(table(results, args.presets))
     if args.per_seed:
         print()

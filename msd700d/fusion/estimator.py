@@ -12,7 +12,9 @@ message into at most one pose:
   of them, the position is reset to GPS so the filter can never lock GPS out; fixes also
   feed the calibration at A and B;
 - ``GpsEpoch`` → its GST sigmas (used for the next fixes) and its course over ground,
-  fused as a heading measurement while driving straight fast enough;
+  fused as a heading measurement while driving straight fast enough; a receiver that
+  sends no course gets the chord between two fixes on a straight drive instead
+  (``fusion.chord``);
 - ``Command`` → calibration steps (``auto`` included), ``set_heading`` and ``reset``.
 
 Time comes only from the messages (``t``), so a replay reproduces a live run exactly.
@@ -29,6 +31,7 @@ from ..messages import Command, GpsEpoch, GpsFix, Message, Pose, WheelSpeeds
 from .augmented import IBX, IBY, IC, IK, IX, IY, IYAW, AugmentedEkf, AugmentedNoise
 from .autocal import AutoCalibration
 from .calibration import Calibration, CalibrationError, CalState
+from .chord import Chord, ChordTracker
 from .geodesy import Datum, LocalFrame
 from .history import Event, History
 from .motion import wrap_angle
@@ -91,6 +94,15 @@ class Estimator:
         self._reject_since: float | None = None
         self._course_rejects = 0
         self._last_course_t: float | None = None
+        h = cfg.heading_aiding
+        self.chords = ChordTracker(
+            r.gps_offset_m,
+            h.chord_min_length_m,
+            h.chord_max_span_s,
+            h.chord_max_yaw_rate_rad_s,
+            cfg.gps.bias_tau_s,
+        )
+        self._chord_rejects = 0
 
     def _new_calibration(self) -> None:
         c = self.cfg.calibration
@@ -144,6 +156,8 @@ class Estimator:
             return ekf.update_position(d[0], d[1], d[2], d[3], d[4])
         if kind == "crs":
             return ekf.update_course(d[0], d[1], d[2], d[3], d[4])
+        if kind == "yaw":
+            return ekf.update_yaw(d[0], d[1], d[2])
         return None  # pragma: no cover
 
     # -- odometry -------------------------------------------------------------------------
@@ -155,6 +169,7 @@ class Estimator:
         dt = m.dt
         if dt is None:
             self.stats["odometry_gaps"] += 1
+            self.chords.clear()  # the motion over the gap is unknown
         else:
             vl, vr = m.v_left, m.v_right
             v = 0.5 * (vr + vl)
@@ -165,6 +180,8 @@ class Estimator:
                 if a < bp[0] or a > bp[1]:
                     w *= bp[2]
             self.history.append(self.ekf, m.t, "odo", (v, w, dt, vl, vr))
+            s = self.ekf.s
+            self.chords.on_odometry(m.t, s[IC] * v, s[IK] * w, dt)
             self.ekf.predict(v, w, dt, vl, vr)
             self.stats["odometry_integrated"] += 1
             if self.cal.state is not CalState.IDLE:
@@ -231,11 +248,11 @@ class Estimator:
         r_white = max((1.0 - g.bias_fraction) * var, g.sigma_floor_m**2)
         ekf = self.ekf
         ekf.bias_var = bias_var
+        t_meas = m.t - g.delay_s
         if not self.initialised:
             self._initialise(zx, zy, var, bias_var)
             accepted = True
         else:
-            t_meas = m.t - g.delay_s
             hfp = self._heading_from_position(m.t)
             accepted = self.history.insert(
                 ekf, t_meas, "pos", (zx, zy, r_white, g.gate_nis, hfp), self._apply
@@ -250,6 +267,9 @@ class Estimator:
             self.last_fix_t = m.t
             self.last_fix = m
             self.cal.on_fix(zx, zy)
+            chord = self.chords.on_fix(t_meas, zx, zy, r_white, bias_var)
+            if chord is not None:
+                self._chord(m.t, chord)
             return
         self.stats["fixes_rejected"] += 1
         self.stats["fixes_rejected:innovation"] += 1
@@ -263,6 +283,8 @@ class Estimator:
             l1 = self.cfg.robot.gps_offset_m
             yaw = ekf.yaw
             ekf.reset_position(zx - l1 * math.cos(yaw), zy - l1 * math.sin(yaw), var, bias_var)
+            # The chords' fixes are kept: they were accepted, and the reset says the filter,
+            # not GPS, was wrong (a heading far off spends its fixes on resets like this).
             self.history.clear()
             self.stats["position_resets"] += 1
             self._rejects = 0
@@ -340,6 +362,39 @@ class Estimator:
             self.history.clear()
             self.stats["heading_resets"] += 1
             self._course_rejects = 0
+
+    def _chord(self, t: float, c: Chord) -> None:
+        """Fuse a fix-to-fix chord as a heading measurement, unless the course is in use.
+
+        The chord gives the yaw at its first fix; the odometry's turn since then carries
+        it to now (the same turn the filter predicted, so the innovation is the one at
+        the first fix), where it is fused as a plain yaw measurement.
+        """
+        h = self.cfg.heading_aiding
+        if not h.enabled or not h.chord_enabled:
+            return
+        last = self._last_course_t
+        if last is not None and t - last <= h.course_recent_s:
+            return  # a course was fused recently: it says the same, better
+        var = max(c.var, math.radians(h.sigma_floor_deg) ** 2)
+        z = wrap_angle(c.yaw_a + c.turn_since_a)
+        t_now = self._last_odo_t if self._last_odo_t is not None else t
+        ok = self.history.insert(self.ekf, t_now, "yaw", (z, var, h.gate_nis), self._apply)
+        if ok is None:  # pragma: no cover - t_now is the latest event
+            self.stats["chord_late"] += 1
+            return
+        if ok:
+            self.stats["chord_used"] += 1
+            self._chord_rejects = 0
+            return
+        self.stats["chord_rejected"] += 1
+        self._chord_rejects += 1
+        if self._chord_rejects >= h.chord_reject_limit:
+            # Chord and heading disagree for good (a heading set wrong by hand).
+            self.ekf.set_yaw(z, var)
+            self.history.clear()
+            self.stats["heading_resets"] += 1
+            self._chord_rejects = 0
 
     def _initialise(self, zx: float, zy: float, var: float, bias_var: float) -> None:
         f = self.cfg.filter
@@ -443,6 +498,8 @@ class Estimator:
         self._rejects = 0
         self._reject_since = None
         self._course_rejects = 0
+        self._chord_rejects = 0
+        self.chords.clear()
 
     # -- output ---------------------------------------------------------------------------
 

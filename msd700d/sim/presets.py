@@ -16,6 +16,8 @@ from msd700d.sim.model import Scenario
 __all__ = [
     "PRESETS",
     "corrupted",
+    "gga_only",
+    "gga_outages",
     "latency",
     "multipath",
     "nominal",
@@ -98,6 +100,21 @@ def corrupted(seed: int = 0, duration_s: float = 300.0) -> Scenario:
     return replace(sc, name="corrupted", corrupt_fraction=0.02, odo=odo)
 
 
+def _gga_only(sc: Scenario, name: str) -> Scenario:
+    return replace(sc, name=name, gps=replace(sc.gps, sentences=("GGA",)))
+
+
+def gga_only(seed: int = 0, duration_s: float = 300.0) -> Scenario:
+    """The nominal run from a receiver that sends GGA alone: no course over ground, so
+    the heading is kept by the fixes (and their chords) only."""
+    return _gga_only(nominal(seed, duration_s), "gga_only")
+
+
+def gga_outages(seed: int = 0, duration_s: float = 300.0) -> Scenario:
+    """The outages run from a GGA-only receiver."""
+    return _gga_only(outages(seed, duration_s), "gga_outages")
+
+
 PRESETS: dict[str, Callable[[int, float], Scenario]] = {
     "nominal": nominal,
     "skid_1_2": skid_1_2,
@@ -106,6 +123,8 @@ PRESETS: dict[str, Callable[[int, float], Scenario]] = {
     "multipath": multipath,
     "latency": latency,
     "corrupted": corrupted,
+    "gga_only": gga_only,
+    "gga_outages": gga_outages,
 }
 
 
