@@ -82,6 +82,49 @@ def gps_errors(run: SimRun, t_from: float) -> Errors:
     return _stats("raw GPS fixes", np.hypot(f.x[m] - f.x_true[m], f.y[m] - f.y_true[m]), None)
 
 
+def oracle_errors(run: SimRun, t_from: float) -> Errors:
+    """The best a causal estimator could do with these fixes: the position error of a
+    Kalman filter that knows the true motion (perfect odometry and heading), which fixes
+    carry a multipath jump (and skips them) and the receiver's exact error model — per
+    axis, a constant offset (the unknown start) plus the Gauss–Markov wander plus white
+    noise, states [offset, wander]. What remains is the part of the receiver's error
+    that no filter can tell from where the robot is: the slow wander, averaged down only
+    as fast as it decorrelates. The fused track's RMSE divided by this one says how far
+    from the information limit the estimator is."""
+    f = run.fixes
+    g = run.scenario.gps
+    keep = ~f.multipath
+    t = f.t_epoch[keep]
+    if len(t) == 0:
+        return _stats("oracle bound", np.array([]), None)
+    sw2 = g.white_sigma_m**2
+    sb2 = g.wander_sigma_m**2
+    tau = g.wander_tau_s if g.wander_tau_s > 0 else math.inf
+    sq = []
+    for z_all, true_all in ((f.x, f.x_true), (f.y, f.y_true)):
+        z, true = z_all[keep], true_all[keep]
+        y = z - (true - true[0])  # the fixes with the true motion taken out
+        off, b = float(y[0]), 0.0
+        p00, p01, p11 = 1e12, 0.0, sb2  # offset unknown; the wander stationary
+        err = np.empty(len(y))
+        for k in range(len(y)):
+            if k:
+                phi = math.exp(-(t[k] - t[k - 1]) / tau)
+                b *= phi
+                p01 *= phi
+                p11 = phi * phi * p11 + sb2 * (1.0 - phi * phi)
+            s = p00 + 2.0 * p01 + p11 + sw2  # H = [1, 1]
+            k0, k1 = (p00 + p01) / s, (p01 + p11) / s
+            innov = float(y[k]) - off - b
+            off += k0 * innov
+            b += k1 * innov
+            p00, p01, p11 = p00 - k0 * (p00 + p01), p01 - k0 * (p01 + p11), p11 - k1 * (p01 + p11)
+            err[k] = off - float(true[0])
+        sq.append(err**2)
+    m = f.t_arrival[keep] >= t_from
+    return _stats("oracle bound", np.sqrt(sq[0] + sq[1])[m], None)
+
+
 def odometry_only(run: SimRun, t_from: float, wheel_base: float = 0.325) -> Errors:
     """Dead reckoning from the true pose at ``t_from``, wheel odometry alone."""
     dec = OdomDecoder(max_dt=0.5, max_wheel_speed=10.0)

@@ -26,7 +26,7 @@ import sys
 import time
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +51,7 @@ class Result:
     fused: evaluation.Errors
     gps: evaluation.Errors
     doc: evaluation.Errors
+    oracle: evaluation.Errors
     outage_max: float | None = None
     multipath_shift: float | None = None
     counters: dict[str, int] = field(default_factory=dict)
@@ -94,22 +95,27 @@ def _fused_error_series(run: SimRun, poses: list, t_from: float) -> tuple[np.nda
     return t, np.hypot(np.array([p.x for p in ps]) - tx, np.array([p.y for p in ps]) - ty)
 
 
-def _multipath_shift(run: SimRun, t: np.ndarray, err: np.ndarray) -> float | None:
-    fx = run.fixes
-    if not fx.multipath.any():
+def _multipath_shift(run: SimRun, cfg: config.Config, poses: list, t_from: float) -> float | None:
+    """How far the multipath jumps moved the estimate: the largest distance between the
+    fused track and the track of the run's jump-free twin (the same scenario with
+    ``multipath_jumps = 0``, which shares every other error), after ``t_from``. This
+    counts everything the jumps cause — the bad fixes that get through the gate, and the
+    weight the next good fixes get because the bad ones were refused."""
+    sc = run.scenario
+    if not sc.gps.multipath_jumps:
         return None
-    worst = 0.0
-    idx = np.flatnonzero(fx.multipath)
-    # Group consecutive epochs into jumps.
-    groups = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
-    for g in groups:
-        a = fx.t_arrival[g[0]]
-        b = fx.t_arrival[g[-1]] + 3.0
-        before = err[(t >= a - 0.05) & (t < a)]
-        during = err[(t >= a) & (t <= b)]
-        if len(before) and len(during):
-            worst = max(worst, float(during.max() - before[-1]))
-    return worst
+    twin = simulate(replace(sc, gps=replace(sc.gps, multipath_jumps=0)))
+    other = replay_frames(twin.frames, cfg, keep=True).poses
+    if len(other) != len(poses):  # the same odometry frames give the same poses
+        raise RuntimeError(f"twin run has {len(other)} poses, not {len(poses)}")
+    return max(
+        (
+            math.hypot(a.x - b.x, a.y - b.y)
+            for a, b in zip(poses, other, strict=True)
+            if a.t >= t_from
+        ),
+        default=0.0,
+    )
 
 
 def _outage_max(run: SimRun, t: np.ndarray, err: np.ndarray) -> float | None:
@@ -146,8 +152,9 @@ def evaluate_one(name: str, seed: int, duration: float, overrides: dict | None =
         fused,
         gps,
         doc,
+        evaluation.oracle_errors(run, t_from),
         outage_max=_outage_max(run, t, err),
-        multipath_shift=_multipath_shift(run, t, err),
+        multipath_shift=_multipath_shift(run, cfg, res.poses, t_from),
         counters=res.estimator.get("counters", {}),
         seconds=time.perf_counter() - t0,
     )
@@ -165,7 +172,7 @@ def table(results: list[Result], names: list[str]) -> str:
     head = (
         f"{'scenario':<11} | {'fused RMSE':>10} {'p95':>6} {'max':>6} {'hdg°':>6} | "
         f"{'GPS RMSE':>8} {'p95':>6} {'max':>6} | {'doc RMSE':>8} {'p95':>6} {'max':>6} "
-        f"{'hdg°':>6} | {'fused/GPS':>9} | {'extra':<22}"
+        f"{'hdg°':>6} | {'fused/GPS':>9} {'bound/GPS':>9} | {'extra':<22}"
     )
     lines = [head, "-" * len(head)]
     for name in names:
@@ -190,7 +197,8 @@ def table(results: list[Result], names: list[str]) -> str:
             f"{_mean([r.doc.rmse for r in rs]):8.2f} {_fmt(_mean([r.doc.p95 for r in rs]))} "
             f"{_fmt(max(r.doc.max for r in rs))} "
             f"{_fmt(_mean([r.doc.heading_rmse_deg or math.nan for r in rs]))} | "
-            f"{f_rmse / g_rmse:9.2f} | {extra:<22}"
+            f"{f_rmse / g_rmse:9.2f} {_mean([r.oracle.rmse for r in rs]) / g_rmse:9.2f} | "
+            f"{extra:<22}"
         )
     return "\n".join(lines)
 
@@ -198,16 +206,18 @@ def table(results: list[Result], names: list[str]) -> str:
 def per_seed(results: list[Result]) -> str:
     lines = [
         f"{'scenario':<11} {'seed':>5} {'fused':>6} {'hdg°':>6} {'GPS':>6} {'doc':>6} "
-        f"{'doc hdg°':>8} {'rejected':>8} {'resets':>6} {'course':>6} {'chord':>5}"
+        f"{'doc hdg°':>8} {'bound':>6} {'rejected':>8} {'resets':>6} {'course':>6} "
+        f"{'chord':>5} {'outage':>6} {'jump':>5}"
     ]
     for r in results:
         c = r.counters
         lines.append(
             f"{r.preset:<11} {r.seed:>5} {r.fused.rmse:6.2f} "
             f"{_fmt(r.fused.heading_rmse_deg)} {r.gps.rmse:6.2f} {r.doc.rmse:6.2f} "
-            f"{_fmt(r.doc.heading_rmse_deg, 8)} {c.get('fixes_rejected', 0):8d} "
+            f"{_fmt(r.doc.heading_rmse_deg, 8)} {r.oracle.rmse:6.2f} "
+            f"{c.get('fixes_rejected', 0):8d} "
             f"{c.get('position_resets', 0):6d} {c.get('course_used', 0):6d} "
-            f"{c.get('chord_used', 0):5d}"
+            f"{c.get('chord_used', 0):5d} {_fmt(r.outage_max)} {_fmt(r.multipath_shift, 5)}"
         )
     return "\n".join(lines)
 

@@ -158,6 +158,7 @@ def gps_lines(
     start_utc: datetime,
     multipath_after: float,
     rng: np.random.Generator,
+    rng_multipath: np.random.Generator,
 ) -> tuple[Lines, GpsFixes]:
     """NMEA sentences for every epoch, and the fixes they carry."""
     unknown = [s for s in gps.sentences if s not in _SENTENCES]
@@ -182,7 +183,7 @@ def gps_lines(
     err = rng.normal(0.0, 1.0, (n, 3)) * gps.white_sigma_m * axis_sigma
     err += _wander(n, dt, gps.wander_sigma_m, gps.wander_tau_s, rng) * axis_sigma
     outage = _in_windows(run_t, gps.outages)
-    jumps = _multipath(gps, n, (run_t >= multipath_after) & ~outage, rng)
+    jumps = _multipath(gps, n, (run_t >= multipath_after) & ~outage, rng_multipath)
     err[:, :2] += jumps
     sats, hdop = _satellites(n, dt, rng)
 

@@ -87,8 +87,10 @@ def simulate(scenario: Scenario) -> SimRun:
     sc = scenario
     if sc.duration_s <= 0:
         raise ValueError(f"duration_s must be positive, got {sc.duration_s!r}")
-    rng_route, rng_odo, rng_gps, rng_gps_damage, rng_odo_damage = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(sc.seed).spawn(5)
+    # Multipath has a stream of its own, so a run and its jump-free twin (the same scenario
+    # with multipath_jumps = 0) share every other error: the jumps' effect is measurable.
+    rng_route, rng_odo, rng_gps, rng_gps_damage, rng_odo_damage, rng_multipath = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(sc.seed).spawn(6)
     )
     start_yaw = (
         float(rng_route.uniform(-math.pi, math.pi)) if sc.start_yaw is None else sc.start_yaw
@@ -118,6 +120,7 @@ def simulate(scenario: Scenario) -> SimRun:
         sc.start_utc,
         calibration_end,
         rng_gps,
+        rng_multipath,
     )
     gps, gps_bad = corrupt_lines(gps, sc.corrupt_fraction, rng_gps_damage)
     odo, odo_bad = corrupt_lines(odo, sc.corrupt_fraction, rng_odo_damage)

@@ -1,0 +1,48 @@
+"""tools/evaluate.py's measures: the oracle bound and the multipath twin."""
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from msd700d import evaluation
+from msd700d.sim import presets, simulate
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+import evaluate
+
+
+def test_multipath_twin_shares_every_other_error():
+    sc = presets.multipath(seed=7, duration_s=200)
+    run = simulate(sc)
+    twin = simulate(replace(sc, gps=replace(sc.gps, multipath_jumps=0)))
+    a, b = run.fixes, twin.fixes
+    assert a.multipath.sum() >= 3 and not b.multipath.any()
+    clean = ~a.multipath
+    assert np.array_equal(a.x[clean], b.x[clean]) and np.array_equal(a.y[clean], b.y[clean])
+    assert np.abs(a.x[~clean] - b.x[~clean]).max() > 5.0  # the jumps themselves differ
+    odo = [f for f in run.frames if f.stream == "odo"]
+    assert odo == [f for f in twin.frames if f.stream == "odo"]
+
+
+def test_oracle_bound_is_the_information_limit():
+    base = presets.nominal(seed=3, duration_s=300)
+    white = simulate(replace(base, gps=replace(base.gps, wander_sigma_m=0.0)))
+    t_from = white.calibration["finish"] + 1.0
+    # White noise only: the offset is averaged down like 1/sqrt(n) (1.2 m per axis, >60 fixes).
+    assert evaluation.oracle_errors(white, t_from).rmse < 0.25
+    run = simulate(base)
+    bound = evaluation.oracle_errors(run, t_from).rmse
+    gps = evaluation.gps_errors(run, t_from).rmse
+    # With the 30 s wander the limit is a sizeable part of the raw error, never all of it.
+    assert 0.1 * gps < bound < 0.9 * gps
+
+
+def test_evaluate_one_reports_the_counterfactual_jump_shift():
+    r = evaluate.evaluate_one("multipath", 11, 200.0)
+    assert r.multipath_shift is not None and 0.0 <= r.multipath_shift < 1.0
+    assert r.fused.rmse < r.gps.rmse
+    assert np.isfinite(r.oracle.rmse) and r.oracle.rmse > 0
+    text = evaluate.table([r], ["multipath"]) + evaluate.per_seed([r])
+    assert "bound/GPS" in text and "jump moves est." in text
