@@ -310,7 +310,10 @@ class HeadingAidingConfig:
         1.0, "Smallest course (or chord) sigma believed.", "deg", _positive
     )
     gate_nis: float = _key(
-        16.0, "Innovation gate for the course and the chord (16 = 4 sigma).", "", _positive
+        16.0,
+        "Innovation gate for the course, the chord and the compass (16 = 4 sigma).",
+        "",
+        _positive,
     )
     course_recent_s: float = _key(
         120.0,
@@ -497,8 +500,9 @@ class OdometryConfig:
     )
     compass_enabled: bool = _key(
         False,
-        "rosserial: emit the CMPS12 bearing as a heading measurement. Off: the research "
-        "document found the compass unreliable; the estimator does not fuse it yet.",
+        "rosserial: fuse the CMPS12 bearing as a heading measurement (gated by "
+        "heading_aiding.gate_nis; counted as compass_used / compass_rejected). Off: the "
+        "research document found the compass unreliable next to the motors.",
     )
     compass_sigma_deg: float = _key(
         10.0, "rosserial: 1-sigma of the compass heading.", "deg", _positive

@@ -118,7 +118,20 @@ class Command:
     body: dict[str, Any] = field(default_factory=dict)
 
 
-Message = WheelSpeeds | GpsFix | GpsEpoch | Command
+@dataclass(frozen=True, slots=True)
+class Heading:
+    """An absolute heading from a sensor on the robot (the CMPS12 compass over rosserial).
+
+    ``heading_deg``: clockwise from true north in [0, 360) (the sensor's bearing with its
+    declination and mounting offset applied); ``sigma_deg``: its 1-sigma.
+    """
+
+    t: float
+    heading_deg: float
+    sigma_deg: float
+
+
+Message = WheelSpeeds | GpsFix | GpsEpoch | Command | Heading
 
 
 @dataclass(slots=True)

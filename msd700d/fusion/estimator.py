@@ -27,7 +27,7 @@ from collections import Counter
 from typing import Any
 
 from ..config import Config, NoiseConfig
-from ..messages import Command, GpsEpoch, GpsFix, Message, Pose, WheelSpeeds
+from ..messages import Command, GpsEpoch, GpsFix, Heading, Message, Pose, WheelSpeeds
 from .augmented import IBX, IBY, IC, IK, IX, IY, IYAW, AugmentedEkf, AugmentedNoise
 from .autocal import AutoCalibration
 from .calibration import Calibration, CalibrationError, CalState
@@ -141,6 +141,8 @@ class Estimator:
             self.on_epoch(msg)
         elif isinstance(msg, Command):
             self.on_command(msg)
+        elif isinstance(msg, Heading):
+            self.on_heading(msg)
         return None
 
     # -- history events -------------------------------------------------------------------
@@ -395,6 +397,32 @@ class Estimator:
             self.history.clear()
             self.stats["heading_resets"] += 1
             self._chord_rejects = 0
+
+    # -- compass ---------------------------------------------------------------------------
+
+    def on_heading(self, m: Heading) -> None:
+        """Fuse a compass heading as a yaw measurement (innovation-gated like the course).
+
+        Unlike the course it needs no motion, and unlike the course it is never imposed
+        after repeated rejections: a magnetometer next to motors and steel can be off for
+        good, and a rejected compass is only counted (``compass_rejected``).
+        """
+        if not self.initialised:
+            self.stats["compass_before_first_fix"] += 1
+            return
+        if not (math.isfinite(m.heading_deg) and math.isfinite(m.sigma_deg) and m.sigma_deg > 0):
+            self.stats["compass_rejected:not_finite"] += 1
+            return
+        var = math.radians(m.sigma_deg) ** 2
+        z = heading_to_yaw(m.heading_deg)
+        gate = self.cfg.heading_aiding.gate_nis
+        # Through the history, so a late fix fused before it does not drop its effect.
+        t = max(m.t, self._last_odo_t) if self._last_odo_t is not None else m.t
+        ok = self.history.insert(self.ekf, t, "yaw", (z, var, gate), self._apply)
+        if ok:
+            self.stats["compass_used"] += 1
+        else:
+            self.stats["compass_rejected"] += 1
 
     def _initialise(self, zx: float, zy: float, var: float, bias_var: float) -> None:
         f = self.cfg.filter

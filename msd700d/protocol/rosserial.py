@@ -43,7 +43,7 @@ import struct
 from collections import Counter
 from dataclasses import dataclass
 
-from msd700d.messages import WheelSpeeds
+from msd700d.messages import Heading, WheelSpeeds
 from msd700d.protocol.tally import Tally
 
 __all__ = [
@@ -433,19 +433,9 @@ def layout_for(info: TopicInfo) -> MessageLayout | None:
 # -- the decoder ---------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True)
-class CompassHeading:
-    """The CMPS12 bearing as a heading measurement (optional, off by default).
-
-    ``heading_deg``: clockwise from true north in [0, 360), i.e. the compass bearing plus
-    the configured offset (magnetic declination + mounting). ``sigma_deg``: its 1-sigma.
-    Not a :data:`~msd700d.messages.Message` of the contract yet: the estimator ignores
-    it until it learns to fuse it as a yaw measurement.
-    """
-
-    t: float
-    heading_deg: float
-    sigma_deg: float
+# The compass bearing as a heading measurement (optional, off by default): the
+# contract's Heading, under the name this module has always used for it.
+CompassHeading = Heading
 
 
 class RosserialDecoder:
