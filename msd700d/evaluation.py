@@ -83,7 +83,8 @@ def gps_errors(run: SimRun, t_from: float) -> Errors:
 
 
 def oracle_errors(run: SimRun, t_from: float) -> Errors:
-    """The best a causal estimator could do with these fixes: the position error of a
+    """What the best causal estimator would do with these fixes, on average (a single run
+    can come out better by luck): the position error of a
     Kalman filter that knows the true motion (perfect odometry and heading), which fixes
     carry a multipath jump (and skips them) and the receiver's exact error model — per
     axis, a constant offset (the unknown start) plus the Gauss–Markov wander plus white
@@ -96,7 +97,7 @@ def oracle_errors(run: SimRun, t_from: float) -> Errors:
     keep = ~f.multipath
     t = f.t_epoch[keep]
     if len(t) == 0:
-        return _stats("oracle bound", np.array([]), None)
+        return _stats("oracle (true motion)", np.array([]), None)
     sw2 = g.white_sigma_m**2
     sb2 = g.wander_sigma_m**2
     tau = g.wander_tau_s if g.wander_tau_s > 0 else math.inf
@@ -122,7 +123,7 @@ def oracle_errors(run: SimRun, t_from: float) -> Errors:
             err[k] = off - float(true[0])
         sq.append(err**2)
     m = f.t_arrival[keep] >= t_from
-    return _stats("oracle bound", np.sqrt(sq[0] + sq[1])[m], None)
+    return _stats("oracle (true motion)", np.sqrt(sq[0] + sq[1])[m], None)
 
 
 def odometry_only(run: SimRun, t_from: float, wheel_base: float = 0.325) -> Errors:

@@ -1,4 +1,4 @@
-"""tools/evaluate.py's measures: the oracle bound and the multipath twin."""
+"""tools/evaluate.py's measures: the oracle (the information limit) and the multipath twin."""
 
 import sys
 from dataclasses import replace
@@ -26,7 +26,7 @@ def test_multipath_twin_shares_every_other_error():
     assert odo == [f for f in twin.frames if f.stream == "odo"]
 
 
-def test_oracle_bound_is_the_information_limit():
+def test_oracle_is_the_information_limit():
     base = presets.nominal(seed=3, duration_s=300)
     white = simulate(replace(base, gps=replace(base.gps, wander_sigma_m=0.0)))
     t_from = white.calibration["finish"] + 1.0
@@ -45,4 +45,4 @@ def test_evaluate_one_reports_the_counterfactual_jump_shift():
     assert r.fused.rmse < r.gps.rmse
     assert np.isfinite(r.oracle.rmse) and r.oracle.rmse > 0
     text = evaluate.table([r], ["multipath"]) + evaluate.per_seed([r])
-    assert "bound/GPS" in text and "jump moves est." in text
+    assert "oracle/GPS" in text and "jump moves est." in text

@@ -172,7 +172,7 @@ def table(results: list[Result], names: list[str]) -> str:
     head = (
         f"{'scenario':<11} | {'fused RMSE':>10} {'p95':>6} {'max':>6} {'hdg°':>6} | "
         f"{'GPS RMSE':>8} {'p95':>6} {'max':>6} | {'doc RMSE':>8} {'p95':>6} {'max':>6} "
-        f"{'hdg°':>6} | {'fused/GPS':>9} {'bound/GPS':>9} | {'extra':<22}"
+        f"{'hdg°':>6} | {'fused/GPS':>9} {'oracle/GPS':>10} | {'extra':<22}"
     )
     lines = [head, "-" * len(head)]
     for name in names:
@@ -197,7 +197,7 @@ def table(results: list[Result], names: list[str]) -> str:
             f"{_mean([r.doc.rmse for r in rs]):8.2f} {_fmt(_mean([r.doc.p95 for r in rs]))} "
             f"{_fmt(max(r.doc.max for r in rs))} "
             f"{_fmt(_mean([r.doc.heading_rmse_deg or math.nan for r in rs]))} | "
-            f"{f_rmse / g_rmse:9.2f} {_mean([r.oracle.rmse for r in rs]) / g_rmse:9.2f} | "
+            f"{f_rmse / g_rmse:9.2f} {_mean([r.oracle.rmse for r in rs]) / g_rmse:10.2f} | "
             f"{extra:<22}"
         )
     return "\n".join(lines)
@@ -206,7 +206,7 @@ def table(results: list[Result], names: list[str]) -> str:
 def per_seed(results: list[Result]) -> str:
     lines = [
         f"{'scenario':<11} {'seed':>5} {'fused':>6} {'hdg°':>6} {'GPS':>6} {'doc':>6} "
-        f"{'doc hdg°':>8} {'bound':>6} {'rejected':>8} {'resets':>6} {'course':>6} "
+        f"{'doc hdg°':>8} {'oracle':>6} {'rejected':>8} {'resets':>6} {'course':>6} "
         f"{'chord':>5} {'outage':>6} {'jump':>5}"
     ]
     for r in results:
