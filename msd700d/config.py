@@ -158,6 +158,13 @@ class FilterConfig:
         "1/s",
         _non_negative,
     )
+    learned_state_file: str = _key(
+        "auto",
+        "Where the daemon keeps what it learnt about the robot (the yaw-rate and speed "
+        "scales) across restarts, so the first turn after a restart does not relearn the "
+        'skid: a path; "auto" = learned.json in the systemd StateDirectory when run as '
+        'the service, else none; "" = off. Replay and sim never use it.',
+    )
     history_s: float = _key(
         2.0,
         "State and odometry history kept to fuse late measurements at their own time "

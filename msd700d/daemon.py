@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
 
-from . import __version__, logs
+from . import __version__, learned_state, logs
 from .config import Config
 from .fusion.augmented import IMPLEMENTATION as FILTER_CORE
 from .messages import Command, Frame
@@ -70,6 +70,9 @@ class Daemon:
         self.log = logs.get("msd700d")
         self.notifier = notifier or Notifier()
         self.pipeline = Pipeline(cfg)
+        path = learned_state.resolve(cfg.filter.learned_state_file)
+        self.learned = None if path is None else learned_state.Keeper(path, cfg.robot.wheel_base_m)
+        self._learned_save: asyncio.Task[None] | None = None
         self.queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=QUEUE_SIZE)
         self.started = stamp()
         self.counts: Counter[str] = Counter()
@@ -187,6 +190,7 @@ class Daemon:
             if cls is _Tick:
                 self.notifier.watchdog()
                 self.notifier.status(self.status_line())
+                self._keep_learned()
                 continue
             if cls is _Stop:
                 return
@@ -206,6 +210,45 @@ class Daemon:
                 self.counts[key] += 1
                 if self.counts[key] == 1:
                     self.log.exception("error handling message", message=repr(item)[:200])
+
+    # -- learnt state across restarts -------------------------------------------------------
+
+    def _load_learned(self) -> None:
+        keeper = self.learned
+        if keeper is None:
+            return
+        data = keeper.load()
+        if data is not None:
+            self.pipeline.estimator.start_from(data)
+            self.log.info("starting from learnt scales", path=str(keeper.path), **data)
+        elif keeper.error is not None:
+            self.log.warning("learnt state not used", path=str(keeper.path), error=keeper.error)
+
+    def _keep_learned(self) -> None:
+        keeper = self.learned
+        if keeper is None:
+            return
+        learned = self.pipeline.estimator.learned()
+        if keeper.due(learned, stamp()):
+            assert learned is not None
+            utc = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+            # A file write and two fsyncs: off the loop, so the filter never waits on them.
+            self._learned_save = asyncio.create_task(
+                asyncio.to_thread(keeper.save, learned, utc), name="learned-save"
+            )
+
+    async def _save_learned_at_exit(self) -> None:
+        keeper = self.learned
+        if keeper is None:
+            return
+        if self._learned_save is not None:
+            await asyncio.gather(self._learned_save, return_exceptions=True)
+        keeper.every_s = 0.0
+        self._keep_learned()
+        if self._learned_save is not None:
+            await asyncio.gather(self._learned_save, return_exceptions=True)
+        if keeper.error is not None:
+            self.log.warning("learnt state not saved", error=keeper.error)
 
     async def tick_loop(self) -> None:
         interval = min(self.notifier.watchdog_interval_s or 1.0, 1.0)
@@ -307,6 +350,7 @@ class Daemon:
                 "sync_errors": rec.sync_errors,
                 "error": None if rec.error is None else str(rec.error),
             },
+            "learned_state": None if self.learned is None else self.learned.status(),
             "internal_errors": {k: v for k, v in self.counts.items() if k.startswith("internal")},
         }
 
@@ -333,6 +377,7 @@ class Daemon:
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, self.request_stop)
         self.open_recorder()
+        self._load_learned()
         await self.control.start()
         ekf = asyncio.create_task(self.ekf_loop(), name="ekf")
         inputs = [
@@ -373,6 +418,7 @@ class Daemon:
         for t in [*helpers, ekf, stop_wait]:
             t.cancel()
         await asyncio.gather(*helpers, ekf, stop_wait, return_exceptions=True)
+        await self._save_learned_at_exit()
         if self.recorder is not None:
             self.recorder.close()
         self.output.close()

@@ -171,6 +171,8 @@ async def _sim(args: argparse.Namespace) -> int:
         sections.setdefault("robot", {})["gps_offset_m"] = args.antenna_offset
     if args.record:
         sections.setdefault("record", {})["dir"] = str(Path(args.record).resolve())
+    # A simulated robot learns nothing the real one should start from.
+    sections.setdefault("filter", {})["learned_state_file"] = ""
     try:
         config_mod.from_dict(sections)
     except config_mod.ConfigError as e:

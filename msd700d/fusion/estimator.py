@@ -80,6 +80,9 @@ class Estimator:
         bp = cfg.bandpass
         self._bp = (bp.low_rad_s, bp.high_rad_s, bp.gain) if bp.enabled else None
         self._l2 = r.wheel_base_m
+        # The scales' start (value, sigma): the config's, or an earlier run's (start_from).
+        self._k0 = (cfg.filter.yaw_rate_scale, cfg.filter.yaw_rate_scale_sigma)
+        self._c0 = (1.0, cfg.filter.speed_scale_sigma)
         self._apply = self._apply_event
         self.stats: Counter[str] = Counter()
         self._new_calibration()
@@ -424,19 +427,67 @@ class Estimator:
         else:
             self.stats["compass_rejected"] += 1
 
+    # -- what outlives a restart --------------------------------------------------------
+
+    def learned(self) -> dict[str, float] | None:
+        """The robot's learnt scales (see ``learned_state``), once they are learnt: the
+        yaw-rate scale's sigma is at most half the configured start sigma (a fixed scale,
+        sigma 0, counts as learnt: it is what the operator set). None before that."""
+        if not self.initialised:
+            return None
+        f = self.cfg.filter
+        s = self.ekf.s
+        P = self.ekf.P
+        sk = math.sqrt(max(float(P[IK, IK]), 0.0))
+        sc = math.sqrt(max(float(P[IC, IC]), 0.0))
+        if f.yaw_rate_scale_sigma > 0 and sk > 0.5 * f.yaw_rate_scale_sigma:
+            return None
+        return {
+            "yaw_rate_scale": s[IK],
+            "yaw_rate_scale_sigma": sk,
+            "speed_scale": s[IC],
+            "speed_scale_sigma": sc,
+        }
+
+    def start_from(self, learned: dict[str, float]) -> None:
+        """Start the scales from what an earlier run learnt (``learned()`` of that run)
+        instead of the config's initial values. Their start sigma is twice the learnt one,
+        at least 0.05 and at most the configured one, so the filter still adapts to a new
+        ground; a scale the config fixes (sigma 0) stays as configured."""
+        f = self.cfg.filter
+
+        def start(
+            value: float, sigma: float, cfg_value: float, cfg_sigma: float
+        ) -> tuple[float, float]:
+            if cfg_sigma <= 0:
+                return cfg_value, 0.0
+            return value, min(cfg_sigma, max(2.0 * sigma, 0.05))
+
+        self._k0 = start(
+            learned["yaw_rate_scale"],
+            learned["yaw_rate_scale_sigma"],
+            f.yaw_rate_scale,
+            f.yaw_rate_scale_sigma,
+        )
+        self._c0 = start(
+            learned["speed_scale"], learned["speed_scale_sigma"], 1.0, f.speed_scale_sigma
+        )
+        self.stats["started_from_learned"] += 1
+
     def _initialise(self, zx: float, zy: float, var: float, bias_var: float) -> None:
         f = self.cfg.filter
         yaw = heading_to_yaw(f.initial_heading_deg)
         l1 = self.cfg.robot.gps_offset_m
         ekf = self.ekf
+        (k0, sk0), (c0, sc0) = self._k0, self._c0
         ekf.reset(
-            [zx - l1 * math.cos(yaw), zy - l1 * math.sin(yaw), yaw, f.yaw_rate_scale, 1.0, 0, 0],
+            [zx - l1 * math.cos(yaw), zy - l1 * math.sin(yaw), yaw, k0, c0, 0, 0],
             [
                 var,
                 var,
                 math.radians(f.initial_heading_sigma_deg) ** 2,
-                f.yaw_rate_scale_sigma**2,
-                f.speed_scale_sigma**2,
+                sk0**2,
+                sc0**2,
                 bias_var,
                 bias_var,
             ],
