@@ -84,6 +84,7 @@ class Estimator:
         self._k0 = (cfg.filter.yaw_rate_scale, cfg.filter.yaw_rate_scale_sigma)
         self._c0 = (1.0, cfg.filter.speed_scale_sigma)
         self._apply = self._apply_event
+        self._chords_were_live = False
         self.stats: Counter[str] = Counter()
         self._new_calibration()
         self.initialised = False
@@ -185,8 +186,9 @@ class Estimator:
                 if a < bp[0] or a > bp[1]:
                     w *= bp[2]
             self.history.append(self.ekf, m.t, "odo", (v, w, dt, vl, vr))
-            s = self.ekf.s
-            self.chords.on_odometry(m.t, s[IC] * v, s[IK] * w, dt)
+            if self._chords_live(m.t):
+                s = self.ekf.s
+                self.chords.on_odometry(m.t, s[IC] * v, s[IK] * w, dt)
             self.ekf.predict(v, w, dt, vl, vr)
             self.stats["odometry_integrated"] += 1
             if self.cal.state is not CalState.IDLE:
@@ -272,7 +274,11 @@ class Estimator:
             self.last_fix_t = m.t
             self.last_fix = m
             self.cal.on_fix(zx, zy)
-            chord = self.chords.on_fix(t_meas, zx, zy, r_white, bias_var)
+            chord = (
+                self.chords.on_fix(t_meas, zx, zy, r_white, bias_var)
+                if self._chords_live(m.t)
+                else None
+            )
             if chord is not None:
                 self._chord(m.t, chord)
             return
@@ -367,6 +373,18 @@ class Estimator:
             self.history.clear()
             self.stats["heading_resets"] += 1
             self._course_rejects = 0
+
+    def _chords_live(self, t: float) -> bool:
+        """Whether the chord tracker follows the drive: only while a chord could be used
+        (no course fused for ``course_recent_s``), so a receiver with a course pays
+        nothing for it. It starts afresh each time it comes on."""
+        h = self.cfg.heading_aiding
+        last = self._last_course_t
+        live = h.enabled and h.chord_enabled and (last is None or t - last > h.course_recent_s)
+        if live and not self._chords_were_live:
+            self.chords.clear()
+        self._chords_were_live = live
+        return live
 
     def _chord(self, t: float, c: Chord) -> None:
         """Fuse a fix-to-fix chord as a heading measurement, unless the course is in use.
