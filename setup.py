@@ -10,6 +10,7 @@ setup(
             "msd700d.fusion._ekf7",
             ["msd700d/fusion/_ekf7.c"],
             extra_compile_args=["-O2", "-Wall", "-Wextra"],
+            libraries=["m"],  # sin, cos, exp, remainder: not every libpython pulls libm in
             optional=True,
         )
     ]
