@@ -144,11 +144,12 @@ class FilterConfig:
         _non_negative,
     )
     speed_scale_sigma: float = _key(
-        0.0,
-        "1-sigma of the initial odometry speed scale (true speed = c x wheel speed); "
-        "0 = fixed at 1, not learnt. Off by default: over the tens of seconds GPS needs to "
-        "see it, a speed scale looks like the receiver's wander, and learning it measured "
-        "worse even with a 3 % scale error (docs/accuracy.md).",
+        0.04,
+        "1-sigma of the initial odometry speed scale (true speed = c x wheel speed: a "
+        "wheel radius or tyre wear off); 0 = fixed at 1, not learnt. Learnt mostly from "
+        "the speed over ground (heading_aiding.speed_enabled), which the position's wander "
+        "does not disturb; a 10 % scale error then costs nothing measurable "
+        "(docs/accuracy.md).",
         "",
         _non_negative,
     )
@@ -309,9 +310,15 @@ class HeadingAidingConfig:
     speed_sigma_mps: float = _key(
         0.1,
         "1-sigma of the receiver's velocity per axis; the course sigma is "
-        "atan(speed_sigma / speed).",
+        "atan(speed_sigma / speed), and it is the speed over ground's sigma.",
         "m/s",
         _positive,
+    )
+    speed_enabled: bool = _key(
+        True,
+        "Fuse the speed over ground (RMC/VTG, from Doppler: free of the position's "
+        "wander) as a measurement of the odometry's speed scale, while that is learnt "
+        "(filter.speed_scale_sigma > 0).",
     )
     sigma_floor_deg: float = _key(
         1.0, "Smallest course (or chord) sigma believed.", "deg", _positive

@@ -91,7 +91,17 @@ def test_measurement_jacobians_match_finite_differences(p):
     for i in range(2):
         for j in range(7):
             assert hj[i][j] == pytest.approx(fd[i][j], abs=1e-6)
+    _hs, srow = motion.speed_measurement(s, L1, v, w)
     if abs(v) > 0.05:
+        for j in range(7):
+            hi, lo = list(s), list(s)
+            hi[j] += 1e-6
+            lo[j] -= 1e-6
+            d = (
+                motion.speed_measurement(hi, L1, v, w)[0]
+                - motion.speed_measurement(lo, L1, v, w)[0]
+            ) / 2e-6
+            assert srow[j] == pytest.approx(d, abs=1e-5)
         _hc, row = motion.course_measurement(s, L1, v, w)
 
         def course(ss):
@@ -162,7 +172,7 @@ def test_core_matches_filterpy_over_thousands_of_steps(Ekf):
     ref.x = np.array([s0]).T
     ref.P = np.diag(var0)
     vl = vr = 0.0
-    n_course = 0
+    n_course = n_speed = 0
     for k in range(4000):
         if k % 200 == 0:  # a new manoeuvre: straight, arc, spin or stop
             kind = rng.integers(4)
@@ -199,11 +209,24 @@ def test_core_matches_filterpy_over_thousands_of_steps(Ekf):
             core.update_course(z, r, v, w)
             ref.update(np.array([[z]]), hcj, hc, R=np.array([[r]]), residual=_angle_residual)
             ref.x[2, 0] = motion.wrap_angle(ref.x[2, 0])
+        if k % 25 == 18 and abs(v) > 0.2:
+            n_speed += 1
+            zs = abs(core.s[4] * v) * (1 + rng.normal(0, 0.03))
+            rs = 0.05**2
+
+            def hs(x, v=v, w=w):
+                return np.array([[motion.speed_measurement(list(x[:, 0]), L1, v, w)[0]]])
+
+            def hsj(x, v=v, w=w):
+                return np.array([motion.speed_measurement(list(x[:, 0]), L1, v, w)[1]])
+
+            assert core.update_speed(zs, rs, v, w)
+            ref.update(np.array([[zs]]), hsj, hs, R=np.array([[rs]]))
         for i in (0, 1, 3, 4, 5, 6):
             assert core.s[i] == pytest.approx(ref.x[i, 0], abs=1e-9), (k, i)
         assert motion.wrap_angle(core.yaw - ref.x[2, 0]) == pytest.approx(0.0, abs=1e-9)
         assert np.allclose(core.P, ref.P, rtol=1e-9, atol=1e-12), k
-    assert n_course > 30
+    assert n_course > 30 and n_speed > 30
 
 
 def test_document_noise_option_still_matches_the_document_q(Ekf):
@@ -280,6 +303,9 @@ def _drive(core, rng, steps):
         if k % 11 == 5 and abs(v) > 0.1:
             out.append(core.update_course(core.yaw + rng.normal(0, 0.1), 0.01, v, w, gate=9.0))
             out.append(core.course_prediction(v, w))
+        if k % 13 == 6 and abs(v) > 0.1:
+            out.append(core.update_speed(abs(v) * 1.02 + rng.normal(0, 0.05), 0.01, v, w, 9.0))
+            out.append(core.speed_prediction(v, w))
         if k % 97 == 50:
             out.append(core.update_yaw(core.yaw + rng.normal(0, 0.3), 0.02))
         if k % 401 == 200:
@@ -348,6 +374,8 @@ def test_compiled_core_does_not_leak_references():
             core.update_position(0.1, 0.2, 2.0, gate=1e9, heading_from_position=False)
             core.update_course(0.1, 0.01, 0.5, 0.1)
             core.course_prediction(0.5, 0.1)
+            core.update_speed(0.5, 0.01, 0.5, 0.1, gate=1e9)
+            core.speed_prediction(0.5, 0.1)
             core.restore(core.copy_state())
             _ = (core.s, core.p_flat, core.innovation, core.cov3(), core.k_range, core.yaw)
 

@@ -83,6 +83,8 @@ static PyObject *Core_new(PyTypeObject *type, PyObject *args, PyObject *kw)
     return (PyObject *)self;
 }
 
+static PyObject *list_of(const double *v, int n);
+
 /* -- predict ------------------------------------------------------------------------ */
 
 static void predict(Core *self, double v_odo, double w_odo, double dt, double v_left,
@@ -398,17 +400,9 @@ static PyObject *Core_course_prediction(Core *self, PyObject *const *args, Py_ss
     if (get_doubles(args, nargs, 2, a, "course_prediction") < 0)
         return NULL;
     course_prediction(self, a[0], a[1], &h, row);
-    PyObject *lst = PyList_New(N);
+    PyObject *lst = list_of(row, N);
     if (!lst)
         return NULL;
-    for (int i = 0; i < N; i++) {
-        PyObject *f = PyFloat_FromDouble(row[i]);
-        if (!f) {
-            Py_DECREF(lst);
-            return NULL;
-        }
-        PyList_SET_ITEM(lst, i, f);
-    }
     return Py_BuildValue("(dN)", h, lst);
 }
 
@@ -421,6 +415,44 @@ static PyObject *Core_update_course(Core *self, PyObject *const *args, Py_ssize_
         return NULL;
     course_prediction(self, a[2], a[3], &h, row);
     double y = wrap_angle(a[0] - h);
+    return PyBool_FromLong(update(self, 1, &y, row, &a[1], gate, NULL));
+}
+
+/* The antenna's speed over ground |(c·v, k·ω·L1)| and its H row: GPS measures it from
+ * the Doppler shift, free of the position's wander, so it observes the speed scale c. */
+static void speed_prediction(const Core *self, double v_odo, double w_odo, double *h,
+                             double *row)
+{
+    const double *s = self->s;
+    double a = s[IK] * w_odo * self->l1;
+    double b = s[IC] * v_odo;
+    *h = hypot(a, b);
+    memset(row, 0, N * sizeof(double));
+    row[IK] = *h > 0 ? (a * w_odo * self->l1) / *h : 0.0;
+    row[IC] = *h > 0 ? (b * v_odo) / *h : 0.0;
+}
+
+static PyObject *Core_speed_prediction(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a[2], h, row[N];
+    if (get_doubles(args, nargs, 2, a, "speed_prediction") < 0)
+        return NULL;
+    speed_prediction(self, a[0], a[1], &h, row);
+    PyObject *lst = list_of(row, N);
+    if (!lst)
+        return NULL;
+    return Py_BuildValue("(dN)", h, lst);
+}
+
+static PyObject *Core_update_speed(Core *self, PyObject *const *args, Py_ssize_t nargs,
+                                   PyObject *kwnames)
+{
+    /* (speed, r_var, v_odo, w_odo, gate=inf) */
+    double a[4], gate, h, row[N];
+    if (update_args(args, nargs, kwnames, 4, a, &gate, NULL, "update_speed") < 0)
+        return NULL;
+    speed_prediction(self, a[2], a[3], &h, row);
+    double y = a[0] - h;
     return PyBool_FromLong(update(self, 1, &y, row, &a[1], gate, NULL));
 }
 
@@ -623,6 +655,11 @@ static PyMethodDef Core_methods[] = {
     {"update_course", (PyCFunction)(void (*)(void))Core_update_course,
      METH_FASTCALL | METH_KEYWORDS,
      "update_course(course, r_var, v_odo, w_odo, gate=inf) -> bool"},
+    {"update_speed", (PyCFunction)(void (*)(void))Core_update_speed,
+     METH_FASTCALL | METH_KEYWORDS,
+     "update_speed(speed, r_var, v_odo, w_odo, gate=inf) -> bool"},
+    {"speed_prediction", (PyCFunction)(void (*)(void))Core_speed_prediction, METH_FASTCALL,
+     "speed_prediction(v_odo, w_odo) -> (h, H row)"},
     {"update_yaw", (PyCFunction)(void (*)(void))Core_update_yaw,
      METH_FASTCALL | METH_KEYWORDS,
      "update_yaw(yaw, r_var, gate=inf) -> bool"},

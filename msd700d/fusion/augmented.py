@@ -384,6 +384,24 @@ class PyCore:
         y = np.array([wrap_angle(course - h)])
         return self._update(y, np.array([row]), np.array([[r_var]]), gate)
 
+    def speed_prediction(self, v_odo: float, w_odo: float) -> tuple[float, list[float]]:
+        """(h, H row) of the antenna's speed over ground; see motion.speed_measurement."""
+        s = self.s
+        a = s[IK] * w_odo * self.l1
+        b = s[IC] * v_odo
+        h = math.hypot(a, b)
+        dk = (a * w_odo * self.l1) / h if h > 0 else 0.0
+        dc = (b * v_odo) / h if h > 0 else 0.0
+        return h, [0.0, 0.0, 0.0, dk, dc, 0.0, 0.0]
+
+    def update_speed(
+        self, speed: float, r_var: float, v_odo: float, w_odo: float, gate: float = math.inf
+    ) -> bool:
+        """Fuse a speed over ground (m/s) with variance r_var (m²/s²): it observes the
+        speed scale c (and, turning with a lever arm, k)."""
+        h, row = self.speed_prediction(v_odo, w_odo)
+        return self._update(np.array([speed - h]), np.array([row]), np.array([[r_var]]), gate)
+
     def update_yaw(self, yaw: float, r_var: float, gate: float = math.inf) -> bool:
         """Fuse a direct heading measurement (the A→B calibration's result)."""
         y = np.array([wrap_angle(yaw - self.s[IYAW])])

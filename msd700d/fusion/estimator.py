@@ -164,6 +164,8 @@ class Estimator:
             return ekf.update_course(d[0], d[1], d[2], d[3], d[4])
         if kind == "yaw":
             return ekf.update_yaw(d[0], d[1], d[2])
+        if kind == "spd":
+            return ekf.update_speed(d[0], d[1], d[2], d[3], d[4])
         return None  # pragma: no cover
 
     # -- odometry -------------------------------------------------------------------------
@@ -322,14 +324,16 @@ class Estimator:
                 self._gst = (m.t, s)
         if m.lat is None or m.quality == 0 or m.status == "V":
             return
-        self._course(m.t, m.speed_mps, m.course_deg)
+        self._gps_motion(m.t, m.speed_mps, m.course_deg)
 
-    def _course(self, t: float, speed: float | None, course_deg: float | None) -> None:
-        """Fuse the epoch's course over ground as a heading measurement when it means one."""
+    def _gps_motion(self, t: float, speed: float | None, course_deg: float | None) -> None:
+        """Fuse the epoch's speed and course over ground when they mean something: the
+        robot drives straight (|ω| ≤ ``max_yaw_rate_rad_s``) faster than ``min_speed_mps``
+        by the odometry at the epoch's time."""
         h = self.cfg.heading_aiding
-        if not h.enabled or not self.initialised or speed is None or course_deg is None:
+        if not h.enabled or not self.initialised or speed is None:
             return
-        if not (math.isfinite(speed) and math.isfinite(course_deg)) or speed < h.min_speed_mps:
+        if not math.isfinite(speed) or speed < h.min_speed_mps:
             return
         t_meas = t - self.cfg.gps.delay_s
         odo = self.history.event_before(t_meas, "odo")
@@ -339,6 +343,28 @@ class Estimator:
         v, w = odo[2][0], odo[2][1]
         if abs(v) < h.min_speed_mps or abs(w) > h.max_yaw_rate_rad_s:
             return
+        if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0:
+            self._speed(speed, v, w)
+        if course_deg is not None and math.isfinite(course_deg):
+            self._course(t, t_meas, speed, course_deg, v, w)
+
+    def _speed(self, speed: float, v: float, w: float) -> None:
+        """The speed over ground (from Doppler: free of the position's wander) against
+        the odometry's: the speed scale c. The scale changes slowly, so it is fused now."""
+        h = self.cfg.heading_aiding
+        t_now = self._last_odo_t
+        assert t_now is not None  # an odometry event exists
+        var = h.speed_sigma_mps**2
+        ok = self.history.insert(
+            self.ekf, t_now, "spd", (speed, var, v, w, h.gate_nis), self._apply
+        )
+        self.stats["speed_used" if ok else "speed_rejected"] += 1
+
+    def _course(
+        self, t: float, t_meas: float, speed: float, course_deg: float, v: float, w: float
+    ) -> None:
+        """Fuse the epoch's course over ground as a heading measurement."""
+        h = self.cfg.heading_aiding
         sigma = max(math.atan2(h.speed_sigma_mps, speed), math.radians(h.sigma_floor_deg))
         # The course is ~one GPS period old when its epoch closes. Rather than rewinding a
         # whole period (~50 re-predictions, most of a replay's cost), carry it to now by

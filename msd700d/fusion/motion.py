@@ -203,3 +203,20 @@ def course_measurement(
     dk = (w_odo * l1 * b) / d if d > 0 else 0.0
     dc = (-a * v_odo) / d if d > 0 else 0.0
     return h, [0.0, 0.0, 1.0, dk, dc, 0.0, 0.0]
+
+
+def speed_measurement(
+    s: list[float], l1: float, v_odo: float, w_odo: float
+) -> tuple[float, list[float]]:
+    """(h, H): the antenna's speed over ground (m/s), |(c·v, k·ω·L1)|.
+
+    GPS measures it from the carrier's Doppler shift, free of the slowly wandering
+    position error, so it observes the odometry's speed scale c directly.
+    """
+    _x, _y, _yaw, k, c, _bx, _by = s
+    a = k * w_odo * l1
+    b = c * v_odo
+    h = math.hypot(a, b)
+    dk = (a * w_odo * l1) / h if h > 0 else 0.0
+    dc = (b * v_odo) / h if h > 0 else 0.0
+    return h, [0.0, 0.0, 0.0, dk, dc, 0.0, 0.0]

@@ -25,6 +25,7 @@ __all__ = [
     "preset",
     "skid_1_2",
     "skid_1_5",
+    "wheel_scale",
 ]
 
 # The default route's calibration ends before ~75 s (15 s + at most 40 s + 15 s + ramps).
@@ -100,6 +101,13 @@ def corrupted(seed: int = 0, duration_s: float = 300.0) -> Scenario:
     return replace(sc, name="corrupted", corrupt_fraction=0.02, odo=odo)
 
 
+def wheel_scale(seed: int = 0, duration_s: float = 300.0) -> Scenario:
+    """The nominal run on wheels 6 % smaller than configured (worn tyres, a wrong
+    radius): the robot goes 1.06 × as far as its odometry says."""
+    sc = nominal(seed, duration_s)
+    return replace(sc, name="wheel_scale", robot=replace(sc.robot, scale_err=0.06))
+
+
 def _gga_only(sc: Scenario, name: str) -> Scenario:
     return replace(sc, name=name, gps=replace(sc.gps, sentences=("GGA",)))
 
@@ -123,6 +131,7 @@ PRESETS: dict[str, Callable[[int, float], Scenario]] = {
     "multipath": multipath,
     "latency": latency,
     "corrupted": corrupted,
+    "wheel_scale": wheel_scale,
     "gga_only": gga_only,
     "gga_outages": gga_outages,
 }
