@@ -26,9 +26,9 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Collection, Iterable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from .config import toml_value
 from .messages import Frame
@@ -255,19 +255,27 @@ class ControlClient:
             await self.writer.wait_closed()
 
 
+class Devices(Protocol):
+    def device(self, stream: str) -> FakePty: ...
+
+
 async def play(
     frames: Iterable[Frame],
-    bench: Bench,
+    bench: Devices,
     *,
     speed: float = 1.0,
     control: ControlClient | None = None,
     on_reply: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
     on_tick: Callable[[float], None] | None = None,
     line_end: bytes = b"\r\n",
+    raw: Collection[str] = (),
 ) -> tuple[int, float, float]:
     """Write frames to the fake devices at their times (÷ speed); ctl frames go to the
-    control socket. Returns (frames played, first frame's log time, its monotonic time):
-    a daemon time T then corresponds to log time t0_log + (T − t0_wall)·speed."""
+    control socket. A frame is written with ``line_end`` after it, but on the streams in
+    ``raw`` (a rosserial ``odo``: binary frames, recorded as received) as it is.
+    ``bench`` is anything with ``device(stream) -> FakePty``. Returns (frames played, first
+    frame's log time, its monotonic time): a daemon time T then corresponds to log time
+    t0_log + (T − t0_wall)·speed."""
     loop = asyncio.get_running_loop()
     t0_wall = loop.time()  # the same clock as the daemon's time.monotonic()
     t0_log: float | None = None
@@ -288,7 +296,8 @@ async def play(
                 if on_reply is not None:
                     on_reply(request, reply)
         else:
-            bench.device(frame.stream).write(frame.payload + line_end)
+            end = b"" if frame.stream in raw else line_end
+            bench.device(frame.stream).write(frame.payload + end)
         n += 1
     return n, t0_log if t0_log is not None else 0.0, t0_wall
 
