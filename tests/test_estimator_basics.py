@@ -80,3 +80,20 @@ def test_commands_and_reset():
     assert est.on_command(Command(1.0, {"cmd": "reset"}))["ok"] is True
     assert not est.calibrated and not est.initialised
     assert est.handle(WheelSpeeds(1.1, 0.0, 0.0, 0.02)) is None
+
+
+def test_csv_lines_sharing_a_receive_stamp_are_both_posed_without_motion():
+    """The csv decoder gives the second of two lines read in one chunk dt = 0: a pose, no
+    motion, no exception, nothing non-finite."""
+    from msd700d.messages import Frame
+    from msd700d.pipeline import Pipeline
+
+    pipe = Pipeline(config.from_dict({"odometry": {"protocol": "csv"}}))
+    pipe.estimator.handle(_fix(0.5))
+    poses = []
+    for t in (1.0, 1.02, 1.02, 1.04):
+        poses += pipe.feed(Frame(t, "odo", b"0.5,0.5"))
+    assert len(poses) == 4
+    assert pipe.estimator.stats["odometry_zero_dt"] == 1
+    assert poses[1].x == poses[2].x and poses[1].y == poses[2].y  # no time, no motion
+    assert all(math.isfinite(v) for p in poses for v in (p.x, p.y, p.yaw, *p.cov))

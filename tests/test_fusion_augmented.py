@@ -386,3 +386,27 @@ def test_compiled_core_does_not_leak_references():
     grown = tracemalloc.get_traced_memory()[0] - before
     tracemalloc.stop()
     assert grown < 50_000, grown
+
+
+@pytest.mark.parametrize(
+    "step",
+    [(1.0, 0.1, 0.0), (1.0, 0.1, -0.02), (math.nan, 0.1, 0.02), (1.0, 0.1, math.inf)],
+    ids=["dt=0", "dt<0", "nan speed", "inf dt"],
+)
+def test_a_step_of_no_time_or_no_number_changes_nothing(Ekf, step):
+    core = Ekf(L2, L1, NOISE, tau_b=TAU)
+    core.reset([1.0, 2.0, 0.3, 1, 1, 0, 0], [1, 1, 0.01, 0.01, 0.001, 1, 1])
+    before = core.copy_state()
+    v, w, dt = step
+    core.predict(v, w, dt, 0.95, 1.05)
+    assert core.copy_state() == before
+
+
+def test_a_singular_innovation_covariance_is_never_fused(Ekf):
+    core = Ekf(L2, 0.0, NOISE, tau_b=TAU)
+    core.reset([0, 0, 0, 1, 1, 0, 0], [0, 0, 0, 0, 0, 0, 0])  # certain of everything
+    before = core.copy_state()
+    assert not core.update_position(1.0, 1.0, 0.0)
+    assert not core.update_yaw(0.5, 0.0)
+    assert not core.update_speed(1.0, 0.0, 1.0, 0.0)
+    assert core.copy_state() == before and core.nis == math.inf

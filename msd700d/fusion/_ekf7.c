@@ -90,6 +90,10 @@ static PyObject *list_of(const double *v, int n);
 static void predict(Core *self, double v_odo, double w_odo, double dt, double v_left,
                     double v_right)
 {
+    /* No time, or a number that is not one: no motion, and nothing may poison P. */
+    if (!(dt > 0.0) || !isfinite(dt) || !isfinite(v_odo) || !isfinite(w_odo) ||
+        !isfinite(v_left) || !isfinite(v_right))
+        return;
     double *s = self->s;
     double yaw = s[IYAW], k = s[IK], c = s[IC];
     double w = k * w_odo;
@@ -233,11 +237,13 @@ static int update(Core *self, int m, const double *y, const double *H, const dou
             S[r * m + q] = acc;
         }
     double nis;
-    if (m == 1) {
+    double det = m == 1 ? S[0] : S[0] * S[3] - S[1] * S[2];
+    if (det == 0.0) {
+        nis = INFINITY; /* no uncertainty at all: nothing can be fused */
+    } else if (m == 1) {
         Si[0] = 1.0 / S[0];
         nis = y[0] * Si[0] * y[0];
     } else {
-        double det = S[0] * S[3] - S[1] * S[2];
         Si[0] = S[3] / det;
         Si[1] = -S[1] / det;
         Si[2] = -S[2] / det;
@@ -248,7 +254,7 @@ static int update(Core *self, int m, const double *y, const double *H, const dou
     self->n_innov = m;
     for (int r = 0; r < m; r++)
         self->innov[r] = y[r];
-    if (!(nis <= gate))
+    if (!(nis <= gate) || !isfinite(nis)) /* NaN or infinite: never fused */
         return 0;
 
     for (int i = 0; i < N; i++)

@@ -46,6 +46,7 @@ IX, IY, IYAW, IK, IC, IBX, IBY = range(N)
 _sin = math.sin
 _cos = math.cos
 _exp = math.exp
+_isfinite = math.isfinite
 _PI = math.pi
 
 # The scales are physical: a track more than 5× the wheel spacing or a speed off by 50 %
@@ -169,7 +170,10 @@ class PyCore:
     # -- predict ------------------------------------------------------------------------
 
     def predict(self, v_odo: float, w_odo: float, dt: float, v_left: float, v_right: float) -> None:
-        """Move along the arc at (c·v_odo, k·ω_odo) for dt s; the wheels set the noise."""
+        """Move along the arc at (c·v_odo, k·ω_odo) for dt s; the wheels set the noise.
+        No time (dt ≤ 0) or a non-finite input is no motion: nothing changes."""
+        if not (dt > 0.0 and _isfinite(dt) and _isfinite(v_odo + w_odo + v_left + v_right)):
+            return
         s = self.s
         yaw, k, c = s[IYAW], s[IK], s[IC]
         w = k * w_odo
@@ -312,17 +316,19 @@ class PyCore:
         P = np.array(self._p).reshape(N, N)
         PHt = P @ H.T
         S = H @ PHt + R
-        # S is 1×1 or 2×2: its inverse in closed form (np.linalg.inv costs ~20 µs).
+        # S is 1×1 or 2×2: its inverse in closed form (np.linalg.inv costs ~20 µs). A
+        # singular S (no uncertainty at all) gives an infinite NIS: never fused.
         if len(S) == 1:
-            Si = 1.0 / S
+            det = float(S[0, 0])
+            Si = np.array([[1.0 / det]]) if det != 0.0 else None
         else:
             a, b, c, d = S.ravel().tolist()
             det = a * d - b * c
-            Si = np.array([[d / det, -b / det], [-c / det, a / det]])
-        nis = float(y @ Si @ y)
+            Si = np.array([[d / det, -b / det], [-c / det, a / det]]) if det != 0.0 else None
+        nis = float(y @ Si @ y) if Si is not None else math.inf
         self.nis = nis
         self.innovation = tuple(y.tolist())
-        if not nis <= gate:  # NaN-safe: a NaN NIS is rejected, never fused
+        if not (nis <= gate and _isfinite(nis)):  # a NaN or infinite NIS is never fused
             return False
         K = PHt @ Si
         if frozen:

@@ -178,6 +178,9 @@ class Estimator:
         if dt is None:
             self.stats["odometry_gaps"] += 1
             self.chords.clear()  # the motion over the gap is unknown
+        elif dt <= 0.0:
+            # Two csv lines with one receive stamp: the second covers no time, so no motion.
+            self.stats["odometry_zero_dt"] += 1
         else:
             vl, vr = m.v_left, m.v_right
             v = 0.5 * (vr + vl)
