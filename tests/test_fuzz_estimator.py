@@ -36,9 +36,12 @@ command = st.sampled_from(
     + [{"cmd": "set_heading", "deg": 123.0}, {"cmd": "reset"}, {"cmd": "status"}]
 ).map(lambda body: ("cmd", body))
 events = st.lists(st.one_of(odo, odo, odo, odo, fix, epoch, compass, command), max_size=300)
+# Receive times: usually 20 ms apart, sometimes equal, a step back (a log spliced by hand)
+# or a long silence.
+steps = st.lists(st.sampled_from([0.02, 0.02, 0.02, 0.0, -0.05, 7.0]), min_size=300, max_size=300)
 
 
-def _run(seq, core):
+def _run(seq, core, dts=None):
     cfg = config.from_dict({"datum": {"lat": LAT, "lon": LON, "alt": 0.0}, "gps": {"delay_s": 0.2}})
     chosen = estimator.AugmentedEkf
     estimator.AugmentedEkf = core  # the estimator builds its filter on this core
@@ -49,8 +52,8 @@ def _run(seq, core):
     assert type(est.ekf) is core
     t = 100.0
     poses = []
-    for ev in seq:
-        t += 0.02
+    for i, ev in enumerate(seq):
+        t += 0.02 if dts is None else dts[i]
         kind = ev[0]
         if kind == "odo":
             msg = WheelSpeeds(t, ev[1], ev[2], ev[3])
@@ -104,3 +107,10 @@ if augmented.IMPLEMENTATION == "c":
 def test_any_message_sequence_gives_finite_poses_on_each_core(seq):
     for core in CORES:
         _run(seq, core)
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(events, steps)
+def test_receive_times_that_stall_step_back_or_jump(seq, dts):
+    for core in CORES:
+        _run(seq, core, dts)
