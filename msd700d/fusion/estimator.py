@@ -11,11 +11,16 @@ message into at most one pose:
   rejects them — and after ``reject_limit`` rejections in a row, or ``reject_timeout_s``
   of them, the position is reset to GPS so the filter can never lock GPS out; fixes also
   feed the calibration at A and B;
-- ``GpsEpoch`` → its GST sigmas (used for the next fixes) and its course over ground,
-  fused as a heading measurement while driving straight fast enough; a receiver that
+- ``GpsEpoch`` → its GST sigmas (used for the next fixes), its course over ground,
+  fused as a heading measurement, and its speed over ground, a measurement of the
+  odometry's speed scale, both while driving straight fast enough; a receiver that
   sends no course gets the chord between two fixes on a straight drive instead
   (``fusion.chord``);
+- ``Heading`` → the optional compass, a gated yaw measurement;
 - ``Command`` → calibration steps (``auto`` included), ``set_heading`` and ``reset``.
+
+What it has learnt about the robot (the scales) can start a later run (``learned`` /
+``start_from``; the daemon keeps it in ``filter.learned_state_file``).
 
 Time comes only from the messages (``t``), so a replay reproduces a live run exactly.
 """
