@@ -71,7 +71,11 @@ def _socket_path(args: argparse.Namespace) -> str:
 
 
 def _fmt_status(s: dict[str, Any]) -> str:
-    lines = [f"msd700d {s.get('version', '?')}, up {s.get('uptime_s', 0):.0f} s"]
+    core = s.get("filter_core")
+    lines = [
+        f"msd700d {s.get('version', '?')}, up {s.get('uptime_s', 0):.0f} s"
+        + (f", filter core {core}" if core else "")
+    ]
     est = s.get("estimator", {})
     lines.append(
         "filter    "
@@ -79,6 +83,20 @@ def _fmt_status(s: dict[str, Any]) -> str:
         + ", heading "
         + ("calibrated" if est.get("calibrated") else "NOT calibrated")
     )
+    if est.get("initialised") and "yaw_rate_scale" in est:
+        lines.append(
+            f"learnt    yaw-rate scale {est['yaw_rate_scale']:.3f} (effective track "
+            f"{est['effective_track_m']:.3f} m), speed scale {est['speed_scale']:.3f}"
+        )
+    learned = s.get("learned_state")
+    if learned:
+        if learned.get("error"):
+            note = f"NOT used: {learned['error']}"
+        elif learned.get("loaded"):
+            note = f"started from it, {learned['saves']} saves"
+        else:
+            note = f"none yet, {learned['saves']} saves"
+        lines.append(f"          kept in {learned['path']} ({note})")
     pose = s.get("pose")
     if pose:
         cal = "calibrated" if pose["calibrated"] else "NOT calibrated"

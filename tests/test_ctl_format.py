@@ -53,3 +53,30 @@ def test_status_text():
     assert "last error: [Errno 2] No such file" in text
     assert "rosserial negotiating" in text
     assert "NOT recording (disk full)" in text
+
+
+def test_status_text_shows_the_learnt_scales_and_where_they_are_kept():
+    st = {
+        "version": "0.1.0",
+        "filter_core": "c",
+        "uptime_s": 5.0,
+        "estimator": {
+            "initialised": True,
+            "calibrated": False,
+            "yaw_rate_scale": 0.667,
+            "effective_track_m": 0.487,
+            "speed_scale": 1.031,
+        },
+        "learned_state": {
+            "path": "/var/lib/msd700d/learned.json",
+            "loaded": {"yaw_rate_scale": 0.667},
+            "saves": 2,
+            "error": None,
+        },
+    }
+    text = _fmt_status(st)
+    assert "filter core c" in text
+    assert "yaw-rate scale 0.667 (effective track 0.487 m), speed scale 1.031" in text
+    assert "kept in /var/lib/msd700d/learned.json (started from it, 2 saves)" in text
+    st["learned_state"] |= {"loaded": None, "error": "is not JSON"}
+    assert "(NOT used: is not JSON)" in _fmt_status(st)
