@@ -4,6 +4,8 @@ the readable model, and against each other."""
 
 import math
 import shutil
+import sysconfig
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,8 +29,9 @@ def Ekf(request):
 
 
 @pytest.mark.skipif(
-    shutil.which("cc") is None and shutil.which("gcc") is None,
-    reason="no C compiler: the install fell back to the pure-Python core",
+    (shutil.which("cc") is None and shutil.which("gcc") is None)
+    or not (Path(sysconfig.get_paths()["include"]) / "Python.h").exists(),
+    reason="no C compiler or no Python headers: the install fell back to the Python core",
 )
 def test_the_compiled_core_is_built():
     """Where there is a compiler the install builds the extension (the pure-Python core is
