@@ -497,6 +497,12 @@ class OdometryConfig:
         "s",
         _positive,
     )
+    hold_dtr: bool = _key(
+        True,
+        "Keep DTR up when the port closes (clear HUPCL), so a daemon restart does not "
+        "reset an Arduino-based controller through its auto-reset circuit; the first open "
+        "after it is plugged in still does. false: reset it at every open.",
+    )
     # -- rosserial (issue 6): pulse deltas -> wheel speeds -----------------------------
     wheel_radius_m: float = _key(
         0.0275, "rosserial: wheel radius, pulses -> distance.", "m", _positive

@@ -93,6 +93,7 @@ class Daemon:
             cfg.odometry.device,
             cfg.odometry.baud,
             on_state=lambda o, n: self._port_state("odo", o, n),
+            hold_dtr=cfg.odometry.hold_dtr,
         )
         self.sources = {
             "gps": PortSource("gps", gps_port, dec.gps.decode, self.record, self.queue),

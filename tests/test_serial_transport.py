@@ -371,3 +371,22 @@ async def test_slow_consumer_pauses_reading_without_losing_bytes(tmp_path: Path)
             port.close()
             await chunks.aclose()
             await port.wait_closed()
+
+
+@pytest.mark.parametrize("hold", [True, False], ids=["hold_dtr", "reset_on_open"])
+async def test_hold_dtr_clears_hupcl_so_a_restart_does_not_reset_the_board(
+    tmp_path: Path, hold: bool
+) -> None:
+    link = tmp_path / "odo0"
+    with FakePty(link) as fake:
+        assert fake._slave is not None
+        attrs = termios.tcgetattr(fake._slave)
+        attrs[2] |= termios.HUPCL  # a USB serial adapter's usual default
+        termios.tcsetattr(fake._slave, termios.TCSANOW, attrs)
+        watch = Watch()
+        port = SerialPort(str(link), 115200, on_state=watch.on_state, hold_dtr=hold, **FAST)
+        async with reading(port, watch):
+            await watch.until_state("open")
+            hupcl = bool(termios.tcgetattr(fake._slave)[2] & termios.HUPCL)
+            assert hupcl is not hold
+            assert port.last_error is None

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import termios
 from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -98,6 +99,22 @@ class _Link(asyncio.Protocol):
             self.transport.abort()
 
 
+def _clear_hupcl(transport: asyncio.BaseTransport, port: SerialPort) -> None:
+    """Keep DTR up when the port is closed. Opening a tty raises DTR, and with HUPCL (the
+    usual default) closing drops it; an Arduino's auto-reset circuit resets the board on
+    the next rise, so every daemon restart would reset the motor controller — on a
+    moving robot. Without HUPCL, DTR stays up from the first open (which still resets a
+    freshly plugged board: that is its circuit) across restarts."""
+    try:
+        fd = transport.serial.fileno()  # type: ignore[attr-defined]
+        attrs = termios.tcgetattr(fd)
+        if attrs[2] & termios.HUPCL:
+            attrs[2] &= ~termios.HUPCL
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+    except (AttributeError, OSError, termios.error) as exc:
+        port.last_error = f"cannot keep DTR up (HUPCL): {exc}"
+
+
 class SerialPort:
     """A device path kept open across unplugs, read as raw chunks (see module docstring).
 
@@ -127,6 +144,7 @@ class SerialPort:
         probe_timeout: float = 2.5,
         reprobe_after: float | None = 10.0,
         max_write_buffer: int = 16384,
+        hold_dtr: bool = False,
     ) -> None:
         if baud == "auto":
             if probe is None:
@@ -149,6 +167,7 @@ class SerialPort:
         self.probe_timeout = probe_timeout
         self.reprobe_after = reprobe_after
         self.max_write_buffer = max_write_buffer
+        self.hold_dtr = hold_dtr
         self.counters = PortCounters()
         #: The most recent open/read/probe error (kept after recovery, for the status).
         self.last_error: str | None = None
@@ -320,6 +339,8 @@ class SerialPort:
         self.counters.opens += 1
         if self.counters.opens > 1:
             self.counters.reconnects += 1
+        if self.hold_dtr:
+            _clear_hupcl(transport, self)
         link.transport = transport  # connection_made comes later, via call_soon
         self._link = link
         return link
