@@ -26,6 +26,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable, Collection, Iterable
 from pathlib import Path
 from typing import Any, Protocol
@@ -269,14 +270,22 @@ async def play(
     on_tick: Callable[[float], None] | None = None,
     line_end: bytes = b"\r\n",
     raw: Collection[str] = (),
+    lossless: bool = False,
+    stall_timeout: float = 5.0,
+    dropped: Counter[str] | None = None,
 ) -> tuple[int, float, float]:
     """Write frames to the fake devices at their times (÷ speed); ctl frames go to the
     control socket. A frame is written with ``line_end`` after it, but on the streams in
     ``raw`` (a rosserial ``odo``: binary frames, recorded as received) as it is.
-    ``bench`` is anything with ``device(stream) -> FakePty``. Returns (frames played, first
-    frame's log time, its monotonic time): a daemon time T then corresponds to log time
-    t0_log + (T − t0_wall)·speed."""
+    ``bench`` is anything with ``device(stream) -> FakePty``. A fake device drops what its
+    reader has no room for, as a UART does; with ``lossless`` the play waits instead (as
+    if the line had flow control) — up to ``stall_timeout`` per frame, then the rest of
+    that frame is dropped; bytes not written are counted in ``dropped`` by stream.
+    Returns (frames played, first frame's log time, its monotonic time): a daemon time T
+    then corresponds to log time t0_log + (T − t0_wall)·speed."""
     loop = asyncio.get_running_loop()
+    if dropped is None:
+        dropped = Counter()
     t0_wall = loop.time()  # the same clock as the daemon's time.monotonic()
     t0_log: float | None = None
     n = 0
@@ -297,7 +306,16 @@ async def play(
                     on_reply(request, reply)
         else:
             end = b"" if frame.stream in raw else line_end
-            bench.device(frame.stream).write(frame.payload + end)
+            data = frame.payload + end
+            dev = bench.device(frame.stream)
+            sent = dev.write(data)
+            if lossless and sent < len(data):
+                give_up = loop.time() + stall_timeout
+                while sent < len(data) and loop.time() < give_up:
+                    await asyncio.sleep(0.001)  # the reader drains the line meanwhile
+                    sent += dev.write(data[sent:])
+            if sent < len(data):
+                dropped[frame.stream] += len(data) - sent
         n += 1
     return n, t0_log if t0_log is not None else 0.0, t0_wall
 

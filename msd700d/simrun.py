@@ -230,6 +230,7 @@ async def _sim(args: argparse.Namespace) -> int:
                 control=ctl,
                 on_reply=on_reply,
                 on_tick=lambda t: state.__setitem__("t", t),
+                lossless=True,  # a busy machine delays the run, it does not lose frames
             )
             await asyncio.sleep(0.3)  # let the last poses arrive
             status = await ctl.request({"cmd": "status"})

@@ -72,7 +72,12 @@ async def test_full_drive_poses_calibration_and_replay_identical(running, sim_ru
 
     rx = asyncio.create_task(receive())
     await play(
-        sim_run.frames, bench, speed=5.0, control=ctl, on_reply=lambda q, r: replies.append((q, r))
+        sim_run.frames,
+        bench,
+        speed=5.0,
+        control=ctl,
+        on_reply=lambda q, r: replies.append((q, r)),
+        lossless=True,  # the pty never drops: whatever is lost, the daemon lost
     )
     n_odo = sum(1 for f in sim_run.frames if f.stream == "odo")
     st = await running.wait_status(

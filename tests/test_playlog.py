@@ -116,7 +116,8 @@ async def test_a_daemon_on_the_played_ports_fuses_and_calibrates(tmp_path):
         assert st["ports"]["gps"]["frames"] == sum(1 for f in run.frames if f.stream == "gps")
         assert st["estimator"]["calibrated"] is True
         assert await asyncio.to_thread(proc.wait, 30) == 0
-        assert b"control commands accepted: 4 of 4" in proc.stderr.read()
+        err = proc.stderr.read()
+        assert b"control commands accepted: 4 of 4" in err and b"bytes dropped" in err
         assert daemon.terminate() == 0
     finally:
         if proc is not None and proc.poll() is None:

@@ -10,6 +10,8 @@ rosserial controller's binary frames as they are (``--rosserial``, or a ``--conf
 whose ``odometry.protocol`` is ``rosserial``). ``ctl`` frames (the operator's calibration
 commands) go to the daemon's control socket with ``--control``, and are skipped without;
 with it, playing starts once that daemon reports both its ports open.
+The ports behave like lines with flow control: a reader that falls behind delays the
+play rather than losing bytes (after 5 s stuck, a frame's rest is dropped and counted).
 Point a daemon's ``gps.device`` / ``odometry.device`` at the paths — or any other program
 that reads serial ports. When the log is played the ports stay open, quiet, until
 SIGINT/SIGTERM (``--exit`` to close them at the end instead); a summary goes to stderr.
@@ -76,6 +78,7 @@ async def _run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     replies: list[bool] = []
+    dropped: Counter[str] = Counter()
     ctl = [f for f in frames if f.stream == "ctl"]
     try:
         player = asyncio.create_task(
@@ -86,6 +89,8 @@ async def _run(args: argparse.Namespace) -> int:
                 control=control,
                 on_reply=lambda q, r: replies.append(bool(r.get("ok"))),
                 raw=("odo",) if rosserial else (),
+                lossless=True,
+                dropped=dropped,
             )
         )
         stopper = asyncio.create_task(stop.wait())
@@ -101,7 +106,8 @@ async def _run(args: argparse.Namespace) -> int:
                 f"played {dict(played)} of {stats.frames} frames"
                 f" (control commands accepted: {sum(replies)} of {len(replies)});"
                 f" skipped (no port / no --control): {skipped};"
-                f" bad log lines: {dict(stats.bad)}",
+                f" bad log lines: {dict(stats.bad)};"
+                f" bytes dropped (a reader stalled > 5 s): {dict(dropped)}",
                 file=sys.stderr,
             )
             if not args.exit:
