@@ -232,8 +232,17 @@ async def _sim(args: argparse.Namespace) -> int:
                 on_tick=lambda t: state.__setitem__("t", t),
                 lossless=True,  # a busy machine delays the run, it does not lose frames
             )
-            await asyncio.sleep(0.3)  # let the last poses arrive
-            status = await ctl.request({"cmd": "status"})
+            # Until the daemon has taken every frame and sent the pose of each odometry
+            # sample (it says how many in its status), at most 10 s.
+            n_odo = sum(1 for f in run.frames if f.stream == "odo")
+            give_up = time.monotonic() + 10.0
+            while True:
+                status = await ctl.request({"cmd": "status"})
+                sent = status["outputs"].get("udp", {}).get("sent", 0)
+                done = status["ports"]["odo"]["frames"] >= n_odo and status["queue_depth"] == 0
+                if (done and len(poses) >= sent) or time.monotonic() > give_up:
+                    break
+                await asyncio.sleep(0.05)
         finally:
             receiving = False
             st.cancel()

@@ -117,6 +117,13 @@ async def _run(args: argparse.Namespace) -> int:
             print("stopped before the end of the log", file=sys.stderr)
         stopper.cancel()
     finally:
+        # Closing a pty discards what its reader has not read yet: let it catch up first
+        # (three empty checks in a row: the kernel moves written bytes to the reader's
+        # queue a moment after the write).
+        give_up, empty = loop.time() + 5.0, 0
+        while empty < 3 and loop.time() < give_up:
+            await asyncio.sleep(0.01)
+            empty = 0 if any(p.pending() for p in ports.ptys.values()) else empty + 1
         if control is not None:
             await control.close()
         ports.close()

@@ -11,8 +11,11 @@ simulator use it; it is not used by the daemon itself.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import select
+import struct
+import termios
 import time
 import tty
 from pathlib import Path
@@ -96,6 +99,16 @@ class FakePty:
                 break  # EIO: no slave side at the moment
             sent += n
         return sent
+
+    def pending(self) -> int:
+        """Bytes written that the reader has not read yet (0 when unplugged)."""
+        if self._slave is None:
+            return 0
+        try:
+            buf = fcntl.ioctl(self._slave, termios.FIONREAD, b"\0\0\0\0")
+        except OSError:
+            return 0
+        return int(struct.unpack("i", buf)[0])
 
     def read(self, n: int = 65536, timeout: float = 1.0) -> bytes:
         """Bytes the reader wrote to the device, waiting up to ``timeout``; b"" if none."""
