@@ -303,6 +303,11 @@ async def _sim(args: argparse.Namespace) -> int:
         )
     out.write("accuracy after calibration, against ground truth:\n")
     out.write(evaluation.table(rows) + "\n")
+    out.write(
+        "(odometry only: dead reckoning started from the TRUE pose when the calibration "
+        "ended, no GPS — a reference that drifts without bound; the fused track needs no "
+        "true start)\n"
+    )
     c = est["counters"]
     before = c.get("odometry_before_first_fix", 0)
     out.write(
