@@ -28,6 +28,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from .durable import fsync_dir
 from .fusion.augmented import C_RANGE, K_RANGE
 
 VERSION = 1
@@ -109,11 +110,7 @@ def save(path: Path, learned: dict[str, float], wheel_base_m: float, saved_utc: 
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
-    dir_fd = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    fsync_dir(path.parent)  # the new name survives a power cut
 
 
 class Keeper:

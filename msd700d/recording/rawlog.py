@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
+from msd700d.durable import fsync_dir
 from msd700d.messages import STREAMS, Frame, Stream
 
 __all__ = [
@@ -466,10 +467,10 @@ class LogWriter:
         log.size = len(HEADER)
         # The new name survives a power cut.
         if self._syncer is None:
-            _fsync_dir(self.directory)
+            fsync_dir(self.directory)
         else:
             directory = self.directory
-            self._sync_later(lambda: _fsync_dir(directory))
+            self._sync_later(lambda: fsync_dir(directory))
 
     def _enforce_cap(self, reserve: int) -> None:
         logs = []
@@ -512,11 +513,3 @@ class _OpenLog:
         with contextlib.suppress(OSError):
             if self.path.stat().st_size <= len(HEADER):
                 self.path.unlink()
-
-
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
