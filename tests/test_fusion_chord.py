@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from msd700d import config
+from msd700d.fusion import motion
 from msd700d.fusion.chord import ChordTracker
 from msd700d.fusion.estimator import Estimator, heading_to_yaw, yaw_to_heading
 from msd700d.fusion.geodesy import Datum, LocalFrame
@@ -65,11 +66,7 @@ def _track_drive(tr, yaw0, v, w, seconds, fix_every=1.0, lever=0.0, white=1.0, b
     truth = {}
     for i in range(1, int(seconds * RATE) + 1):
         t = i * dt
-        half = 0.5 * w * dt
-        step = v * dt * (math.sin(half) / half if half else 1.0)
-        x += step * math.cos(yaw + half)
-        y += step * math.sin(yaw + half)
-        yaw += w * dt
+        x, y, yaw = motion.predict_state(x, y, yaw, v, w, dt)
         tr.on_odometry(t, v, w, dt)
         if i % round(fix_every * RATE) == 0:
             truth[round(t, 6)] = yaw
@@ -152,11 +149,7 @@ def _drive_estimator(est, yaw0, segments, sigma=0.3, seed=1, epoch=None, command
         for _ in range(round(seconds * RATE)):
             i += 1
             t = i * dt
-            half = 0.5 * w * dt
-            step = v * dt * (math.sin(half) / half if half else 1.0)
-            x += step * math.cos(yaw + half)
-            y += step * math.sin(yaw + half)
-            yaw += w * dt
+            x, y, yaw = motion.predict_state(x, y, yaw, v, w, dt)
             hist.append((t, x, y))
             vl, vr = v - w * L2 / 2, v + w * L2 / 2
             est.handle(WheelSpeeds(t, vl, vr, dt))
