@@ -164,9 +164,8 @@ async def _sim(args: argparse.Namespace) -> int:
     run = simulate(scenario)
     out = sys.stdout
     tmp = Path(tempfile.mkdtemp(prefix="msd700d-sim-"))
-    lat, lon, alt = run.datum
     sections = _config_sections(args.config)
-    sections.setdefault("datum", {"lat": lat, "lon": lon, "alt": alt})
+    sections.setdefault("datum", run.datum_section())
     if args.antenna_offset is not None:
         sections.setdefault("robot", {})["gps_offset_m"] = args.antenna_offset
     if args.record:
@@ -217,6 +216,7 @@ async def _sim(args: argparse.Namespace) -> int:
             out.write(("\r" + line.ljust(110)) if tty else line + "\n")
             out.flush()
 
+    n_odo = len(run.stream("odo"))
     t_start = time.monotonic()
     try:
         ctl = await daemon.serving(bench.socket_path)
@@ -234,7 +234,6 @@ async def _sim(args: argparse.Namespace) -> int:
             )
             # Until the daemon has taken every frame and sent the pose of each odometry
             # sample (it says how many in its status), at most 10 s.
-            n_odo = sum(1 for f in run.frames if f.stream == "odo")
             give_up = time.monotonic() + 10.0
             while True:
                 status = await ctl.request({"cmd": "status"})
@@ -284,7 +283,6 @@ async def _sim(args: argparse.Namespace) -> int:
         )
         for p in poses
     ]
-    n_odo = sum(1 for f in run.frames if f.stream == "odo")
     rows = [
         evaluation.pose_errors("fused (msd700d)", run, fused, t_from),  # type: ignore[arg-type]
         evaluation.gps_errors(run, t_from),

@@ -19,11 +19,10 @@ def test_guided_calibration(tmp_path):
     run = simulate(presets.nominal(seed=8, duration_s=70))
     # The operator's part: the sim's own ctl frames are dropped, guided sends them instead.
     frames = [f for f in run.frames if f.stream != "ctl"]
-    lat, lon, alt = run.datum
     cal = run.calibration
 
     async def main():
-        bench = Bench(tmp_path, {"datum": {"lat": lat, "lon": lon, "alt": alt}})
+        bench = Bench(tmp_path, {"datum": run.datum_section()})
         daemon = DaemonProcess(bench.config_path)
         try:
             ctl = await daemon.serving(bench.socket_path)
@@ -85,14 +84,13 @@ def test_fused_nmea_on_a_serial_port(tmp_path):
     from msd700d.transport.pty import FakePty
 
     run = simulate(presets.nominal(seed=9, duration_s=30))
-    lat, lon, alt = run.datum
     out_pty = FakePty(tmp_path / "nmea_out")
 
     async def main():
         bench = Bench(
             tmp_path,
             {
-                "datum": {"lat": lat, "lon": lon, "alt": alt},
+                "datum": run.datum_section(),
                 "output": {"nmea_serial": str(out_pty.link), "nmea_rate_hz": 5.0},
             },
         )

@@ -30,8 +30,7 @@ def sim_run():
 
 
 def _datum(run):
-    lat, lon, alt = run.datum
-    return {"datum": {"lat": lat, "lon": lon, "alt": alt}}
+    return {"datum": run.datum_section()}
 
 
 Running = Harness
@@ -79,7 +78,7 @@ async def test_full_drive_poses_calibration_and_replay_identical(running, sim_ru
         on_reply=lambda q, r: replies.append((q, r)),
         lossless=True,  # the pty never drops: whatever is lost, the daemon lost
     )
-    n_odo = sum(1 for f in sim_run.frames if f.stream == "odo")
+    n_odo = len(sim_run.stream("odo"))
     st = await running.wait_status(
         lambda s: s["ports"]["odo"]["frames"] >= n_odo and s["queue_depth"] == 0
     )
@@ -189,7 +188,7 @@ async def test_msd700ctl_status_and_set_heading(running, sim_run):
     bench = running.bench
     # Give it a fix so that set_heading has a position to attach to.
     await running.wait_status(lambda s: all(p["state"] == "open" for p in s["ports"].values()))
-    gps = [f for f in sim_run.frames if f.stream == "gps"][:2]
+    gps = sim_run.stream("gps")[:2]
     for f in gps:
         bench.gps.write(f.payload + b"\r\n")
     await running.wait_status(lambda s: s["fix"] is not None)
@@ -296,7 +295,7 @@ def test_gps_auto_baud_finds_nmea(tmp_path, sim_run):
         try:
             await daemon.wait_notify("READY=1", timeout=15)
             r = Running(bench, daemon)
-            gps = [f for f in sim_run.frames if f.stream == "gps"]
+            gps = sim_run.stream("gps")
             loop = asyncio.get_running_loop()
             deadline = loop.time() + 20
             i = 0

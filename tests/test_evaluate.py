@@ -22,8 +22,8 @@ def test_multipath_twin_shares_every_other_error():
     clean = ~a.multipath
     assert np.array_equal(a.x[clean], b.x[clean]) and np.array_equal(a.y[clean], b.y[clean])
     assert np.abs(a.x[~clean] - b.x[~clean]).max() > 5.0  # the jumps themselves differ
-    odo = [f for f in run.frames if f.stream == "odo"]
-    assert odo == [f for f in twin.frames if f.stream == "odo"]
+    odo = run.stream("odo")
+    assert odo == twin.stream("odo")
 
 
 def test_oracle_is_the_information_limit():

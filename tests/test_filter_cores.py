@@ -26,8 +26,7 @@ def test_replay_on_both_cores_agrees(preset, tmp_path, monkeypatch):
     run = simulate(getattr(presets, preset)(seed=21, duration_s=240))
     path = tmp_path / "run.log"
     write_log(run, path)
-    lat, lon, alt = run.datum
-    keys = {"datum": {"lat": lat, "lon": lon, "alt": alt}}
+    keys = {"datum": run.datum_section()}
     if preset == "latency":
         keys |= {"robot": {"gps_offset_m": 0.35}, "gps": {"delay_s": 0.35}}
     cfg = config.from_dict(keys)

@@ -23,10 +23,7 @@ def _run(route=None, seed=5, duration=90.0):
     body = json.dumps({"cmd": "calibrate", "step": "auto"}).encode()
     assert parse_request(body)["step"] == "auto"
     frames = sorted([*run.frames, Frame(t_auto, "ctl", body)], key=lambda f: f.t)
-    lat, lon, alt = run.datum
-    cfg = config.from_dict(
-        {"datum": {"lat": lat, "lon": lon, "alt": alt}, "heading_aiding": {"enabled": False}}
-    )
+    cfg = config.from_dict({"datum": run.datum_section(), "heading_aiding": {"enabled": False}})
     return run, replay_frames(frames, cfg, keep=True)
 
 

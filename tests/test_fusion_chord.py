@@ -274,11 +274,10 @@ def test_simulated_gga_only_drive_heading_starts_30_degrees_wrong():
     # 30 s, a 25 m row cannot show the heading better than ~5° (docs/accuracy.md).
     sc = replace(sc, gps=replace(sc.gps, white_sigma_m=0.8, wander_sigma_m=0.5))
     run = simulate(sc)
-    assert not any(b"RMC" in f.payload for f in run.frames if f.stream == "gps")
-    lat, lon, alt = run.datum
+    assert not any(b"RMC" in f.payload for f in run.stream("gps"))
     cfg = config.from_dict(
         {
-            "datum": {"lat": lat, "lon": lon, "alt": alt},
+            "datum": run.datum_section(),
             "filter": {
                 "initial_heading_deg": yaw_to_heading(yaw0 + math.radians(30.0)),
                 "initial_heading_sigma_deg": 30.0,

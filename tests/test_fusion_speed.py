@@ -10,8 +10,7 @@ from msd700d.sim import presets, simulate
 
 
 def _replay(run, **filter_keys):
-    lat, lon, alt = run.datum
-    data = {"datum": {"lat": lat, "lon": lon, "alt": alt}}
+    data = {"datum": run.datum_section()}
     if filter_keys:
         data["filter"] = filter_keys
     res = replay_frames(run.frames, config.from_dict(data), keep=True)

@@ -77,8 +77,7 @@ def test_keeper_saves_only_changes_and_not_too_often(tmp_path):
 
 
 def _run(run, learned=None):
-    lat, lon, alt = run.datum
-    pipe = Pipeline(config.from_dict({"datum": {"lat": lat, "lon": lon, "alt": alt}}))
+    pipe = Pipeline(config.from_dict({"datum": run.datum_section()}))
     if learned is not None:
         pipe.estimator.start_from(learned)
     poses = [p for fr in run.frames for p in pipe.feed(fr)]
@@ -117,10 +116,9 @@ async def test_the_daemon_starts_from_the_file_and_saves_at_exit(tmp_path):
     from msd700d.hil import Bench, DaemonProcess, Harness
 
     run = simulate(presets.nominal(seed=5, duration_s=20))
-    lat, lon, alt = run.datum
     path = tmp_path / "learned.json"
     learned_state.save(path, GOOD, 0.325, "placeholder")
-    keys = {"datum": {"lat": lat, "lon": lon, "alt": alt}}
+    keys = {"datum": run.datum_section()}
     bench = Bench(tmp_path, keys | {"filter": {"learned_state_file": str(path)}})
     daemon = DaemonProcess(bench.config_path)
     try:
@@ -128,7 +126,7 @@ async def test_the_daemon_starts_from_the_file_and_saves_at_exit(tmp_path):
         h = Harness(bench, daemon)
         st = await h.wait_status(lambda s: s["learned_state"]["loaded"] is not None)
         assert st["learned_state"]["loaded"] == GOOD and st["learned_state"]["error"] is None
-        for f in [f for f in run.frames if f.stream == "gps"][:2]:
+        for f in run.stream("gps")[:2]:
             bench.gps.write(f.payload + b"\r\n")
         st = await h.wait_status(lambda s: s["estimator"]["initialised"])
         assert st["estimator"]["yaw_rate_scale"] == pytest.approx(0.7)

@@ -97,10 +97,9 @@ async def test_a_daemon_on_the_played_ports_fuses_and_calibrates(tmp_path):
     """Hardware in the loop without hardware: the real daemon reads the ports the tool
     plays a simulated drive onto, and the log's calibration commands reach it."""
     run = simulate(presets.nominal(seed=5, duration_s=75))
-    lat, lon, alt = run.datum
     log = tmp_path / "run.log"
     write_log(run, log)
-    bench = Bench(tmp_path / "bench", {"datum": {"lat": lat, "lon": lon, "alt": alt}})
+    bench = Bench(tmp_path / "bench", {"datum": run.datum_section()})
     bench.gps.unplug()  # the tool publishes the ports at these paths
     bench.odo.unplug()
     daemon = DaemonProcess(bench.config_path)
@@ -110,10 +109,10 @@ async def test_a_daemon_on_the_played_ports_fuses_and_calibrates(tmp_path):
         cmd = [sys.executable, str(TOOL), str(log), "--gps", str(bench.gps.link)]
         cmd += ["--odo", str(bench.odo.link), "--control", str(bench.socket_path)]
         proc = subprocess.Popen([*cmd, "--speed", "10", "--exit"], stderr=subprocess.PIPE)
-        n_odo = sum(1 for f in run.frames if f.stream == "odo")
+        n_odo = len(run.stream("odo"))
         h = Harness(bench, daemon)
         st = await h.wait_status(lambda s: s["ports"]["odo"]["frames"] >= n_odo, timeout=60)
-        assert st["ports"]["gps"]["frames"] == sum(1 for f in run.frames if f.stream == "gps")
+        assert st["ports"]["gps"]["frames"] == len(run.stream("gps"))
         assert st["estimator"]["calibrated"] is True
         assert await asyncio.to_thread(proc.wait, 30) == 0
         err = proc.stderr.read()

@@ -22,8 +22,7 @@ def sim_log(tmp_path_factory):
 
 
 def _cfg(run):
-    lat, lon, alt = run.datum
-    return config.from_dict({"datum": {"lat": lat, "lon": lon, "alt": alt}})
+    return config.from_dict({"datum": run.datum_section()})
 
 
 def test_fused_track_beats_raw_gps_and_heading_is_right(sim_log):

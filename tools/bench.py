@@ -148,8 +148,7 @@ def bench_replay(hours: float) -> tuple[float, int, int]:
     from msd700d.sim import presets, simulate, write_log
 
     run = simulate(presets.nominal(seed=3, duration_s=hours * 3600.0))
-    lat, lon, alt = run.datum
-    cfg = config.from_dict({"datum": {"lat": lat, "lon": lon, "alt": alt}})
+    cfg = config.from_dict({"datum": run.datum_section()})
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "hour.log"
         write_log(run, path)

@@ -57,8 +57,7 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float) -> None:
     run = simulate(sc)
     frames = [f for f in run.frames if f.stream != "ctl"]
     with tempfile.TemporaryDirectory() as d:
-        lat, lon, alt = run.datum
-        bench = Bench(Path(d), {"datum": {"lat": lat, "lon": lon, "alt": alt}})
+        bench = Bench(Path(d), {"datum": run.datum_section()})
         daemon = DaemonProcess(bench.config_path)
         try:
             await (await daemon.serving(bench.socket_path)).close()

@@ -60,8 +60,7 @@ class Result:
 
 def operator_config(run: SimRun, overrides: dict | None = None) -> config.Config:
     """The config an operator would write for the simulated robot."""
-    lat, lon, alt = run.datum
-    data: dict = {"datum": {"lat": lat, "lon": lon, "alt": alt}}
+    data: dict = {"datum": run.datum_section()}
     sc = run.scenario
     if sc.robot.gps_offset_m:
         data["robot"] = {"gps_offset_m": sc.robot.gps_offset_m}

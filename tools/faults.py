@@ -662,7 +662,6 @@ class Runner:
         duration = 60.0 if self.short else 300.0
         run = simulate(presets.nominal(seed=self.args.seed, duration_s=duration))
         self.frames = run.frames
-        lat, lon, alt = run.datum
         record = {
             "dir": str(self.record_dir),
             "max_bytes": 256 * 1024,
@@ -671,7 +670,7 @@ class Runner:
         self.bench = Bench(
             tmp / "bench",
             {
-                "datum": {"lat": lat, "lon": lon, "alt": alt},
+                "datum": run.datum_section(),
                 "gps": {"baud": "auto"},
                 "record": record,
             },

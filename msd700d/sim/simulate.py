@@ -48,6 +48,11 @@ class SimRun:
     def datum(self) -> tuple[float, float, float]:
         return self.scenario.datum
 
+    def datum_section(self) -> dict[str, float]:
+        """The ``[datum]`` table an operator writes for this run (lat, lon, alt)."""
+        lat, lon, alt = self.scenario.datum
+        return {"lat": lat, "lon": lon, "alt": alt}
+
     def stream(self, name: Stream) -> list[Frame]:
         return [f for f in self.frames if f.stream == name]
 
