@@ -237,18 +237,33 @@ class ControlClient:
         reply: dict[str, Any] = json.loads(line)
         return reply
 
-    async def wait_ports_open(self, timeout: float = 10.0) -> dict[str, Any]:
-        """Wait until both input ports are open: bytes written before the daemon opens a
-        port are flushed by the open, as on real hardware."""
+    async def wait_status(
+        self,
+        pred: Callable[[dict[str, Any]], bool],
+        timeout: float = 10.0,
+        interval: float = 0.02,
+        on_poll: Callable[[], object] | None = None,
+    ) -> dict[str, Any]:
+        """Poll the daemon's status until ``pred`` holds; TimeoutError (with the last
+        status) after ``timeout``. ``on_poll`` runs after each poll."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout
         while True:
             st = await self.request({"cmd": "status"})
-            if all(p["state"] == "open" for p in st["ports"].values()):
+            if on_poll is not None:
+                on_poll()
+            if pred(st):
                 return st
             if loop.time() > deadline:
-                raise TimeoutError(f"ports not open: {st['ports']}")
-            await asyncio.sleep(0.02)
+                raise TimeoutError(json.dumps(st)[:3000])
+            await asyncio.sleep(interval)
+
+    async def wait_ports_open(self, timeout: float = 10.0) -> dict[str, Any]:
+        """Wait until both input ports are open: bytes written before the daemon opens a
+        port are flushed by the open, as on real hardware."""
+        return await self.wait_status(
+            lambda st: all(p["state"] == "open" for p in st["ports"].values()), timeout
+        )
 
     async def close(self) -> None:
         self.writer.close()
@@ -353,13 +368,9 @@ class Harness:
     async def wait_status(
         self, pred: Callable[[dict[str, Any]], bool], timeout: float = 10.0
     ) -> dict[str, Any]:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout
-        while True:
-            st = await self.status()
-            self.collect()
-            if pred(st):
-                return st
-            if loop.time() > deadline:
-                raise TimeoutError(json.dumps(st)[:3000])
-            await asyncio.sleep(0.05)
+        """Poll the status until ``pred`` holds, collecting poses meanwhile."""
+        c = await ControlClient.connect(self.bench.socket_path)
+        try:
+            return await c.wait_status(pred, timeout, interval=0.05, on_poll=self.collect)
+        finally:
+            await c.close()

@@ -232,16 +232,18 @@ async def _sim(args: argparse.Namespace) -> int:
                 on_tick=lambda t: state.__setitem__("t", t),
                 lossless=True,  # a busy machine delays the run, it does not lose frames
             )
+
             # Until the daemon has taken every frame and sent the pose of each odometry
             # sample (it says how many in its status), at most 10 s.
-            give_up = time.monotonic() + 10.0
-            while True:
+            def all_in(st: dict[str, Any]) -> bool:
+                sent = st["outputs"].get("udp", {}).get("sent", 0)
+                taken = st["ports"]["odo"]["frames"] >= n_odo and st["queue_depth"] == 0
+                return taken and len(poses) >= sent
+
+            try:
+                status = await ctl.wait_status(all_in, timeout=10.0, interval=0.05)
+            except TimeoutError:  # report what did arrive
                 status = await ctl.request({"cmd": "status"})
-                sent = status["outputs"].get("udp", {}).get("sent", 0)
-                done = status["ports"]["odo"]["frames"] >= n_odo and status["queue_depth"] == 0
-                if (done and len(poses) >= sent) or time.monotonic() > give_up:
-                    break
-                await asyncio.sleep(0.05)
         finally:
             receiving = False
             st.cancel()
