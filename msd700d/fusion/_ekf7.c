@@ -400,30 +400,6 @@ static void course_prediction(const Core *self, double v_odo, double w_odo, doub
     row[IC] = d > 0 ? (-a * v_odo) / d : 0.0;
 }
 
-static PyObject *Core_course_prediction(Core *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    double a[2], h, row[N];
-    if (get_doubles(args, nargs, 2, a, "course_prediction") < 0)
-        return NULL;
-    course_prediction(self, a[0], a[1], &h, row);
-    PyObject *lst = list_of(row, N);
-    if (!lst)
-        return NULL;
-    return Py_BuildValue("(dN)", h, lst);
-}
-
-static PyObject *Core_update_course(Core *self, PyObject *const *args, Py_ssize_t nargs,
-                                    PyObject *kwnames)
-{
-    /* (course, r_var, v_odo, w_odo, gate=inf) */
-    double a[4], gate, h, row[N];
-    if (update_args(args, nargs, kwnames, 4, a, &gate, NULL, "update_course") < 0)
-        return NULL;
-    course_prediction(self, a[2], a[3], &h, row);
-    double y = wrap_angle(a[0] - h);
-    return PyBool_FromLong(update(self, 1, &y, row, &a[1], gate, NULL));
-}
-
 /* The antenna's speed over ground |(c·v, k·ω·L1)| and its H row: GPS measures it from
  * the Doppler shift, free of the position's wander, so it observes the speed scale c. */
 static void speed_prediction(const Core *self, double v_odo, double w_odo, double *h,
@@ -438,28 +414,57 @@ static void speed_prediction(const Core *self, double v_odo, double w_odo, doubl
     row[IC] = *h > 0 ? (b * v_odo) / *h : 0.0;
 }
 
-static PyObject *Core_speed_prediction(Core *self, PyObject *const *args, Py_ssize_t nargs)
+/* The Python side of a 1-D measurement of the motion (course or speed over ground):
+ * its prediction (h, H row) for (v_odo, w_odo), and its update, the innovation wrapped
+ * to (−π, π] for an angle. */
+typedef void (*motion_prediction)(const Core *, double, double, double *, double *);
+
+static PyObject *prediction_of(Core *self, PyObject *const *args, Py_ssize_t nargs,
+                               motion_prediction predict_h, const char *name)
 {
     double a[2], h, row[N];
-    if (get_doubles(args, nargs, 2, a, "speed_prediction") < 0)
+    if (get_doubles(args, nargs, 2, a, name) < 0)
         return NULL;
-    speed_prediction(self, a[0], a[1], &h, row);
+    predict_h(self, a[0], a[1], &h, row);
     PyObject *lst = list_of(row, N);
     if (!lst)
         return NULL;
     return Py_BuildValue("(dN)", h, lst);
 }
 
+static PyObject *update_of(Core *self, PyObject *const *args, Py_ssize_t nargs,
+                           PyObject *kwnames, motion_prediction predict_h, int angle,
+                           const char *name)
+{
+    /* (z, r_var, v_odo, w_odo, gate=inf) */
+    double a[4], gate, h, row[N];
+    if (update_args(args, nargs, kwnames, 4, a, &gate, NULL, name) < 0)
+        return NULL;
+    predict_h(self, a[2], a[3], &h, row);
+    double y = angle ? wrap_angle(a[0] - h) : a[0] - h;
+    return PyBool_FromLong(update(self, 1, &y, row, &a[1], gate, NULL));
+}
+
+static PyObject *Core_course_prediction(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    return prediction_of(self, args, nargs, course_prediction, "course_prediction");
+}
+
+static PyObject *Core_update_course(Core *self, PyObject *const *args, Py_ssize_t nargs,
+                                    PyObject *kwnames)
+{
+    return update_of(self, args, nargs, kwnames, course_prediction, 1, "update_course");
+}
+
+static PyObject *Core_speed_prediction(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    return prediction_of(self, args, nargs, speed_prediction, "speed_prediction");
+}
+
 static PyObject *Core_update_speed(Core *self, PyObject *const *args, Py_ssize_t nargs,
                                    PyObject *kwnames)
 {
-    /* (speed, r_var, v_odo, w_odo, gate=inf) */
-    double a[4], gate, h, row[N];
-    if (update_args(args, nargs, kwnames, 4, a, &gate, NULL, "update_speed") < 0)
-        return NULL;
-    speed_prediction(self, a[2], a[3], &h, row);
-    double y = a[0] - h;
-    return PyBool_FromLong(update(self, 1, &y, row, &a[1], gate, NULL));
+    return update_of(self, args, nargs, kwnames, speed_prediction, 0, "update_speed");
 }
 
 static PyObject *Core_update_yaw(Core *self, PyObject *const *args, Py_ssize_t nargs,
