@@ -363,10 +363,17 @@ class Estimator:
         t_now = self._last_odo_t
         assert t_now is not None  # an odometry event exists
         var = h.speed_sigma_mps**2
-        ok = self.history.insert(
-            self.ekf, t_now, "spd", (speed, var, v, w, h.gate_nis), self._apply
-        )
-        self.stats["speed_used" if ok else "speed_rejected"] += 1
+        self._fuse_at(t_now, "spd", (speed, var, v, w, h.gate_nis), "speed")
+
+    def _fuse_at(self, t: float, kind: str, data: tuple[Any, ...], name: str) -> bool | None:
+        """Fuse a measurement event at ``t`` (now, in practice) through the history, so a
+        late fix rewound to before it re-applies it; counts ``{name}_used``,
+        ``{name}_rejected`` (the gate) or ``{name}_late`` (older than the history)."""
+        ok = self.history.insert(self.ekf, t, kind, data, self._apply)
+        self.stats[
+            f"{name}_late" if ok is None else f"{name}_used" if ok else f"{name}_rejected"
+        ] += 1
+        return ok
 
     def _course(
         self, t: float, t_meas: float, speed: float, course_deg: float, v: float, w: float
@@ -386,18 +393,13 @@ class Estimator:
                 turn += self.ekf.snapshot_value(e[3], IK) * e[2][1] * e[2][2]
         z = wrap_angle(heading_to_yaw(course_deg) + turn)
         t_now = self._last_odo_t if self._last_odo_t is not None else t
-        ok = self.history.insert(
-            self.ekf, t_now, "crs", (z, sigma * sigma, v, w, h.gate_nis), self._apply
-        )
+        ok = self._fuse_at(t_now, "crs", (z, sigma * sigma, v, w, h.gate_nis), "course")
         if ok is None:
-            self.stats["course_late"] += 1
             return
         if ok:
-            self.stats["course_used"] += 1
             self._course_rejects = 0
             self._last_course_t = t
             return
-        self.stats["course_rejected"] += 1
         self._course_rejects += 1
         if self._course_rejects >= h.reject_limit:
             hp, _row = self.ekf.course_prediction(v, w)
@@ -436,15 +438,12 @@ class Estimator:
         var = max(c.var, math.radians(h.sigma_floor_deg) ** 2)
         z = wrap_angle(c.yaw_a + c.turn_since_a)
         t_now = self._last_odo_t if self._last_odo_t is not None else t
-        ok = self.history.insert(self.ekf, t_now, "yaw", (z, var, h.gate_nis), self._apply)
+        ok = self._fuse_at(t_now, "yaw", (z, var, h.gate_nis), "chord")
         if ok is None:  # pragma: no cover - t_now is the latest event
-            self.stats["chord_late"] += 1
             return
         if ok:
-            self.stats["chord_used"] += 1
             self._chord_rejects = 0
             return
-        self.stats["chord_rejected"] += 1
         self._chord_rejects += 1
         if self._chord_rejects >= h.chord_reject_limit:
             # Chord and heading disagree for good (a heading set wrong by hand).
@@ -473,11 +472,7 @@ class Estimator:
         gate = self.cfg.heading_aiding.gate_nis
         # Through the history, so a late fix fused before it does not drop its effect.
         t = max(m.t, self._last_odo_t) if self._last_odo_t is not None else m.t
-        ok = self.history.insert(self.ekf, t, "yaw", (z, var, gate), self._apply)
-        if ok:
-            self.stats["compass_used"] += 1
-        else:
-            self.stats["compass_rejected"] += 1
+        self._fuse_at(t, "yaw", (z, var, gate), "compass")
 
     # -- what outlives a restart --------------------------------------------------------
 
