@@ -193,30 +193,19 @@ async def test_msd700ctl_status_and_set_heading(running, sim_run):
         bench.gps.write(f.payload + b"\r\n")
     await running.wait_status(lambda s: s["fix"] is not None)
     base = [sys.executable, "-m", "msd700d.ctl", "--socket", str(bench.socket_path)]
-    env = dict(os.environ)
-    r = await asyncio.to_thread(
-        subprocess.run, [*base, "status"], capture_output=True, text=True, env=env, timeout=20
-    )
+
+    async def ctl(*args: str) -> subprocess.CompletedProcess[str]:
+        return await asyncio.to_thread(
+            subprocess.run, [*base, *args], capture_output=True, text=True, timeout=20
+        )
+
+    r = await ctl("status")
     assert r.returncode == 0, r.stderr
     assert "port gps" in r.stdout and "NOT calibrated" in r.stdout
-    r = await asyncio.to_thread(
-        subprocess.run,
-        [*base, "set-heading", "90"],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=20,
-    )
+    r = await ctl("set-heading", "90")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["heading"] == pytest.approx(90.0)
-    r = await asyncio.to_thread(
-        subprocess.run,
-        [*base, "status", "--json"],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=20,
-    )
+    r = await ctl("status", "--json")
     st = json.loads(r.stdout)
     assert st["estimator"]["calibrated"] is True
 
