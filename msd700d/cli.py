@@ -1,4 +1,4 @@
-"""``msd700d`` command line: run, sim, replay, decode, check-config, default-config."""
+"""``msd700d`` command line: run, sim, replay, tune, decode, check-config, default-config."""
 
 from __future__ import annotations
 
@@ -106,6 +106,12 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return run_sim(args)
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from .commands.tune import run_tune
+
+    return run_tune(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="msd700d",
@@ -137,6 +143,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--truth", metavar="CSV", help="with --plot: ground truth t,x,y,yaw CSV")
     rp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")
     rp.set_defaults(func=_cmd_replay)
+
+    from .commands.tune import add_tune_arguments
+
+    t = sub.add_parser("tune", help="tune the noise settings on recorded logs (no ground truth)")
+    add_tune_arguments(t)
+    t.set_defaults(func=_cmd_tune)
 
     d = sub.add_parser("decode", help="decode an NMEA capture or raw log, one row per epoch")
     d.add_argument("file")

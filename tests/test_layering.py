@@ -23,7 +23,7 @@ FORBIDDEN = {
     "io",
     "pathlib",
 }
-PURE = ["fusion", "protocol"]
+PURE = ["fusion", "protocol", "tuning"]
 CLOCK_CALLS = {
     "monotonic",
     "monotonic_ns",
@@ -47,6 +47,7 @@ EDGE_FILES = {
     "ctl.py",
     "systemd.py",
     "logs.py",
+    "tune.py",
 }
 
 

@@ -1,0 +1,1 @@
+"""The ``msd700d`` subcommands (the edge: files, processes, the terminal)."""
