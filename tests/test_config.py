@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from msd700d import config as cfgmod
-from msd700d.cli import main
+from msd700d.commands.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import pytest
 
-from msd700d.hil import Bench, ControlClient, DaemonProcess
 from msd700d.protocol.nmea_encode import gga
 from msd700d.protocol.odom import encode_odom
+from msd700d.sim.hil import Bench, ControlClient, DaemonProcess
 
 pytestmark = pytest.mark.e2e
 

@@ -1,6 +1,6 @@
 """msd700ctl's human-readable status covers what an operator needs to see."""
 
-from msd700d.ctl import _fmt_status
+from msd700d.commands.ctl import _fmt_status
 
 
 def _port(**extra):

@@ -9,8 +9,8 @@ import threading
 
 import pytest
 
-from msd700d.hil import Bench, DaemonProcess, play
 from msd700d.sim import presets, simulate
+from msd700d.sim.hil import Bench, DaemonProcess, play
 
 pytestmark = pytest.mark.e2e
 
@@ -31,7 +31,7 @@ def test_guided_calibration(tmp_path):
                 [
                     sys.executable,
                     "-m",
-                    "msd700d.ctl",
+                    "msd700d.commands.ctl",
                     "--socket",
                     str(bench.socket_path),
                     "calibrate",

@@ -14,12 +14,12 @@ import time
 import pytest
 
 from msd700d import config
+from msd700d.commands.replay import replay_file
 from msd700d.fusion import augmented
-from msd700d.hil import Bench, ControlClient, DaemonProcess, Harness, play
 from msd700d.protocol.odom import encode_odom
 from msd700d.protocol.pose_json import decode_pose
-from msd700d.recording.replay import replay_file
 from msd700d.sim import presets, simulate
+from msd700d.sim.hil import Bench, ControlClient, DaemonProcess, Harness, play
 
 pytestmark = pytest.mark.e2e
 
@@ -192,7 +192,7 @@ async def test_msd700ctl_status_and_set_heading(running, sim_run):
     for f in gps:
         bench.gps.write(f.payload + b"\r\n")
     await running.wait_status(lambda s: s["fix"] is not None)
-    base = [sys.executable, "-m", "msd700d.ctl", "--socket", str(bench.socket_path)]
+    base = [sys.executable, "-m", "msd700d.commands.ctl", "--socket", str(bench.socket_path)]
 
     async def ctl(*args: str) -> subprocess.CompletedProcess[str]:
         return await asyncio.to_thread(
@@ -248,7 +248,7 @@ def test_config_error_exits_with_a_clear_message(tmp_path):
 
 
 def test_fused_nmea_over_udp(tmp_path, sim_run):
-    from msd700d.hil import PoseReceiver
+    from msd700d.sim.hil import PoseReceiver
 
     async def main():
         nmea = PoseReceiver()

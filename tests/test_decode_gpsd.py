@@ -34,7 +34,7 @@ from types import ModuleType
 
 import pytest
 
-from msd700d.decode import run_decode
+from msd700d.commands.decode import run_decode
 from msd700d.messages import GpsFix
 from msd700d.protocol.nmea import NmeaDecoder
 

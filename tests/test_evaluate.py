@@ -6,8 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from msd700d import evaluation
-from msd700d.sim import presets, simulate
+from msd700d.sim import evaluation, presets, simulate
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 import evaluate

@@ -4,8 +4,8 @@ the install builds and the pure-Python one a machine without a compiler falls ba
 import pytest
 
 from msd700d import config
+from msd700d.commands.replay import replay_file
 from msd700d.fusion import augmented, estimator
-from msd700d.recording.replay import replay_file
 from msd700d.sim import presets, simulate, write_log
 
 pytestmark = pytest.mark.skipif(

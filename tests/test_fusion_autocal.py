@@ -7,9 +7,9 @@ from dataclasses import replace
 import numpy as np
 
 from msd700d import config
+from msd700d.commands.replay import replay_frames
 from msd700d.messages import Frame
 from msd700d.protocol.control import parse_request
-from msd700d.recording.replay import replay_frames
 from msd700d.sim import presets, simulate
 from msd700d.sim.route import arc, stop, straight
 

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from msd700d import config
+from msd700d.commands.replay import replay_frames
 from msd700d.fusion import motion
 from msd700d.fusion.chord import ChordTracker
 from msd700d.fusion.estimator import Estimator, heading_to_yaw, yaw_to_heading
 from msd700d.fusion.geodesy import Datum, LocalFrame
 from msd700d.messages import Command, GpsEpoch, GpsFix, WheelSpeeds
-from msd700d.recording.replay import replay_frames
 from msd700d.sim import Segment, presets, simulate
 
 LAT0, LON0 = -6.8915, 107.6107

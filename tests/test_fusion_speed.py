@@ -4,9 +4,9 @@ from dataclasses import replace
 
 import pytest
 
-from msd700d import config, evaluation
-from msd700d.recording.replay import replay_frames
-from msd700d.sim import presets, simulate
+from msd700d import config
+from msd700d.commands.replay import replay_frames
+from msd700d.sim import evaluation, presets, simulate
 
 
 def _replay(run, **filter_keys):

@@ -1,7 +1,7 @@
 """The HIL harness writes configs the daemon accepts, nested tables included."""
 
 from msd700d import config
-from msd700d.hil import write_config
+from msd700d.sim.hil import write_config
 
 
 def test_write_config_nested_tables(tmp_path):

@@ -35,19 +35,21 @@ CLOCK_CALLS = {
     "today",
     "sleep",
 }
-# The edge: these may read the clock.
-EDGE_DIRS = {"transport"}
-EDGE_FILES = {
-    "daemon.py",
-    "hil.py",
-    "sources.py",
-    "sinks.py",
-    "control_server.py",
-    "simrun.py",
-    "ctl.py",
-    "systemd.py",
-    "logs.py",
+# The edge: these may read the clock (the transports, the input ports, the outputs, the
+# service around them, the commands, and the simulator's harness and fake devices that
+# drive the daemon in real time).
+EDGE_DIRS = {"transport", "sources", "sinks", "service", "commands"}
+EDGE_FILES = {"sim/hil.py"}
+# What each layer may import from the package, top-level names (modules or packages).
+# The pure core and codecs see only each other, the message types and the config;
+# the I/O layers never reach up into the commands.
+ALLOWED_INTERNAL = {
+    "fusion": {"fusion", "protocol", "messages", "config"},
+    "protocol": {"protocol", "messages", "config"},
+    "recording": {"recording", "protocol", "messages", "service"},
+    "transport": {"transport", "messages", "protocol"},
 }
+MAX_TOP_LEVEL_MODULES = 8
 
 
 def _imports(tree: ast.AST) -> set[str]:
@@ -74,7 +76,11 @@ def test_only_the_edge_reads_a_clock():
     offenders = []
     for path in sorted(PKG.rglob("*.py")):
         rel = path.relative_to(PKG)
-        if rel.parts[0] in EDGE_DIRS or rel.name in EDGE_FILES:
+        if (
+            rel.parts[0] in EDGE_DIRS
+            or rel.as_posix() in EDGE_FILES
+            or rel.parts[:2] == ("sim", "devices")
+        ):
             continue
         tree = ast.parse(path.read_text())
         if "time" in _imports(tree):
@@ -113,3 +119,49 @@ def test_the_compiled_filter_core_is_pure_too():
         "PyImport_ImportModule",
     }
     assert not calls & banned, calls & banned
+
+
+def _internal_imports(path: Path) -> set[str]:
+    """The package's own top-level names a module imports (relative or absolute)."""
+    rel = path.relative_to(PKG)
+    pkg_parts = list(rel.parts[:-1])
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = pkg_parts[: len(pkg_parts) - (node.level - 1)]
+                parts = base + (node.module.split(".") if node.module else [])
+                if not parts:  # "from .. import x" at the top: x itself is the name
+                    names.update(a.name for a in node.names)
+                else:
+                    names.add(parts[0])
+            elif node.module and node.module.split(".")[0] == "msd700d":
+                parts = node.module.split(".")[1:]
+                names.update([parts[0]] if parts else [a.name for a in node.names])
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                parts = a.name.split(".")
+                if parts[0] == "msd700d" and len(parts) > 1:
+                    names.add(parts[1])
+    return names
+
+
+def test_layers_import_only_downwards():
+    offenders = []
+    for layer, allowed in ALLOWED_INTERNAL.items():
+        for path in sorted((PKG / layer).rglob("*.py")):
+            extra = _internal_imports(path) - allowed - {"__version__"}
+            if extra:
+                offenders.append(f"{path.relative_to(PKG)} imports {sorted(extra)}")
+    for path in sorted(PKG.rglob("*.py")):
+        rel = path.relative_to(PKG)
+        if rel.parts[0] in {"commands"} or rel.name == "__main__.py":
+            continue
+        if "commands" in _internal_imports(path):
+            offenders.append(f"{rel} imports the commands")
+    assert not offenders, offenders
+
+
+def test_the_package_top_stays_small():
+    loose = sorted(p.name for p in PKG.glob("*.py") if p.name not in {"__init__.py", "__main__.py"})
+    assert len(loose) <= MAX_TOP_LEVEL_MODULES, loose

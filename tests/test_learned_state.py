@@ -5,9 +5,10 @@ import os
 
 import pytest
 
-from msd700d import config, evaluation, learned_state
+from msd700d import config
 from msd700d.pipeline import Pipeline
-from msd700d.sim import presets, simulate
+from msd700d.service import learned_state
+from msd700d.sim import evaluation, presets, simulate
 
 GOOD = {
     "yaw_rate_scale": 0.7,
@@ -113,7 +114,7 @@ def test_nothing_is_learnt_before_the_scale_is_known():
 
 @pytest.mark.e2e
 async def test_the_daemon_starts_from_the_file_and_saves_at_exit(tmp_path):
-    from msd700d.hil import Bench, DaemonProcess, Harness
+    from msd700d.sim.hil import Bench, DaemonProcess, Harness
 
     run = simulate(presets.nominal(seed=5, duration_s=20))
     path = tmp_path / "learned.json"
@@ -142,7 +143,7 @@ async def test_the_daemon_starts_from_the_file_and_saves_at_exit(tmp_path):
 
 @pytest.mark.e2e
 async def test_the_daemon_runs_on_with_a_refused_file(tmp_path):
-    from msd700d.hil import Bench, DaemonProcess, Harness
+    from msd700d.sim.hil import Bench, DaemonProcess, Harness
 
     path = tmp_path / "learned.json"
     path.write_text("{broken")

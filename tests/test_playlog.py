@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from msd700d.hil import Bench, DaemonProcess, Harness
 from msd700d.messages import Frame
 from msd700d.protocol.rosserial import encode_frame
 from msd700d.recording.rawlog import HEADER, format_line
 from msd700d.sim import presets, simulate, write_log
+from msd700d.sim.hil import Bench, DaemonProcess, Harness
 
 TOOL = Path(__file__).resolve().parents[1] / "tools" / "playlog.py"
 

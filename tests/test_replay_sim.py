@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from msd700d import config
-from msd700d.cli import main
-from msd700d.recording.replay import replay_file
+from msd700d.commands.cli import main
+from msd700d.commands.replay import replay_file
 from msd700d.sim import presets, simulate, write_log
 
 

@@ -1,6 +1,6 @@
 """End to end: the real daemon hosting a fake MSD700 firmware (rosserial) on a pty.
 
-The fake (msd700d/transport/fake_rosserial.py) stops publishing when its time requests go
+The fake (msd700d/sim/devices/rosserial.py) stops publishing when its time requests go
 unanswered, so poses that keep coming prove the daemon does the host's duties.
 """
 
@@ -15,12 +15,12 @@ import time
 import pytest
 
 from msd700d import config
-from msd700d.hil import Bench, DaemonProcess, Harness
+from msd700d.commands.replay import replay_file
 from msd700d.protocol.nmea_encode import gga
 from msd700d.protocol.pose_json import decode_pose
 from msd700d.protocol.rosserial import encode_frame
-from msd700d.recording.replay import replay_file
-from msd700d.transport.fake_rosserial import FakeFirmware
+from msd700d.sim.devices.rosserial import FakeFirmware
+from msd700d.sim.hil import Bench, DaemonProcess, Harness
 
 pytestmark = pytest.mark.e2e
 

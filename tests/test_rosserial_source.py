@@ -7,11 +7,11 @@ import asyncio
 import contextlib
 import time
 
-from msd700d import rosserial_source
 from msd700d.messages import WheelSpeeds
 from msd700d.protocol import rosserial as rs
-from msd700d.rosserial_source import RosserialSource
-from msd700d.transport.fake_rosserial import FakeFirmware
+from msd700d.sim.devices.rosserial import FakeFirmware
+from msd700d.sources import rosserial as rosserial_source
+from msd700d.sources.rosserial import RosserialSource
 from msd700d.transport.pty import FakePty
 from msd700d.transport.serial import SerialPort
 

@@ -33,10 +33,10 @@ from pathlib import Path
 
 import pytest
 
-from msd700d.hil import Bench, ControlClient, DaemonProcess
 from msd700d.protocol.nmea_encode import gga
 from msd700d.protocol.odom import encode_odom
 from msd700d.recording.rawlog import read_log
+from msd700d.sim.hil import Bench, ControlClient, DaemonProcess
 
 pytestmark = pytest.mark.e2e
 

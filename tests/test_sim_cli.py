@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from msd700d.cli import main
+from msd700d.commands.cli import main
 
 pytestmark = pytest.mark.e2e
 

@@ -8,11 +8,12 @@ import socket
 
 import pytest
 
-from msd700d import config, logs
+from msd700d import config
 from msd700d.messages import GpsFix, Pose
 from msd700d.protocol.nmea_fused import error_ellipse, fused_sentences
 from msd700d.protocol.pose_json import decode_pose, encode_pose
-from msd700d.sinks import PoseOutput
+from msd700d.service import logs
+from msd700d.sinks.udp_serial import PoseOutput
 
 
 def _pose(t, x=1.0, y=2.0, yaw=0.3, fix_age=0.2):

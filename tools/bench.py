@@ -144,7 +144,7 @@ def bench_filterpy(data) -> tuple[float, float] | None:
 
 
 def bench_replay(hours: float) -> tuple[float, int, int]:
-    from msd700d.recording.replay import replay_file
+    from msd700d.commands.replay import replay_file
     from msd700d.sim import presets, simulate, write_log
 
     run = simulate(presets.nominal(seed=3, duration_s=hours * 3600.0))

@@ -24,9 +24,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from msd700d.hil import Bench, DaemonProcess  # noqa: E402
 from msd700d.protocol.pose_json import decode_pose  # noqa: E402
 from msd700d.sim import presets, simulate  # noqa: E402
+from msd700d.sim.hil import Bench, DaemonProcess  # noqa: E402
 
 
 def _cpu_seconds(pid: int) -> float:

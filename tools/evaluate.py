@@ -37,9 +37,9 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 from document_ekf import run_document_ekf  # noqa: E402
 
-from msd700d import config, evaluation  # noqa: E402
-from msd700d.recording.replay import replay_frames  # noqa: E402
-from msd700d.sim import SimRun, presets, simulate  # noqa: E402
+from msd700d import config  # noqa: E402
+from msd700d.commands.replay import replay_frames  # noqa: E402
+from msd700d.sim import SimRun, evaluation, presets, simulate  # noqa: E402
 
 DEFAULT_SEEDS = (101, 202, 303)
 

@@ -4,7 +4,7 @@
     tools/fake_rosserial.py /tmp/msd700-motor [--rate 50] [--version v1] [--speed 0.3 0.3]
 
 publishes a pty at PATH (point ``[odometry] device`` at it, ``protocol = "rosserial"``)
-and runs the fake firmware of msd700d/transport/fake_rosserial.py until Ctrl-C, printing
+and runs the fake firmware of msd700d/sim/devices/rosserial.py until Ctrl-C, printing
 its counters every 5 s. With ``--bench SECONDS`` it instead starts ``msd700d run`` itself
 on a bench folder and measures, for the HardwareState path, the latency from a frame
 written on the pty to its pose datagram (p50/p99/max) and the daemon's CPU %. A tool,
@@ -26,9 +26,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from msd700d.hil import Bench, DaemonProcess
 from msd700d.protocol.nmea_encode import gga
-from msd700d.transport.fake_rosserial import FakeFirmware
+from msd700d.sim.devices.rosserial import FakeFirmware
+from msd700d.sim.hil import Bench, DaemonProcess
 from msd700d.transport.pty import FakePty
 
 LAT, LON = -6.8915, 107.6107

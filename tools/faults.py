@@ -52,13 +52,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from msd700d import config as config_mod  # noqa: E402
-from msd700d.hil import Bench, ControlClient, DaemonProcess  # noqa: E402
+from msd700d.commands.replay import replay_file  # noqa: E402
 from msd700d.protocol.framing import LineFramer  # noqa: E402
 from msd700d.protocol.nmea_encode import checksum  # noqa: E402
 from msd700d.protocol.odom import encode_odom  # noqa: E402
 from msd700d.recording.rawlog import LogStats, read_log  # noqa: E402
-from msd700d.recording.replay import replay_file  # noqa: E402
 from msd700d.sim import presets, simulate  # noqa: E402
+from msd700d.sim.hil import Bench, ControlClient, DaemonProcess  # noqa: E402
 from msd700d.transport.pty import FakePty  # noqa: E402
 
 MAX_LINE = 4096  # the daemon's PortSource framer limit

@@ -29,8 +29,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from msd700d import config
-from msd700d.hil import ControlClient, play
 from msd700d.recording.rawlog import LogStats, read_log
+from msd700d.sim.hil import ControlClient, play
 from msd700d.transport.pty import FakePty
 
 

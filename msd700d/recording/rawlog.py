@@ -37,8 +37,8 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
-from msd700d.durable import fsync_dir
 from msd700d.messages import STREAMS, Frame, Stream
+from msd700d.service.durable import fsync_dir
 
 __all__ = [
     "HEADER",

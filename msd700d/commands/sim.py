@@ -20,12 +20,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .hil import Bench, DaemonProcess, play
-from .protocol.pose_json import decode_pose
+from ..protocol.pose_json import decode_pose
+from ..sim.hil import Bench, DaemonProcess, play
 
 
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
-    from .sim import presets
+    from ..sim import presets
 
     p.add_argument(
         "--scenario",
@@ -107,7 +107,7 @@ def _scenario(args: argparse.Namespace) -> Any:
     """The preset, with the command line's overrides applied."""
     from dataclasses import replace
 
-    from .sim import presets
+    from ..sim import presets
 
     if args.duration is None:
         args.duration = 240.0 if args.scenario == "outages" else 150.0
@@ -152,9 +152,8 @@ def _config_sections(path: str | None) -> dict[str, dict[str, Any]]:
 
 
 async def _sim(args: argparse.Namespace) -> int:
-    from . import config as config_mod
-    from . import evaluation
-    from .sim import simulate
+    from .. import config as config_mod
+    from ..sim import evaluation, simulate
 
     try:
         scenario = _scenario(args)
@@ -261,7 +260,7 @@ async def _sim(args: argparse.Namespace) -> int:
     wall = time.monotonic() - t_start
 
     # Map received poses (daemon clock) to simulated time: both clocks advance together.
-    from .messages import Pose
+    from ..messages import Pose
 
     if not poses:
         sys.stderr.write("msd700d sim: no poses received\n")
@@ -327,7 +326,7 @@ async def _sim(args: argparse.Namespace) -> int:
                 f.write(raw + b"\n")
         out.write(f"poses written to {args.out}\n")
     if args.plot:
-        from .plot import plot_run
+        from ..sim.plot import plot_run
 
         plot_run(run, fused, args.plot)
         out.write(f"plot written to {args.plot}\n")

@@ -4,7 +4,7 @@
         record (odo stream) ─▶ RosserialDecoder ─WheelSpeeds─▶ EKF queue
                          └─replies─▶ write queue ─▶ SerialPort.write (never recorded)
 
-Like :class:`~msd700d.sources.PortSource`, everything between two reads happens
+Like :class:`~msd700d.sources.port.PortSource`, everything between two reads happens
 synchronously, so units are recorded in the order their messages reach the EKF task and
 the raw log replays to the same poses. What the host sends is not input and is not
 logged. The host's timers (re-requesting topics) run from a small tick task.
@@ -19,11 +19,11 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
-from . import logs
-from .messages import Frame
-from .protocol.rosserial import RosserialDecoder
-from .protocol.rosserial_host import HostOutput, RosserialHost
-from .transport.clock import stamp
+from ..messages import Frame
+from ..protocol.rosserial import RosserialDecoder
+from ..protocol.rosserial_host import HostOutput, RosserialHost
+from ..service import logs
+from ..transport.clock import stamp
 
 __all__ = ["RosserialSource"]
 

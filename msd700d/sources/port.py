@@ -11,9 +11,9 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
-from .messages import Frame, Message, Stream
-from .protocol.framing import LineFramer
-from .transport.clock import stamp
+from ..messages import Frame, Message, Stream
+from ..protocol.framing import LineFramer
+from ..transport.clock import stamp
 
 
 class PortSource:

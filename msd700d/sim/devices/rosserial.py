@@ -24,7 +24,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 
-from ..protocol.rosserial import (
+from ...protocol.rosserial import (
     HARDWARE_STATE_V0,
     HARDWARE_STATE_V1,
     HARDWARE_STATE_V2,
@@ -43,7 +43,7 @@ from ..protocol.rosserial import (
     encode_time,
     encode_topic_info,
 )
-from .pty import FakePty
+from ...transport.pty import FakePty
 
 __all__ = ["FakeFirmware"]
 

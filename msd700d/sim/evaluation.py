@@ -9,10 +9,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .fusion import motion
-from .messages import Pose
-from .protocol.odom import OdomDecoder
-from .sim import SimRun
+from ..fusion import motion
+from ..messages import Pose
+from ..protocol.odom import OdomDecoder
+from . import SimRun
 
 
 @dataclass(frozen=True)

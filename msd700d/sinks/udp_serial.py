@@ -13,10 +13,10 @@ import socket
 from collections import Counter
 from datetime import UTC, datetime
 
-from .config import Config
-from .messages import GpsFix, Pose
-from .protocol.nmea_fused import fused_sentences
-from .protocol.pose_json import encode_pose
+from ..config import Config
+from ..messages import GpsFix, Pose
+from ..protocol.nmea_fused import fused_sentences
+from ..protocol.pose_json import encode_pose
 
 
 def resolve(dests: list[str]) -> list[tuple[int, tuple[str, int]]]:

@@ -28,8 +28,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+from ..fusion.augmented import C_RANGE, K_RANGE
 from .durable import fsync_dir
-from .fusion.augmented import C_RANGE, K_RANGE
 
 VERSION = 1
 FIELDS = ("yaw_rate_scale", "yaw_rate_scale_sigma", "speed_scale", "speed_scale_sigma")

@@ -9,8 +9,8 @@ import sys
 from collections.abc import Sequence
 from typing import IO
 
-from . import __version__
-from . import config as config_mod
+from .. import __version__
+from .. import config as config_mod
 
 
 def _load_config(path: str | None, err: IO[str]) -> config_mod.Config | None:
@@ -22,15 +22,15 @@ def _load_config(path: str | None, err: IO[str]) -> config_mod.Config | None:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from .recording.rawlog import LogFormatError
-    from .recording.replay import replay_file, summary
+    from ..recording.rawlog import LogFormatError
+    from .replay import replay_file, summary
 
     cfg = _load_config(args.config, sys.stderr)
     if cfg is None:
         return 2
     pacer = None
     if args.realtime:
-        from .transport.pacer import Pacer
+        from ..transport.pacer import Pacer
 
         pacer = Pacer(args.speed)
     out: IO[bytes] | None = None
@@ -59,7 +59,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if not args.quiet:
         sys.stderr.write(summary(res) + "\n")
     if args.plot:
-        from .plot import plot_replay
+        from ..sim.plot import plot_replay
 
         plot_replay(res, args.plot, truth_csv=args.truth)
         sys.stderr.write(f"plot written to {args.plot}\n")
@@ -92,7 +92,7 @@ def _cmd_default_config(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .daemon import run_daemon
+    from ..service.daemon import run_daemon
 
     cfg = _load_config(args.config, sys.stderr)
     if cfg is None:
@@ -101,7 +101,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
-    from .simrun import run_sim
+    from .sim import run_sim
 
     return run_sim(args)
 
@@ -119,7 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_cmd_run)
 
     try:
-        from .simrun import add_sim_arguments
+        from .sim import add_sim_arguments
     except ImportError:  # pragma: no cover - until the simulator lands
         add_sim_arguments = None
     if add_sim_arguments is not None:

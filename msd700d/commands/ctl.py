@@ -11,7 +11,7 @@ import sys
 from collections.abc import Sequence
 from typing import IO, Any
 
-from .config import ConfigError, load
+from ..config import ConfigError, load
 
 DEFAULT_SOCKET = "/run/msd700d/control.sock"
 
@@ -244,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("status", help="show the daemon's status")
     st.add_argument("--json", action="store_true", help="raw JSON")
     ca = sub.add_parser("calibrate", help="heading calibration step, or 'guided'")
-    from .protocol.control import CAL_STEPS
+    from ..protocol.control import CAL_STEPS
 
     ca.add_argument("step", choices=[*CAL_STEPS, "guided"])
     sh = sub.add_parser("set-heading", help="set the heading by hand")

@@ -18,7 +18,7 @@ from ..messages import Frame, GpsFix, Pose
 from ..pipeline import Pipeline
 from ..protocol.pose_json import encode_pose
 from ..protocol.tally import Tally
-from .rawlog import LogStats, parse_lines
+from ..recording.rawlog import LogStats, parse_lines
 
 
 @dataclass

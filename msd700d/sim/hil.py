@@ -1,6 +1,6 @@
 """Hardware in the loop without hardware: the real daemon against fake devices on ptys.
 
-Used by ``msd700d sim``, ``tools/fakedev.py``, ``tools/bench_live.py`` and the
+Used by ``msd700d sim``, ``tools/playlog.py``, ``tools/bench_live.py`` and the
 end-to-end tests, like gpsd's gpsfake:
 
 - :class:`Bench` lays out a folder with two fake serial devices (FakePty symlinks
@@ -31,9 +31,9 @@ from collections.abc import Callable, Collection, Iterable
 from pathlib import Path
 from typing import Any, Protocol
 
-from .config import toml_value
-from .messages import Frame
-from .transport.pty import FakePty
+from ..config import toml_value
+from ..messages import Frame
+from ..transport.pty import FakePty
 
 
 def write_config(path: Path, sections: dict[str, dict[str, Any]]) -> None:

@@ -24,22 +24,23 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
 
-from . import __version__, learned_state, logs
-from .config import Config
-from .fusion.augmented import IMPLEMENTATION as FILTER_CORE
-from .messages import Command, Frame
-from .pipeline import Pipeline
-from .protocol.control import encode
-from .protocol.nmea_encode import checksum
-from .protocol.rosserial import RosserialDecoder
-from .recording.rawlog import LogWriter
-from .rosserial_source import RosserialSource
-from .sinks import PoseOutput
-from .sources import PortSource
+from .. import __version__
+from ..config import Config
+from ..fusion.augmented import IMPLEMENTATION as FILTER_CORE
+from ..messages import Command, Frame
+from ..pipeline import Pipeline
+from ..protocol.control import encode
+from ..protocol.nmea_encode import checksum
+from ..protocol.rosserial import RosserialDecoder
+from ..recording.rawlog import LogWriter
+from ..sinks.udp_serial import PoseOutput
+from ..sources.port import PortSource
+from ..sources.rosserial import RosserialSource
+from ..transport.clock import stamp
+from ..transport.control_socket import ControlServer, Peer
+from ..transport.serial import SerialPort
+from . import learned_state, logs
 from .systemd import Notifier
-from .transport.clock import stamp
-from .transport.control_socket import ControlServer, Peer
-from .transport.serial import SerialPort
 
 QUEUE_SIZE = 4096
 _NMEA = re.compile(rb"\$([A-Z][A-Z0-9]{2,9},[\x20-\x7e]*?)\*([0-9A-Fa-f]{2})")

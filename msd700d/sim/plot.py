@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from ..messages import Pose
 from .evaluation import wrap_array
-from .messages import Pose
 
 
 def _pyplot() -> Any:
@@ -103,7 +103,7 @@ def plot_replay(res: Any, path: str, truth_csv: str | None = None) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(14, 6.5))
     ax = axes[0]
     if truth_csv:
-        from .sim import read_truth_csv
+        from . import read_truth_csv
 
         truth = read_truth_csv(truth_csv)
         ax.plot(truth.x, truth.y, color="k", lw=1.2, label="truth")

@@ -1,0 +1,1 @@
+"""The command-line programs: msd700d's subcommands and msd700ctl."""

@@ -1,0 +1,1 @@
+"""Poses out: pose JSON and fused NMEA over UDP and serial."""

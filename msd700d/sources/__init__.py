@@ -1,0 +1,1 @@
+"""Input ports: serial lines and the rosserial link, read, stamped, recorded, decoded."""
