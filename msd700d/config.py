@@ -503,7 +503,7 @@ class OdometryConfig:
         "reset an Arduino-based controller through its auto-reset circuit; the first open "
         "after it is plugged in still does. false: reset it at every open.",
     )
-    # -- rosserial (issue 6): pulse deltas -> wheel speeds -----------------------------
+    # -- rosserial: pulse deltas -> wheel speeds ----------------------------------------
     wheel_radius_m: float = _key(
         0.0275, "rosserial: wheel radius, pulses -> distance.", "m", _positive
     )
@@ -535,7 +535,6 @@ class OdometryConfig:
     compass_rate_hz: float = _key(
         2.0, "rosserial: at most this many compass headings per second.", "Hz", _positive
     )
-    # -- end rosserial -------------------------------------------------------------------
 
 
 @dataclass(frozen=True)

@@ -13,33 +13,17 @@ from __future__ import annotations
 
 from .config import Config
 from .fusion.estimator import Estimator
-from .messages import Command, Frame, GpsFix, Message, Pose
-from .protocol.control import RequestError, parse_request
+from .messages import Frame, GpsFix, Message, Pose
+from .protocol.control import ControlDecoder
 from .protocol.nmea import NmeaDecoder
 from .protocol.odom import DECODERS, CsvOdomDecoder, OdomDecoder
 from .protocol.rosserial import RosserialDecoder
 from .protocol.tally import Tally
 
 
-class ControlDecoder:
-    """``ctl`` frames (recorded control requests) → :class:`Command`."""
-
-    def __init__(self) -> None:
-        self.tally = Tally()
-
-    def decode(self, t: float, payload: bytes) -> list[Message]:
-        try:
-            body = parse_request(payload)
-        except RequestError as e:
-            self.tally.rejected(str(e).split(":")[0][:40])
-            return []
-        self.tally.used()
-        return [Command(t, body)]
-
-
 def make_odometry_decoder(cfg: Config) -> OdomDecoder | CsvOdomDecoder | RosserialDecoder:
     o = cfg.odometry
-    # -- rosserial (issue 6): units of the rosserial link, see protocol/rosserial.py --
+    # The rosserial link's units (see protocol/rosserial.py).
     if o.protocol == "rosserial":
         return RosserialDecoder(
             wheel_radius_m=o.wheel_radius_m,
@@ -54,7 +38,6 @@ def make_odometry_decoder(cfg: Config) -> OdomDecoder | CsvOdomDecoder | Rosseri
             compass_offset_deg=o.compass_offset_deg,
             compass_rate_hz=o.compass_rate_hz,
         )
-    # -- end rosserial --
     return DECODERS[o.protocol](
         max_dt=cfg.filter.max_dt_s,
         max_wheel_speed=o.max_wheel_speed_mps,

@@ -67,7 +67,7 @@ async def test_auto_baud_reprobes_when_the_device_changes_rate_without_an_unplug
     import asyncio
     import contextlib
 
-    from msd700d.service.daemon import looks_like_nmea
+    from msd700d.protocol.nmea import looks_like_nmea
     from msd700d.transport.pty import FakePty
     from msd700d.transport.serial import SerialPort
 

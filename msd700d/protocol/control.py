@@ -19,6 +19,9 @@ import json
 import math
 from typing import Any
 
+from msd700d.messages import Command, Message
+from msd700d.protocol.tally import Tally
+
 MAX_LINE = 64 * 1024
 CAL_STEPS = ("a", "move", "b", "finish", "abort", "auto")
 # Commands that change the robot's idea of where it is: recorded and replayed.
@@ -75,3 +78,19 @@ def encode(obj: dict[str, Any]) -> bytes:
 
 def _short(s: str) -> str:
     return s if len(s) <= 40 else s[:37] + "..."
+
+
+class ControlDecoder:
+    """``ctl`` frames (recorded control requests) → :class:`Command`."""
+
+    def __init__(self) -> None:
+        self.tally = Tally()
+
+    def decode(self, t: float, payload: bytes) -> list[Message]:
+        try:
+            body = parse_request(payload)
+        except RequestError as e:
+            self.tally.rejected(str(e).split(":")[0][:40])
+            return []
+        self.tally.used()
+        return [Command(t, body)]

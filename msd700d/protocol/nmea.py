@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
+import re
 from collections.abc import Callable
 from typing import Any
 
@@ -685,3 +686,12 @@ class NmeaDecoder:
         self._last_ddmmyy = f
         self._last_ddmmyy_date = date
         return date
+
+
+_SENTENCE = re.compile(rb"\$([A-Z][A-Z0-9]{2,9},[\x20-\x7e]*?)\*([0-9A-Fa-f]{2})")
+
+
+def looks_like_nmea(data: bytes) -> bool:
+    """True if ``data`` holds a complete checksummed NMEA sentence (the serial port's baud
+    probe: a wrong baud rate yields no sentence whose checksum matches)."""
+    return any(xor_checksum(m.group(1)) == int(m.group(2), 16) for m in _SENTENCE.finditer(data))

@@ -16,7 +16,6 @@ import asyncio
 import contextlib
 import math
 import os
-import re
 import signal
 import time
 from collections import Counter
@@ -30,7 +29,7 @@ from ..fusion.augmented import IMPLEMENTATION as FILTER_CORE
 from ..messages import Command, Frame
 from ..pipeline import Pipeline
 from ..protocol.control import encode
-from ..protocol.nmea_encode import checksum
+from ..protocol.nmea import looks_like_nmea
 from ..protocol.rosserial import RosserialDecoder
 from ..recording.rawlog import LogWriter
 from ..sinks.udp_serial import PoseOutput
@@ -43,12 +42,6 @@ from . import learned_state, logs
 from .systemd import Notifier
 
 QUEUE_SIZE = 4096
-_NMEA = re.compile(rb"\$([A-Z][A-Z0-9]{2,9},[\x20-\x7e]*?)\*([0-9A-Fa-f]{2})")
-
-
-def looks_like_nmea(data: bytes) -> bool:
-    """True if ``data`` holds a complete checksummed NMEA sentence (baud probing)."""
-    return any(checksum(m.group(1)) == int(m.group(2), 16) for m in _NMEA.finditer(data))
 
 
 class _Tick:
@@ -100,12 +93,11 @@ class Daemon:
             "gps": PortSource("gps", gps_port, dec.gps.decode, self.record, self.queue),
             "odo": PortSource("odo", odo_port, dec.odo.decode, self.record, self.queue),
         }
-        # -- rosserial (issue 6): the daemon hosts the firmware's rosserial link --
+        # The rosserial link: the daemon hosts the firmware's topics.
         if isinstance(dec.odo, RosserialDecoder):
             self.sources["odo"] = RosserialSource(
                 odo_port, dec.odo, self.record, self.queue, wall=time.time
             )
-        # -- end rosserial --
         self.control = ControlServer(cfg.control.socket, self.handle_request, cfg.control.group)
         self._stop = asyncio.Event()
 
