@@ -18,7 +18,7 @@ from ..messages import Frame, GpsFix, Pose
 from ..pipeline import Pipeline
 from ..protocol.pose_json import encode_pose
 from ..protocol.tally import Tally
-from ..recording.rawlog import LogStats, parse_lines
+from ..recording.rawlog import HEADER, LogFormatError, LogStats, looks_like_log, parse_lines
 
 
 @dataclass
@@ -97,6 +97,15 @@ def replay_file(
 ) -> ReplayResult:
     stats = LogStats()
     with open(path, "rb") as f:
+        head = f.read(len(HEADER))
+        if not looks_like_log(head):
+            # A torn or partly bad log replays with its bad lines counted; a file that
+            # never was a raw log is refused, so a wrong path does not pass for empty.
+            raise LogFormatError(
+                "not an msd700d raw log: it does not start with the header "
+                f"{HEADER.decode().strip()!r} (starts with {head[:16]!r})"
+            )
+        f.seek(0)
         lines: Iterator[bytes] | IO[bytes] = f
         if progress:
             lines = _lines_with_progress(f, os.fstat(f.fileno()).st_size, err)

@@ -17,6 +17,7 @@ import shutil
 import sys
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -135,8 +136,6 @@ def _scenario(args: argparse.Namespace) -> Any:
 def _config_sections(path: str | None) -> dict[str, dict[str, Any]]:
     if not path:
         return {}
-    import tomllib
-
     with open(path, "rb") as f:
         data = tomllib.load(f)
     # The sim owns the devices, socket and outputs; everything else is the user's.
@@ -153,17 +152,24 @@ def _config_sections(path: str | None) -> dict[str, dict[str, Any]]:
 
 async def _sim(args: argparse.Namespace) -> int:
     from .. import config as config_mod
-    from ..sim import evaluation, simulate
+    from ..sim import simulate
 
     try:
         scenario = _scenario(args)
     except ValueError as e:
         sys.stderr.write(f"msd700d sim: {e}\n")
         return 2
+    try:
+        sections = _config_sections(args.config)
+    except OSError as e:
+        sys.stderr.write(
+            f"msd700d sim: cannot read config file {args.config!r}: {e.strerror or e}\n"
+        )
+        return 2
+    except tomllib.TOMLDecodeError as e:
+        sys.stderr.write(f"msd700d sim: config file {args.config!r} is not valid TOML: {e}\n")
+        return 2
     run = simulate(scenario)
-    out = sys.stdout
-    tmp = Path(tempfile.mkdtemp(prefix="msd700d-sim-"))
-    sections = _config_sections(args.config)
     sections.setdefault("datum", run.datum_section())
     if args.antenna_offset is not None:
         sections.setdefault("robot", {})["gps_offset_m"] = args.antenna_offset
@@ -176,6 +182,23 @@ async def _sim(args: argparse.Namespace) -> int:
     except config_mod.ConfigError as e:
         sys.stderr.write(f"msd700d sim: config error: {e}\n")
         return 2
+    tmp = Path(tempfile.mkdtemp(prefix="msd700d-sim-"))
+    try:
+        return await _run_on_bench(args, run, sections, tmp)
+    finally:
+        # Also when the daemon failed to start or the run was interrupted.
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+async def _run_on_bench(
+    args: argparse.Namespace,
+    run: Any,
+    sections: dict[str, dict[str, Any]],
+    tmp: Path,
+) -> int:
+    from ..sim import evaluation
+
+    out = sys.stdout
     bench = Bench(tmp, sections)
     daemon = DaemonProcess(bench.config_path)
     poses: list[dict[str, Any]] = []
@@ -330,7 +353,6 @@ async def _sim(args: argparse.Namespace) -> int:
 
         plot_run(run, fused, args.plot)
         out.write(f"plot written to {args.plot}\n")
-    shutil.rmtree(tmp, ignore_errors=True)
     return 0 if rc == 0 else 1
 
 
