@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import make_cfg as _cfg
 
 from msd700d import config
 from msd700d.commands.replay import replay_frames
@@ -31,16 +32,6 @@ TRUSTED = {
     "yaw_rate_density": 1e-5,
     "yaw_rate_frac": 0.03,
 }
-
-
-def _cfg(**sections):
-    data = {"datum": {"lat": LAT0, "lon": LON0, "alt": 0.0}}
-    for sec, kv in sections.items():
-        node = data
-        for part in sec.split("__"):
-            node = node.setdefault(part, {})
-        node.update(kv)
-    return config.from_dict(data)
 
 
 def _err_deg(a, b):

@@ -3,23 +3,19 @@
 import math
 
 import pytest
+from conftest import make_cfg as _cfg
+from conftest import make_fix
 
-from msd700d import config
 from msd700d.fusion.estimator import Estimator, yaw_to_heading
-from msd700d.messages import Command, Frame, GpsFix, Heading, WheelSpeeds
+from msd700d.messages import Command, Frame, Heading, WheelSpeeds
 from msd700d.pipeline import Pipeline
 from msd700d.protocol import nmea_encode as ne
 
 LAT0, LON0 = -6.8915, 107.6107
 
 
-def _cfg(**extra):
-    data = {"datum": {"lat": LAT0, "lon": LON0, "alt": 0.0}} | extra
-    return config.from_dict(data)
-
-
 def _fix(t):
-    return GpsFix(t=t, lat=LAT0, lon=LON0, alt=0.0, quality=1, satellites=9, hdop=1.0)
+    return make_fix(t)
 
 
 def _stand(est, seconds, compass_deg=None, sigma=5.0, t0=0.0):

@@ -7,31 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import make_cfg as _cfg
+from conftest import make_fix as _fix
 
 from msd700d import config
 from msd700d.fusion.estimator import Estimator, heading_to_yaw
-from msd700d.fusion.geodesy import Datum, LocalFrame
 from msd700d.fusion.history import History
 from msd700d.messages import Command, GpsEpoch, GpsFix, WheelSpeeds
 
-LAT0, LON0 = -6.8915, 107.6107
-FRAME = LocalFrame(Datum(LAT0, LON0, 0.0))
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-
-
-def _cfg(**sections):
-    data = {"datum": {"lat": LAT0, "lon": LON0, "alt": 0.0}}
-    for sec, kv in sections.items():
-        data.setdefault(sec, {}).update(kv)
-    return config.from_dict(data)
-
-
-def _fix(t, x, y, **kw):
-    lat, lon = FRAME.to_geodetic_exact(x, y)
-    kw.setdefault("quality", 1)
-    kw.setdefault("satellites", 9)
-    kw.setdefault("hdop", 1.0)
-    return GpsFix(t=t, lat=lat, lon=lon, alt=0.0, **kw)
 
 
 def _epoch(fix, speed=None, course=None, sigma=None):

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import eventually_blocking
 
 from msd700d.messages import Frame
 from msd700d.protocol.rosserial import encode_frame
@@ -21,11 +22,11 @@ TOOL = Path(__file__).resolve().parents[1] / "tools" / "playlog.py"
 
 
 def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not path.exists():
+    def appeared() -> bool:
         assert proc.poll() is None, proc.stderr.read()
-        assert time.monotonic() < deadline, f"{path} never appeared"
-        time.sleep(0.01)  # polling for a file to appear, bounded by the deadline
+        return path.exists()
+
+    eventually_blocking(appeared, timeout, f"{path} to appear")
 
 
 def _read(fd: int, n: int, timeout: float = 10.0) -> bytes:

@@ -13,6 +13,7 @@ import math
 import time
 
 import pytest
+from conftest import eventually
 
 from msd700d import config
 from msd700d.commands.replay import replay_file
@@ -41,14 +42,6 @@ class Rig(Harness):
         for t in self.tasks:
             t.cancel()
         await asyncio.gather(*self.tasks, return_exceptions=True)
-
-
-async def _wait(pred, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            raise TimeoutError(what)
-        await asyncio.sleep(0.02)
 
 
 def _send_fixes(bench: Bench, n: int = 3) -> None:
@@ -99,9 +92,11 @@ async def test_drive_through_the_daemon_to_poses_and_replay(rig, tmp_path, versi
     # Drive straight for longer than the fake's sync timeout: only time replies keep it on.
     n0 = fw.counts["published"]
     fw.set_speeds(0.3, 0.3)
-    await _wait(lambda: fw.counts["published"] >= n0 + rate * 2 * SYNC_TIMEOUT, 20, "publishing")
+    await eventually(
+        lambda: fw.counts["published"] >= n0 + rate * 2 * SYNC_TIMEOUT, 20, "publishing"
+    )
     fw.set_speeds(0.0, 0.0)
-    await _wait(lambda: fw.counts["published"] >= n0 + rate * 2 * SYNC_TIMEOUT + 5, 5, "stop")
+    await eventually(lambda: fw.counts["published"] >= n0 + rate * 2 * SYNC_TIMEOUT + 5, 5, "stop")
     assert fw.counts["sync_lost"] == 0
     assert fw.counts["time_replies"] >= fw.counts["time_requests"] - 1 >= 5
     assert fw.last_time is not None and abs(fw.last_time[0] - time.time()) < 5
@@ -126,7 +121,7 @@ async def test_drive_through_the_daemon_to_poses_and_replay(rig, tmp_path, versi
 
     samples = odo["decoded"]["used"]
     before = st["estimator"]["counters"].get("odometry_before_first_fix", 0)
-    await _wait(lambda: len(rig.collect()) >= samples - before, 5, "poses")
+    await eventually(lambda: len(rig.collect()) >= samples - before, 5, "poses")
     assert len(rig.poses) == samples - before  # one pose per sample, none lost
 
     # Every pulse the firmware counted became distance (heading: straight on).

@@ -7,6 +7,8 @@ import asyncio
 import contextlib
 import time
 
+from conftest import eventually
+
 from msd700d.messages import WheelSpeeds
 from msd700d.protocol import rosserial as rs
 from msd700d.sim.devices.rosserial import FakeFirmware
@@ -28,15 +30,6 @@ class _Log:
         self.infos.append((msg, kw))
 
 
-async def _until(pred, timeout: float, what: str) -> None:
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout
-    while not pred():
-        if loop.time() > deadline:
-            raise TimeoutError(what)
-        await asyncio.sleep(0.02)
-
-
 async def test_host_talks_to_the_device_and_records_only_input(tmp_path, monkeypatch):
     monkeypatch.setattr(rosserial_source, "_HINT_AFTER_S", 0.5)
     pty = FakePty(tmp_path / "odo")
@@ -52,7 +45,7 @@ async def test_host_talks_to_the_device_and_records_only_input(tmp_path, monkeyp
         got = await asyncio.to_thread(pty.read_until, rs.REQUEST_TOPICS, 5.0)
         assert rs.REQUEST_TOPICS in got  # asked on open
         pty.write(b"\x13\x88\x95 noise as at a wrong baud rate " * 3)
-        await _until(lambda: log.warnings, 5, "hint")
+        await eventually(lambda: log.warnings, 5, "hint")
         assert "wrong baud" in log.warnings[0]
 
         fw = FakeFirmware(pty, rate_hz=50, time_request_interval_s=0.2)
@@ -63,7 +56,7 @@ async def test_host_talks_to_the_device_and_records_only_input(tmp_path, monkeyp
             msg = await asyncio.wait_for(queue.get(), 5)
             if isinstance(msg, WheelSpeeds) and msg.dt is not None:
                 samples.append(msg)
-        await _until(lambda: fw.counts["time_replies"] >= 2, 5, "time replies")
+        await eventually(lambda: fw.counts["time_replies"] >= 2, 5, "time replies")
         assert all(s.v_left > 0 for s in samples)
         st = src.status(time.monotonic())
         assert st["rosserial"]["state"] == "synced" and st["rosserial"]["sent_frames"] >= 3

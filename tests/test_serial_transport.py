@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from conftest import eventually_blocking
 
 from msd700d.transport.pty import FakePty
 from msd700d.transport.serial import SerialPort
@@ -392,15 +393,6 @@ async def test_hold_dtr_clears_hupcl_so_a_restart_does_not_reset_the_board(
             assert port.last_error is None
 
 
-def _until(pred: Callable[[], bool], timeout: float = TIMEOUT) -> None:
-    import time
-
-    deadline = time.monotonic() + timeout
-    while not pred():
-        assert time.monotonic() < deadline, "condition not met in time"
-        time.sleep(0.001)
-
-
 def test_fake_pty_says_what_its_reader_has_not_read_yet(tmp_path: Path) -> None:
     """What a tool waits for before closing a fake port: closing discards unread bytes."""
     import os
@@ -410,7 +402,9 @@ def test_fake_pty_says_what_its_reader_has_not_read_yet(tmp_path: Path) -> None:
         try:
             assert fake.pending() == 0
             assert fake.write(b"$ODOM,1,0.1,0.1*00\r\n") == 20
-            _until(lambda: fake.pending() == 20)  # the kernel queues it a moment later
+            eventually_blocking(
+                lambda: fake.pending() == 20, TIMEOUT, "bytes queued"
+            )  # the kernel queues it a moment later
             assert os.read(fd, 8) == b"$ODOM,1,"
             assert fake.pending() == 12
             os.read(fd, 64)
