@@ -33,15 +33,12 @@ def _datum(run):
     return {"datum": run.datum_section()}
 
 
-Running = Harness
-
-
 @pytest.fixture
 async def running(tmp_path, sim_run):
     bench = Bench(tmp_path, {**_datum(sim_run), "record": {"dir": str(tmp_path / "logs")}})
     daemon = DaemonProcess(bench.config_path, watchdog_s=1.0)
     await daemon.wait_notify("READY=1", timeout=15)
-    yield Running(bench, daemon)
+    yield Harness(bench, daemon)
     daemon.close()
     bench.close()
 
@@ -218,7 +215,7 @@ def test_missing_device_at_start_is_waited_for(tmp_path):
         daemon = DaemonProcess(bench.config_path)
         try:
             await daemon.wait_notify("READY=1", timeout=15)
-            r = Running(bench, daemon)
+            r = Harness(bench, daemon)
             st = await r.wait_status(lambda s: s["ports"]["odo"]["state"] == "waiting")
             assert st["ports"]["odo"]["silent"] is True
             bench.odo.replug()
@@ -283,7 +280,7 @@ def test_gps_auto_baud_finds_nmea(tmp_path, sim_run):
         daemon = DaemonProcess(bench.config_path)
         try:
             await daemon.wait_notify("READY=1", timeout=15)
-            r = Running(bench, daemon)
+            r = Harness(bench, daemon)
             gps = sim_run.stream("gps")
             loop = asyncio.get_running_loop()
             deadline = loop.time() + 20

@@ -22,11 +22,11 @@ import math
 import os
 from pathlib import Path
 
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from msd700d.messages import GpsEpoch, GpsFix, WheelSpeeds
+from msd700d.protocol import rosserial
 from msd700d.protocol.control import MAX_LINE, RequestError, encode, parse_request
 from msd700d.protocol.framing import LineFramer
 from msd700d.protocol.nmea import NmeaDecoder
@@ -192,16 +192,10 @@ def test_line_framer_any_chunking_same_lines(parts: list[bytes], max_line: int, 
         assert ln and len(ln) <= max_line and not set(ln) & {0, 10, 13}
 
 
-# --- rosserial (if present) --------------------------------------------------------------
-
-try:
-    from msd700d.protocol import rosserial
-except ImportError:  # being written in parallel; the test says so rather than pass silently
-    rosserial = None  # type: ignore[assignment]
+# --- rosserial ---------------------------------------------------------------------------
 
 
 def _ros_seeds() -> list[bytes]:
-    assert rosserial is not None
     r = rosserial
     seeds = [
         r.encode_frame(r.ID_TIME),
@@ -213,11 +207,9 @@ def _ros_seeds() -> list[bytes]:
     return seeds
 
 
-@pytest.mark.skipif(rosserial is None, reason="msd700d/protocol/rosserial.py not present yet")
 @FUZZ
 @given(st.data())
 def test_rosserial_splitter_and_decoder(data) -> None:
-    assert rosserial is not None
     seeds = _ros_seeds()
     parts = data.draw(st.lists(st.one_of(mutated(seeds), st.binary(max_size=200)), max_size=20))
     stream = b"".join(parts)

@@ -66,7 +66,7 @@ def test_xor_fold_equals_a_bytewise_xor(data: bytes) -> None:
 
 
 def test_checksum_is_required_by_default() -> None:
-    assert key_of(b"$" + GGA.encode()) == "rejected:no-checksum"
+    assert key_of(b"$" + GGA.encode()) == "rejected:no_checksum"
     assert key_of(ck(GGA)) == "used"
 
 
@@ -304,7 +304,7 @@ def test_invalid_position_gives_no_fix(body: str) -> None:
     dec = NmeaDecoder()
     out = run([ck(body)], dec)
     assert fixes(out) == []
-    assert dec.tally == {"ignored:no-fix": 1}
+    assert dec.tally == {"ignored:no_fix": 1}
     (ep,) = epochs(out)  # the epoch still exists and says what the receiver said
     assert ep.lat is None
 

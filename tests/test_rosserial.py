@@ -385,7 +385,7 @@ def test_compass_is_off_by_default_and_decimated_with_offset_when_on():
     for i in range(30):  # 1.5 s at 20 Hz
         unit = hand_frame(125, hand_state_heading(270.0))
         assert all(isinstance(m, rs.WheelSpeeds) for m in off.decode(1.0 + i * 0.05, unit))
-        got += [m for m in on.decode(1.0 + i * 0.05, unit) if isinstance(m, rs.CompassHeading)]
+        got += [m for m in on.decode(1.0 + i * 0.05, unit) if isinstance(m, rs.Heading)]
     assert [round(c.t, 2) for c in got] == [1.0, 1.5, 2.0, 2.5][: len(got)] and len(got) == 3
     assert got[0].heading_deg == pytest.approx(91.0) and got[0].sigma_deg == 8.0
     assert on.tally == {"used": 30}  # one key per frame, compass or not

@@ -5,7 +5,7 @@ of ``decoder.tally``:
 
 ``used``
     a GGA, RMC, GLL, GNS, GST, GSA, VTG or ZDA sentence that was merged into an epoch;
-``ignored:no-fix``
+``ignored:no_fix``
     a well-formed position or course sentence whose own flags say it is not a measured
     fix: GGA quality 0 (invalid), 6 (estimated / dead reckoning), 7 (manual), 8
     (simulator) or an empty position; RMC/GLL status V or mode N/E/M/S; GNS without a
@@ -17,7 +17,7 @@ of ``decoder.tally``:
 ``ignored:proprietary`` / ``ignored:unknown``
     ``$P…`` sentences / addresses that are not ``<talker><type>`` with 5 letters;
 ``rejected:<reason>``
-    ``garbage`` (no ``$``/``!``), ``no-checksum``, ``checksum`` (wrong or malformed
+    ``garbage`` (no ``$``/``!``), ``no_checksum``, ``checksum`` (wrong or malformed
     ``*hh``), ``syntax`` (bad address, too few fields), ``field`` (a field that does not
     parse or is out of range: a time of 25 h, a latitude of 95°, a signed latitude with
     a hemisphere letter, an empty hemisphere …).
@@ -79,9 +79,9 @@ _GNS_RANK = {0: 0, 8: 1, 7: 2, 6: 3, 1: 4, 2: 5, 3: 6, 5: 7, 4: 8}
 _NOT_MEASURED_MODES = frozenset((b"N", b"E", b"M", b"S"))  # RMC/GLL/VTG mode indicator
 
 USED = "used"
-NO_FIX = "ignored:no-fix"
+NO_FIX = "ignored:no_fix"
 R_GARBAGE = "rejected:garbage"
-R_NOCK = "rejected:no-checksum"
+R_NOCK = "rejected:no_checksum"
 R_CK = "rejected:checksum"
 R_SYNTAX = "rejected:syntax"
 R_FIELD = "rejected:field"

@@ -57,7 +57,6 @@ __all__ = [
     "ID_TX_STOP",
     "MAX_PAYLOAD",
     "REQUEST_TOPICS",
-    "CompassHeading",
     "FrameSplitter",
     "HardwareState",
     "MessageLayout",
@@ -433,11 +432,6 @@ def layout_for(info: TopicInfo) -> MessageLayout | None:
 # -- the decoder ---------------------------------------------------------------------------
 
 
-# The compass bearing as a heading measurement (optional, off by default): the
-# contract's Heading, under the name this module has always used for it.
-CompassHeading = Heading
-
-
 class RosserialDecoder:
     """Units (see :class:`FrameSplitter`) → :class:`WheelSpeeds`; one tally key per unit.
 
@@ -535,7 +529,7 @@ class RosserialDecoder:
         if len(queue) < _MAX_NOTES:
             queue.append(text)
 
-    def decode(self, t: float, unit: bytes) -> list[WheelSpeeds | CompassHeading]:
+    def decode(self, t: float, unit: bytes) -> list[WheelSpeeds | Heading]:
         """Decode one unit received at ``t`` (seconds, monotonic)."""
         tally = self.tally
         frame = classify(unit)
@@ -615,7 +609,7 @@ class RosserialDecoder:
 
     def _hardware_state(
         self, t: float, payload: bytes, layout: MessageLayout | None
-    ) -> list[WheelSpeeds | CompassHeading]:
+    ) -> list[WheelSpeeds | Heading]:
         tally = self.tally
         if layout is None:
             layout = _BY_SIZE.get(len(payload))
@@ -654,7 +648,7 @@ class RosserialDecoder:
                 dt = diff
         self._last_t = t
         self._carry = (0, 0)
-        out: list[WheelSpeeds | CompassHeading]
+        out: list[WheelSpeeds | Heading]
         if dt is None:
             # Pulses over an interval we cannot trust: anchor time, do not integrate.
             out = [WheelSpeeds(t, 0.0, 0.0, None)]
@@ -672,7 +666,7 @@ class RosserialDecoder:
                 out.append(compass)
         return out
 
-    def _compass(self, t: float, s: HardwareState, sigma: float) -> CompassHeading | None:
+    def _compass(self, t: float, s: HardwareState, sigma: float) -> Heading | None:
         counts = self.compass_counts
         last = self._last_compass_t
         if last is not None and 0.0 <= t - last < self._compass_period:
@@ -687,4 +681,4 @@ class RosserialDecoder:
             return None
         self._last_compass_t = t
         counts["sent"] += 1
-        return CompassHeading(t, (h + self.compass_offset_deg) % 360.0, sigma)
+        return Heading(t, (h + self.compass_offset_deg) % 360.0, sigma)
