@@ -38,11 +38,8 @@ from msd700d.commands.decode import run_decode
 from msd700d.messages import GpsFix
 from msd700d.protocol.nmea import NmeaDecoder
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parent / "data"
 GPSD = DATA / "gpsd"
-needs_gpsd = pytest.mark.skipif(
-    not (GPSD / "gpsd_oracle.py").is_file(), reason=f"gpsd captures not found at {GPSD}"
-)
 
 TOL = 1e-7
 # gpsd "corrected" the pre-2017 dates of these logs by 1024 weeks.
@@ -199,7 +196,6 @@ def oracle() -> ModuleType:
     return _load_oracle()
 
 
-@needs_gpsd
 @pytest.mark.parametrize(
     "path",
     [p for p in _captures() if Path(str(p) + ".chk").is_file()],
@@ -216,7 +212,6 @@ def test_every_gpsd_fix_comes_out_the_same(path: Path, oracle: ModuleType) -> No
     assert res.matched + res.alternative + res.non_nmea == res.want
 
 
-@needs_gpsd
 def test_the_comparison_covers_real_fixes(oracle: ModuleType) -> None:
     """Guard against a comparison that passes because it compares nothing."""
     results = [compare(p, oracle) for p in _captures() if Path(str(p) + ".chk").is_file()]
@@ -228,16 +223,14 @@ def test_the_comparison_covers_real_fixes(oracle: ModuleType) -> None:
     assert sum(r.non_nmea for r in results) < 400
 
 
-@needs_gpsd
 def test_capture_without_expected_output_still_decodes() -> None:
     path = GPSD / "mixed" / "ublox-zed-f9p_hpg1.11.log"
     rows = _decode_csv(path)
     dated = [r for r in rows if r["time"] and r["lat"]]
-    assert len(dated) >= 600  # 655 GGA/GLL epochs among 1.2 MB of UBX
+    assert len(dated) >= 150  # 160 GGA epochs among the first 300 kB of UBX
     assert all(-45.9 < float(r["lat"]) < -45.8 for r in dated)
 
 
-@needs_gpsd
 def test_csv_is_accepted_by_the_oracle_compare(
     oracle: ModuleType, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

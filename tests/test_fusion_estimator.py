@@ -15,7 +15,7 @@ from msd700d.fusion.estimator import Estimator, heading_to_yaw
 from msd700d.fusion.history import History
 from msd700d.messages import Command, GpsEpoch, GpsFix, WheelSpeeds
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parent / "data"
 
 
 def _epoch(fix, speed=None, course=None, sigma=None):
@@ -239,8 +239,6 @@ def _capture_frames(path: Path):
 
 def test_real_capture_standing_still_stays_within_the_fixes_spread():
     path = DATA / "gpsd" / "ublox-neo-m9n-nmea.log"
-    if not path.exists():
-        pytest.skip(f"{path} not found (../shared/data is absent)")
     from msd700d.protocol.nmea import NmeaDecoder
 
     est = Estimator(config.from_dict({"gps": {"require_checksum": False}}))

@@ -42,7 +42,7 @@ FUZZ = settings(
     derandomize=EXAMPLES <= 150,  # the normal suite is reproducible; long runs explore
 )
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parent / "data"
 
 
 def _nmea(body: str) -> bytes:
@@ -64,10 +64,8 @@ SEED_NMEA = [
 
 
 def _capture_lines(limit: int = 300) -> list[bytes]:
-    """Real receiver output from the shared captures, if that folder is present."""
+    """Real receiver output from the captures in tests/data."""
     out: list[bytes] = []
-    if not DATA.is_dir():
-        return out
     for p in sorted(DATA.rglob("*")):
         if p.is_file() and p.stat().st_size < 2_000_000:
             for line in p.read_bytes().splitlines():

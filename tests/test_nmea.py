@@ -17,8 +17,7 @@ from msd700d.protocol.checksum import xor_checksum as _xor
 from msd700d.protocol.framing import LineFramer
 from msd700d.protocol.nmea import KNOTS_TO_MPS, NmeaDecoder, nmea_latlon
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"shared test data not found at {DATA}")
+DATA = Path(__file__).resolve().parent / "data"
 
 
 def ck(body: str) -> bytes:
@@ -550,7 +549,6 @@ def test_split_reads_give_the_same_messages() -> None:
 # --------------------------------------------------------------------------- shared data
 
 
-@needs_data
 def test_pynmea2_sentences_decode_or_are_rejected_with_a_reason() -> None:
     with open(DATA / "pynmea2" / "test_sentences.tsv", newline="") as fh:
         rows = list(csv.DictReader(fh, delimiter="\t"))
@@ -572,7 +570,6 @@ def test_pynmea2_sentences_decode_or_are_rejected_with_a_reason() -> None:
     assert compared >= 8
 
 
-@needs_data
 def test_navsat_driver_log_gives_120_rtk_fixes() -> None:
     framer, dec = LineFramer(), NmeaDecoder()
     out: list[Message] = []
@@ -588,7 +585,6 @@ def test_navsat_driver_log_gives_120_rtk_fixes() -> None:
     assert all(f.date == (2020, 4, 20) for f in got)
 
 
-@needs_data
 def test_unicore_signed_gll_is_rejected_but_gga_and_rmc_are_used() -> None:
     framer, dec = LineFramer(), NmeaDecoder()
     data = (DATA / "nmea_misc" / "pynmeagps" / "pygpsdata-um981.log").read_bytes()
@@ -600,7 +596,6 @@ def test_unicore_signed_gll_is_rejected_but_gga_and_rmc_are_used() -> None:
     assert all(e.lon is not None and e.lon < -2.2 for e in epochs(out))
 
 
-@needs_data
 @pytest.mark.parametrize(
     "path", sorted((DATA / "nmea_misc").glob("*/*.log")) if DATA.is_dir() else []
 )
