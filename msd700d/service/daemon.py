@@ -33,6 +33,7 @@ from ..protocol.nmea import looks_like_nmea
 from ..protocol.rosserial import RosserialDecoder
 from ..recording.rawlog import LogWriter
 from ..sinks.udp_serial import PoseOutput
+from ..sources.base import Source
 from ..sources.port import PortSource
 from ..sources.rosserial import RosserialSource
 from ..transport.clock import stamp
@@ -89,7 +90,7 @@ class Daemon:
             on_state=lambda o, n: self._port_state("odo", o, n),
             hold_dtr=cfg.odometry.hold_dtr,
         )
-        self.sources = {
+        self.sources: dict[str, Source] = {
             "gps": PortSource("gps", gps_port, dec.gps.decode, self.record, self.queue),
             "odo": PortSource("odo", odo_port, dec.odo.decode, self.record, self.queue),
         }

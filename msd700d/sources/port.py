@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import asyncio
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from ..messages import Frame, Message, Stream
 from ..protocol.framing import LineFramer
 from ..transport.clock import stamp
+from .base import source_status
 
 
 class PortSource:
@@ -23,7 +24,7 @@ class PortSource:
         self,
         stream: Stream,
         port: Any,
-        decode: Callable[[float, bytes], list[Message]],
+        decode: Callable[[float, bytes], Sequence[Message]],
         record: Callable[[Frame], Any],
         queue: asyncio.Queue[Any],
         max_line: int = 4096,
@@ -68,13 +69,4 @@ class PortSource:
                         counts["dropped:queue_full"] += 1
 
     def status(self, now: float) -> dict[str, Any]:
-        age = None if self.last_frame_t is None else round(now - self.last_frame_t, 3)
-        framing = self.framer.tally
-        return {
-            "state": self.state,
-            "last_frame_age_s": age,
-            "bytes": self.counts["bytes"],
-            "frames": self.counts["frames"],
-            "framing": dict(framing),
-            "dropped": {k: v for k, v in self.counts.items() if k.startswith("dropped")},
-        }
+        return source_status(self, now, self.framer.tally)

@@ -24,6 +24,7 @@ from ..protocol.rosserial import RosserialDecoder
 from ..protocol.rosserial_host import HostOutput, RosserialHost
 from ..service import logs
 from ..transport.clock import stamp
+from .base import source_status
 
 __all__ = ["RosserialSource"]
 
@@ -181,7 +182,6 @@ class RosserialSource:
                 self.counts["dropped:send"] += 1
 
     def status(self, now: float) -> dict[str, Any]:
-        age = None if self.last_frame_t is None else round(now - self.last_frame_t, 3)
         dec = self.decoder
         state = dec.last_state
         info = self.host.status(now)
@@ -191,12 +191,4 @@ class RosserialSource:
             info["compass_heading_deg"] = round(state.heading_deg, 2)
         with contextlib.suppress(AttributeError):
             info["writes_dropped"] = self.port.counters.writes_dropped
-        return {
-            "state": self.state,
-            "last_frame_age_s": age,
-            "bytes": self.counts["bytes"],
-            "frames": self.counts["frames"],
-            "framing": dict(self.host.splitter.tally),
-            "dropped": {k: v for k, v in self.counts.items() if k.startswith("dropped")},
-            "rosserial": info,
-        }
+        return source_status(self, now, self.host.splitter.tally, rosserial=info)
