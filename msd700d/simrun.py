@@ -58,6 +58,24 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
         metavar="E",
         help="true ground speed = wheel speed × (1 + E)",
     )
+    g.add_argument(
+        "--wheel-asymmetry",
+        type=float,
+        metavar="A",
+        help="encoders read right × (1 + A/2), left × (1 − A/2) (0.02 = 2 %%)",
+    )
+    g.add_argument(
+        "--slip",
+        type=float,
+        metavar="P",
+        help="probability of a slip burst (turning 20–60 %% less for 0.5–2 s) per turn",
+    )
+    g.add_argument(
+        "--yaw-rate-bias",
+        type=float,
+        metavar="RAD_S",
+        help="the odometry reports this much extra yaw rate, standing still included",
+    )
     g.add_argument("--odo-noise", type=float, metavar="MPS", help="wheel speed noise, m/s")
     g.add_argument("--odo-rate", type=float, metavar="HZ", help="odometry rate")
     g.add_argument("--gps-rate", type=float, metavar="HZ", help="GPS fix rate")
@@ -66,7 +84,10 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
         "--gps-wander",
         type=float,
         metavar="M",
-        help="GPS slowly wandering error (Gauss–Markov, τ 30 s), m",
+        help="GPS slowly wandering error (Gauss–Markov, τ --gps-wander-tau), m",
+    )
+    g.add_argument(
+        "--gps-wander-tau", type=float, metavar="S", help="time constant of the GPS wander, s"
     )
     g.add_argument("--gps-latency", type=float, metavar="S", help="fix epoch → arrival, s")
     g.add_argument(
@@ -92,6 +113,10 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
 _OVERRIDES = {
     "skid": ("robot", "skid_factor"),
     "wheel_scale_error": ("robot", "scale_err"),
+    "wheel_asymmetry": ("robot", "wheel_asymmetry"),
+    "slip": ("robot", "slip_probability"),
+    "yaw_rate_bias": ("odo", "yaw_rate_bias_rad_s"),
+    "gps_wander_tau": ("gps", "wander_tau_s"),
     "antenna_offset": ("robot", "gps_offset_m"),
     "odo_noise": ("odo", "noise_mps"),
     "odo_rate": ("odo", "rate_hz"),
@@ -168,6 +193,11 @@ async def _sim(args: argparse.Namespace) -> int:
     sections.setdefault("datum", run.datum_section())
     if args.antenna_offset is not None:
         sections.setdefault("robot", {})["gps_offset_m"] = args.antenna_offset
+    elif scenario.robot.gps_offset_m:
+        sections.setdefault("robot", {}).setdefault("gps_offset_m", scenario.robot.gps_offset_m)
+    # What the scenario's operator measured (e.g. the fix delay), unless the config says.
+    for section, key, value in scenario.operator:
+        sections.setdefault(section, {}).setdefault(key, value)
     if args.record:
         sections.setdefault("record", {})["dir"] = str(Path(args.record).resolve())
     # A simulated robot learns nothing the real one should start from.
@@ -266,8 +296,7 @@ async def _sim(args: argparse.Namespace) -> int:
     if not poses:
         sys.stderr.write("msd700d sim: no poses received\n")
         return 1
-    finish = run.calibration.get("finish")
-    t_from = (finish + 1.0) if finish is not None else run.frames[0].t
+    t_from = evaluation.scoring_start(run)
     # Daemon stamps are monotonic seconds; map them onto the simulation's clock.
     speed = args.speed
     fused = [
@@ -301,7 +330,8 @@ async def _sim(args: argparse.Namespace) -> int:
             f"calibration: heading {cal['heading_deg']:.2f}° ± {cal['sigma_deg']:.2f}° over "
             f"{cal['baseline_m']:.1f} m (Δyaw {cal['dyaw_deg']:.1f}°)\n"
         )
-    out.write("accuracy after calibration, against ground truth:\n")
+    since = "1 s after the calibration" if run.calibration else "60 s after the first motion"
+    out.write(f"accuracy from {since}, against ground truth:\n")
     out.write(evaluation.table(rows) + "\n")
     out.write(
         "(odometry only: dead reckoning started from the TRUE pose when the calibration "

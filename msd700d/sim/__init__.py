@@ -9,7 +9,14 @@ Used by ``msd700d sim``, ``tools/evaluate.py`` and the end-to-end tests.
 """
 
 from msd700d.sim import presets
-from msd700d.sim.model import GpsModel, OdometryModel, RobotModel, Scenario, Segment
+from msd700d.sim.model import (
+    EncoderFault,
+    GpsModel,
+    OdometryModel,
+    RobotModel,
+    Scenario,
+    Segment,
+)
 from msd700d.sim.output import (
     read_truth_csv,
     write_fixes_csv,
@@ -21,6 +28,7 @@ from msd700d.sim.simulate import SimRun, simulate
 from msd700d.sim.truth import Truth
 
 __all__ = [
+    "EncoderFault",
     "GpsModel",
     "OdometryModel",
     "RobotModel",

@@ -63,6 +63,13 @@ def calibration_prelude(rng: np.random.Generator, wheel_base: float = 0.325) -> 
     return [stop(15.0), straight(dur, speed, turn / dur, wheel_base), stop(15.0)]
 
 
+def _spin_or_stop(kind: str, sign: float, rng: np.random.Generator, wheel_base: float) -> Segment:
+    if kind == "spin":
+        angle = sign * math.radians(float(rng.uniform(45.0, 180.0)))
+        return spin(angle, float(rng.uniform(0.1, 0.45)), wheel_base)
+    return stop(float(rng.uniform(2.0, 10.0)))
+
+
 def _tail_segment(rng: np.random.Generator, wheel_base: float) -> Segment:
     kind = rng.choice(["straight", "arc", "spin", "stop"], p=[0.35, 0.3, 0.15, 0.2])
     sign = float(rng.choice([-1.0, 1.0]))
@@ -73,21 +80,40 @@ def _tail_segment(rng: np.random.Generator, wheel_base: float) -> Segment:
     if kind == "arc":
         angle = sign * math.radians(float(rng.uniform(30.0, 180.0)))
         return arc(float(rng.uniform(0.4, 0.8)), float(rng.uniform(2.0, 12.0)), angle, wheel_base)
-    if kind == "spin":
-        angle = sign * math.radians(float(rng.uniform(45.0, 180.0)))
-        return spin(angle, float(rng.uniform(0.1, 0.45)), wheel_base)
-    return stop(float(rng.uniform(2.0, 10.0)))
+    return _spin_or_stop(kind, sign, rng, wheel_base)
+
+
+def _curvy_segment(rng: np.random.Generator, wheel_base: float) -> Segment:
+    """A drive round a car park: mostly arcs of 3–15 m radius, short straights between
+    them (too short for a chord), the odd stop and spin."""
+    kind = rng.choice(["straight", "arc", "spin", "stop"], p=[0.3, 0.55, 0.05, 0.1])
+    sign = float(rng.choice([-1.0, 1.0]))
+    if kind == "straight":
+        speed = float(rng.uniform(0.5, 1.0))
+        wobble = math.radians(float(rng.uniform(-1.0, 1.0)))
+        return straight(float(rng.uniform(2.0, 6.0)), speed, wobble, wheel_base)
+    if kind == "arc":
+        angle = sign * math.radians(float(rng.uniform(20.0, 120.0)))
+        return arc(float(rng.uniform(0.5, 1.0)), float(rng.uniform(3.0, 15.0)), angle, wheel_base)
+    return _spin_or_stop(kind, sign, rng, wheel_base)
 
 
 def default_route(
-    rng: np.random.Generator, duration: float, wheel_base: float = 0.325
+    rng: np.random.Generator,
+    duration: float,
+    wheel_base: float = 0.325,
+    *,
+    prelude: bool = True,
+    style: str = "mixed",
 ) -> tuple[Segment, ...]:
-    """The calibration prelude, then random manoeuvres until ``duration`` (the last
-    segment may run past it; the simulation stops at ``duration``)."""
-    route = calibration_prelude(rng, wheel_base)
+    """The calibration prelude (or, without ``prelude``, a 10 s stop for the first fix),
+    then random manoeuvres until ``duration`` (the last segment may run past it; the
+    simulation stops at ``duration``); ``style`` "curvy" draws mostly arcs."""
+    route = calibration_prelude(rng, wheel_base) if prelude else [stop(10.0)]
+    draw = _curvy_segment if style == "curvy" else _tail_segment
     total = route_duration(route)
     while total < duration:
-        seg = _tail_segment(rng, wheel_base)
+        seg = draw(rng, wheel_base)
         route.append(seg)
         total += seg.duration
     return tuple(route)

@@ -13,12 +13,14 @@ from pyproj import Transformer
 from msd700d.protocol import nmea_encode as ne
 from msd700d.protocol.odom import encode_odom
 from msd700d.sim.model import GpsModel, OdometryModel, RobotModel
-from msd700d.sim.truth import Truth, WheelProfile
+from msd700d.sim.truth import SlipBursts, Truth, WheelProfile
 
 __all__ = ["GpsFixes", "gps_lines", "odometry_lines"]
 
 _U32 = 1 << 32
 _SENTENCES = ("GGA", "RMC", "GST", "VTG", "ZDA")
+# RMC's mode indicator (NMEA 2.3) for a GGA quality: differential, RTK fixed, RTK float.
+_RMC_MODE = {2: "D", 4: "R", 5: "F"}
 
 Lines = list[tuple[float, bytes]]
 
@@ -34,6 +36,11 @@ def odometry_lines(
     """One ``$ODOM`` line per controller period from run time 0 to ``duration``."""
     if odo.rate_hz <= 0:
         raise ValueError(f"odometry rate_hz must be positive, got {odo.rate_hz!r}")
+    for fault in odo.faults:
+        if fault.side not in ("left", "right") or fault.mode not in ("zero", "saturate"):
+            raise ValueError(
+                f"encoder fault {fault!r}: side must be left/right, mode zero/saturate"
+            )
     period_ms = max(1, round(1000.0 / odo.rate_hz))
     period_s = period_ms / 1000.0
     host_period = period_s / (1.0 + odo.clock_ppm * 1e-6)
@@ -47,8 +54,19 @@ def odometry_lines(
     scale = 1.0 + robot.scale_err
     v_left = moved_left / scale / period_s
     v_right = moved_right / scale / period_s
+    if robot.wheel_asymmetry:
+        v_left *= 1.0 - 0.5 * robot.wheel_asymmetry
+        v_right *= 1.0 + 0.5 * robot.wheel_asymmetry
     v_left += np.where(moved_left != 0, rng.normal(0.0, odo.noise_mps, len(k)), 0.0)
     v_right += np.where(moved_right != 0, rng.normal(0.0, odo.noise_mps, len(k)), 0.0)
+    if odo.yaw_rate_bias_rad_s:
+        half = 0.5 * odo.yaw_rate_bias_rad_s * robot.wheel_base_m
+        v_left -= half
+        v_right += half
+    for fault in odo.faults:
+        broken = v_left if fault.side == "left" else v_right
+        value = 0.0 if fault.mode == "zero" else fault.value_mps
+        broken[(t >= fault.start_s) & (t < fault.end_s)] = value
     counter = (odo.counter_start_ms + k * period_ms) % _U32
     recv = t + odo.delay_s + rng.uniform(0.0, odo.jitter_s, len(k))
     recv = np.round(clock_start + np.maximum.accumulate(recv), 6)  # delivered in order
@@ -67,7 +85,8 @@ class GpsFixes:
     ``t_epoch`` the fix's epoch and ``t_arrival`` the receive time of the epoch's first
     sentence, both on the host's monotonic clock; ``x``/``y`` the reported antenna
     position and ``x_true``/``y_true`` the true antenna position at the epoch, metres
-    east/north of the datum; ``multipath`` marks epochs carrying a jump.
+    east/north of the datum; ``multipath`` marks epochs carrying a jump;
+    ``float_solution`` epochs in an RTK float spell (:attr:`GpsModel.float_spells`).
     """
 
     t_epoch: np.ndarray
@@ -79,6 +98,7 @@ class GpsFixes:
     multipath: np.ndarray
     lat: np.ndarray
     lon: np.ndarray
+    float_solution: np.ndarray
 
 
 def _epoch_times(start_utc: datetime, rate_hz: float, duration: float) -> tuple[np.ndarray, int]:
@@ -159,8 +179,10 @@ def gps_lines(
     multipath_after: float,
     rng: np.random.Generator,
     rng_multipath: np.random.Generator,
+    slip: SlipBursts | None = None,
 ) -> tuple[Lines, GpsFixes]:
-    """NMEA sentences for every epoch, and the fixes they carry."""
+    """NMEA sentences for every epoch, and the fixes they carry (``slip``: the spells
+    in which the robot turns less than its wheels, for the velocity)."""
     unknown = [s for s in gps.sentences if s not in _SENTENCES]
     if unknown:
         raise ValueError(f"unknown sentence types {unknown}; known: {_SENTENCES}")
@@ -174,18 +196,32 @@ def gps_lines(
     v_left, v_right = profile.speeds(run_t)
     v = (v_left + v_right) / 2
     w = (v_right - v_left) / (robot.skid_factor * robot.wheel_base_m)
+    if slip is not None:
+        w = w * slip.yaw_factor(run_t)
     vel = np.stack(
         [v * np.cos(yaw) - w * l1 * np.sin(yaw), v * np.sin(yaw) + w * l1 * np.cos(yaw)], axis=1
     )
     vel += rng.normal(0.0, gps.speed_sigma_mps, (n, 2))
 
     axis_sigma = np.array([1.0, 1.0, gps.vertical_factor])
-    err = rng.normal(0.0, 1.0, (n, 3)) * gps.white_sigma_m * axis_sigma
+    in_float = _in_windows(run_t, gps.float_spells)
+    unit = rng.normal(0.0, 1.0, (n, 3))
+    err = unit * gps.white_sigma_m * axis_sigma
     err += _wander(n, dt, gps.wander_sigma_m, gps.wander_tau_s, rng) * axis_sigma
     outage = _in_windows(run_t, gps.outages)
     jumps = _multipath(gps, n, (run_t >= multipath_after) & ~outage, rng_multipath)
     err[:, :2] += jumps
     sats, hdop = _satellites(n, dt, rng)
+    sigma = np.full(n, math.hypot(gps.white_sigma_m, gps.wander_sigma_m))
+    quality = np.full(n, gps.quality)
+    if in_float.any():
+        # Drawn after everything else, so a receiver without float spells keeps its draws.
+        float_wander = _wander(n, dt, gps.float_wander_sigma_m, gps.float_wander_tau_s, rng)
+        err[in_float] = (
+            unit[in_float] * gps.float_white_sigma_m + float_wander[in_float]
+        ) * axis_sigma + np.pad(jumps[in_float], ((0, 0), (0, 1)))
+        sigma[in_float] = math.hypot(gps.float_white_sigma_m, gps.float_wander_sigma_m)
+        quality[in_float] = 5
 
     meas_e, meas_n = ant[:, 0] + err[:, 0], ant[:, 1] + err[:, 1]
     lat0, lon0, h0 = datum
@@ -194,13 +230,13 @@ def gps_lines(
         f"+ellps=WGS84 +lat_0={lat0!r} +lon_0={lon0!r} +h_0={h0!r}"
     )
     lon, lat, h = to_geo.transform(meas_e, meas_n, err[:, 2], direction="INVERSE")
-    sigma = math.hypot(gps.white_sigma_m, gps.wander_sigma_m)
 
     speed = np.hypot(vel[:, 0], vel[:, 1]).tolist()
     course = (np.degrees(np.arctan2(vel[:, 0], vel[:, 1])) % 360.0).tolist()
     alt_msl = (np.asarray(h) - gps.geoid_sep_m).tolist()
     lat_l, lon_l = np.asarray(lat).tolist(), np.asarray(lon).tolist()
     sats_l, hdop_l, out_l = sats.tolist(), hdop.tolist(), outage.tolist()
+    sigma_l, quality_l = sigma.tolist(), quality.tolist()
     ready = (mono + gps.latency_s).tolist()
 
     lines: Lines = []
@@ -228,7 +264,8 @@ def gps_lines(
                 alt_msl[i],
                 speed[i],
                 course[i],
-                sigma,
+                sigma_l[i],
+                quality_l[i],
             )
             if line is None:
                 continue
@@ -251,6 +288,7 @@ def gps_lines(
         multipath=np.any(jumps[keep] != 0, axis=1),
         lat=np.asarray(lat)[keep],
         lon=np.asarray(lon)[keep],
+        float_solution=in_float[keep],
     )
     return lines, fixes
 
@@ -268,17 +306,34 @@ def _sentence(
     speed: float,
     course: float,
     sigma: float,
+    quality: int,
 ) -> bytes | None:
     talker = gps.talker
     lat, lon = pos
     if kind == "GGA":
         if not fix:
             return ne.gga(utc_s, None, None, 0, min(sats, 3), None, None, talker=talker)
-        return ne.gga(utc_s, lat, lon, 1, sats, hdop, alt_msl, gps.geoid_sep_m, talker=talker)
+        if quality == 1:
+            return ne.gga(utc_s, lat, lon, 1, sats, hdop, alt_msl, gps.geoid_sep_m, talker=talker)
+        # Corrected solutions carry the age of the corrections and the base station.
+        return ne.gga(
+            utc_s,
+            lat,
+            lon,
+            quality,
+            sats,
+            hdop,
+            alt_msl,
+            gps.geoid_sep_m,
+            dgps_age=1.0,
+            dgps_station=0,
+            talker=talker,
+        )
     if kind == "RMC":
         if not fix:
             return ne.rmc(utc_s, date, None, None, None, None, valid=False, mode="N", talker=talker)
-        return ne.rmc(utc_s, date, lat, lon, speed, course, talker=talker)
+        mode = _RMC_MODE.get(quality, "A")
+        return ne.rmc(utc_s, date, lat, lon, speed, course, mode=mode, talker=talker)
     if kind == "GST":
         if not fix:
             return None

@@ -19,7 +19,7 @@ from msd700d.sim.corrupt import corrupt_lines
 from msd700d.sim.model import Scenario, Segment
 from msd700d.sim.route import default_route
 from msd700d.sim.sensors import GpsFixes, gps_lines, odometry_lines
-from msd700d.sim.truth import Truth, WheelProfile, integrate
+from msd700d.sim.truth import SlipBursts, Truth, WheelProfile, integrate
 
 __all__ = ["SimRun", "calibration_times", "simulate"]
 
@@ -33,6 +33,8 @@ class SimRun:
     ``fixes``: the GNSS fixes as reported (antenna, with their true positions).
     ``corrupted``: (receive time, stream, kind) of every damaged line.
     ``calibration``: the monotonic time of each ``ctl`` step sent (a, move, b, finish).
+    ``first_motion_t``: the monotonic time the wheels first move. ``slip``: the spells
+    in which the robot turned less than its wheels (None: no slip modelled).
     """
 
     scenario: Scenario
@@ -43,6 +45,8 @@ class SimRun:
     fixes: GpsFixes
     corrupted: tuple[tuple[float, Stream, str], ...]
     calibration: dict[str, float]
+    first_motion_t: float
+    slip: SlipBursts | None = None
 
     @property
     def datum(self) -> tuple[float, float, float]:
@@ -83,6 +87,36 @@ def calibration_times(
     return {"a": t_a, "move": a_stop.duration, "b": t_b, "finish": t_finish}
 
 
+def slip_bursts(sc: Scenario, route: tuple[Segment, ...]) -> SlipBursts | None:
+    """The slip spells of ``route`` (:attr:`RobotModel.slip_probability`), from a stream
+    of their own so the rest of the run is the same with and without them."""
+    r = sc.robot
+    if r.slip_probability <= 0:
+        return None
+    rng = np.random.default_rng([sc.seed, 0x5119])
+    starts, ends, fractions = [], [], []
+    t = 0.0
+    for seg in route:
+        if seg.kind in ("arc", "spin") and rng.random() < r.slip_probability:
+            length = min(float(rng.uniform(*r.slip_duration_s)), seg.duration)
+            a = t + float(rng.uniform(0.0, seg.duration - length))
+            starts.append(a)
+            ends.append(a + length)
+            fractions.append(float(rng.uniform(*r.slip_fraction)))
+        t += seg.duration
+    return SlipBursts(np.array(starts), np.array(ends), np.array(fractions))
+
+
+def first_motion(route: tuple[Segment, ...]) -> float:
+    """Run time at which the wheels first move (the route's end if they never do)."""
+    t = 0.0
+    for seg in route:
+        if seg.v_left or seg.v_right:
+            return t
+        t += seg.duration
+    return t
+
+
 def _ctl_payload(step: str) -> bytes:
     return json.dumps({"cmd": "calibrate", "step": step}).encode()
 
@@ -102,9 +136,18 @@ def simulate(scenario: Scenario) -> SimRun:
     )
     route = sc.route
     if route is None:
-        route = default_route(rng_route, sc.duration_s, sc.robot.wheel_base_m)
+        route = default_route(
+            rng_route,
+            sc.duration_s,
+            sc.robot.wheel_base_m,
+            prelude=sc.prelude,
+            style=sc.route_style,
+        )
     profile = WheelProfile(route, sc.robot.accel_mps2)
-    truth = integrate(profile, sc.robot, sc.duration_s, sc.start_xy, start_yaw, sc.clock_start_s)
+    slip = slip_bursts(sc, route)
+    truth = integrate(
+        profile, sc.robot, sc.duration_s, sc.start_xy, start_yaw, sc.clock_start_s, slip
+    )
 
     # The first fix's time decides when the operator can press "a"; multipath waits for
     # the end of the calibration, so the calibration itself is not a lottery.
@@ -126,6 +169,7 @@ def simulate(scenario: Scenario) -> SimRun:
         calibration_end,
         rng_gps,
         rng_multipath,
+        slip,
     )
     gps, gps_bad = corrupt_lines(gps, sc.corrupt_fraction, rng_gps_damage)
     odo, odo_bad = corrupt_lines(odo, sc.corrupt_fraction, rng_odo_damage)
@@ -150,4 +194,6 @@ def simulate(scenario: Scenario) -> SimRun:
         fixes=fixes,
         corrupted=tuple(corrupted),
         calibration=calibration,
+        first_motion_t=sc.clock_start_s + first_motion(route),
+        slip=slip,
     )

@@ -15,7 +15,7 @@ import numpy as np
 
 from msd700d.sim.model import RobotModel, Segment
 
-__all__ = ["Truth", "WheelProfile", "integrate", "wrap_angle"]
+__all__ = ["SlipBursts", "Truth", "WheelProfile", "integrate", "wrap_angle"]
 
 _STEP_S = 0.001
 _STORE_EVERY = 10  # keep the track at 100 Hz
@@ -81,6 +81,26 @@ class WheelProfile:
 
 
 @dataclass(frozen=True, eq=False)
+class SlipBursts:
+    """Spells of run time (``start``, ``end``) in which the robot turns only
+    ``1 − fraction`` as fast as its wheels say (the tracks slide in a turn)."""
+
+    start: np.ndarray
+    end: np.ndarray
+    fraction: np.ndarray
+
+    def yaw_factor(self, t: np.ndarray) -> np.ndarray:
+        """The factor on the wheels' yaw rate at run time(s) ``t``."""
+        t = np.asarray(t, dtype=float)
+        f = np.ones_like(t)
+        for a, b, s in zip(
+            self.start.tolist(), self.end.tolist(), self.fraction.tolist(), strict=True
+        ):
+            f[(t >= a) & (t < b)] = 1.0 - s
+        return f
+
+
+@dataclass(frozen=True, eq=False)
 class Truth:
     """The true pose of the axle centre at 100 Hz on the host's monotonic clock:
     x east, y north (metres from the datum), yaw CCW from east (radians, unwrapped;
@@ -111,19 +131,27 @@ def integrate(
     start_xy: tuple[float, float],
     start_yaw: float,
     clock_start: float,
+    slip: SlipBursts | None = None,
 ) -> Truth:
-    """Integrate the profile from run time 0 to ``duration``."""
+    """Integrate the profile from run time 0 to ``duration``; ``slip`` takes part of
+    the wheels' turn away in its spells."""
     track = robot.skid_factor * robot.wheel_base_m
     if track <= 0:
         raise ValueError("skid_factor * wheel_base_m must be positive")
     n = round(duration / _STEP_S)
     x0, y0 = start_xy
+    yaw0 = start_yaw
     xs, ys, yaws, ts = [], [], [], []
     for i0 in range(0, n + 1, _CHUNK):
         i1 = min(i0 + _CHUNK, n)
         t = np.arange(i0, i1 + 1) * _STEP_S
         d_left, d_right = profile.distances(t)
-        yaw = start_yaw + (d_right - d_left) / track
+        if slip is None:
+            yaw = start_yaw + (d_right - d_left) / track
+        else:
+            turn = np.diff(d_right - d_left) / track * slip.yaw_factor(t[:-1] + _STEP_S / 2)
+            yaw = yaw0 + np.concatenate([[0.0], np.cumsum(turn)])
+            yaw0 = float(yaw[-1])
         s = (d_left + d_right) / 2
         ds, dyaw = np.diff(s), np.diff(yaw)
         # Exact arc over each step: chord = ds * sin(dyaw/2) / (dyaw/2), along the mid yaw.
