@@ -33,9 +33,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from msd700d import cli, config, evaluation  # noqa: E402
-from msd700d.recording.replay import replay_frames  # noqa: E402
-from msd700d.sim import presets, simulate, write_log  # noqa: E402
+from msd700d import config  # noqa: E402
+from msd700d.commands import cli  # noqa: E402
+from msd700d.commands.replay import replay_frames  # noqa: E402
+from msd700d.sim import evaluation, presets, simulate, write_log  # noqa: E402
 from msd700d.sim.model import Scenario  # noqa: E402
 
 

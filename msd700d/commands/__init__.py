@@ -1,1 +1,1 @@
-"""The ``msd700d`` subcommands (the edge: files, processes, the terminal)."""
+"""The command-line programs: msd700d's subcommands and msd700ctl."""
