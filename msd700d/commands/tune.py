@@ -32,6 +32,7 @@ from ..recording.rawlog import LogFormatError, parse_lines
 from ..tuning import keys as keys_mod
 from ..tuning import objective as obj
 from ..tuning.cmaes import CmaEs
+from ..tuning import wander
 from ..tuning.toml_edit import TomlEditError, set_keys
 
 # Below these a log cannot tell one noise setting from another.
@@ -57,8 +58,8 @@ def add_tune_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--objective",
         choices=obj.OBJECTIVES,
-        default="holdout",
-        help="held-out fix prediction (default) or one-step innovation likelihood",
+        default="innovations",
+        help="one-step innovation likelihood (default) or held-out fix prediction",
     )
     p.add_argument(
         "--horizon", type=float, default=obj.Holdout.horizon_s, help="held-out GPS gap (s)"
@@ -82,6 +83,11 @@ def add_tune_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         default=0.005,
         help="stop when the search spread is below this share of every key's range",
+    )
+    p.add_argument(
+        "--no-ridge",
+        action="store_true",
+        help="keep the search's wander time constant (default: its profile's median)",
     )
     p.add_argument("--seed", type=int, default=0, help="the optimiser's random seed")
     p.add_argument("--plot", metavar="FILE.png", help="the objective over the trials")
@@ -137,9 +143,43 @@ class Trace:
     stop: str = ""
 
 
-def _score_all(ex: Executor, n_logs: int, points: list[dict[str, float]]) -> list[float]:
+def _score_all(
+    ex: Executor, n_logs: int, points: list[dict[str, float]], total: bool = False
+) -> list[float]:
+    """Each point's objective over all logs: the mean per scored fix, or the total."""
     futs = [[ex.submit(_evaluate, i, p) for i in range(n_logs)] for p in points]
-    return [obj.combine([f.result() for f in row]) for row in futs]
+    out = []
+    for row in futs:
+        scores = [f.result() for f in row]
+        mean = obj.combine(scores)
+        out.append(mean * sum(s.scored for s in scores) if total else mean)
+    return out
+
+
+def walk_ridge(
+    ex: Executor, n_logs: int, best: dict[str, float], trace: Trace
+) -> tuple[dict[str, float], str]:
+    """Move the wander time constant to the median of its profile likelihood (see
+    ``tuning.wander``); returns the new values and a line saying what was done."""
+    sigma_key = wander.ridge_key(best)
+    if sigma_key is None:
+        return best, ""
+    points = [p for t in wander.tau_grid() if (p := wander.ridge(best, sigma_key, t))]
+    if not points:
+        return best, ""
+    totals = _score_all(ex, n_logs, points, total=True)
+    trace.values.extend(float("nan") for _ in points)
+    trace.best.extend(trace.best[-1:] * len(points))
+    tau = wander.profile_median([p[wander.TAU] for p in points], totals)
+    chosen = next(p for p in points if p[wander.TAU] == tau)
+    lo = min(t for t in totals if math.isfinite(t))
+    inside = [p[wander.TAU] for p, t in zip(points, totals, strict=True) if t - lo <= 2.0]
+    note = (
+        f"wander time constant: likelihood within 2 nats of its best from "
+        f"{min(inside):g} s to {max(inside):g} s; the profile's median {tau:g} s "
+        f"(the search's best was {best[wander.TAU]:g} s)"
+    )
+    return chosen, note
 
 
 def search(
@@ -265,6 +305,8 @@ def _table(before: list[obj.Score], after: list[obj.Score], bv: float, av: float
     ]
     lines = [f"{'':<27} {'base':>10} {'tuned':>10}"]
     for name, b, a, p in rows:
+        if math.isnan(b) and math.isnan(a):
+            continue
         lines.append(f"{name:<27} {b:10.{p}f} {a:10.{p}f}")
     return "\n".join(lines)
 
@@ -295,7 +337,11 @@ def _plot(trace: Trace, path: str, base_value: float) -> None:
     plt.close(fig)
 
 
-def run_tune(args: argparse.Namespace, out: IO[str] = sys.stdout, err: IO[str] = sys.stderr) -> int:
+def run_tune(
+    args: argparse.Namespace, out: IO[str] | None = None, err: IO[str] | None = None
+) -> int:
+    out = out or sys.stdout
+    err = err or sys.stderr
     try:
         return _run(args, out, err)
     except Refusal as e:
@@ -351,17 +397,23 @@ def _run(args: argparse.Namespace, out: IO[str], err: IO[str]) -> int:
         f"tuning {len(keys)} keys on {len(decoded)} log(s), {sum(s.scored for s in before)} "
         f"scored fixes, objective {args.objective}, {jobs} worker(s)\n"
     )
+
+    def tune(ex: Executor) -> tuple[dict[str, float], float, Trace, str]:
+        best_vals, best_f, trace = search(ex, len(decoded), keys, start, base_value, args, err)
+        note = ""
+        if not args.no_ridge and best_f < base_value:
+            best_vals, note = walk_ridge(ex, len(decoded), best_vals, trace)
+        return best_vals, best_f, trace, note
+
     if jobs == 1:
-        best_vals, best_f, trace = search(
-            _InProcess(), len(decoded), keys, start, base_value, args, err
-        )
+        best_vals, best_f, trace, note = tune(_InProcess())
     else:
         with ProcessPoolExecutor(
             max_workers=jobs,
             initializer=_init_worker,
             initargs=(list(args.logs), base, args.objective, holdout),
         ) as ex:
-            best_vals, best_f, trace = search(ex, len(decoded), keys, start, base_value, args, err)
+            best_vals, best_f, trace, note = tune(ex)
 
     changes = (
         {name: (start[name], v) for name, v in best_vals.items() if v != start[name]}
@@ -394,6 +446,8 @@ def _run(args: argparse.Namespace, out: IO[str], err: IO[str]) -> int:
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = time.process_time() - cpu0 + children.ru_utime + children.ru_stime
     out.write(f"stopped: {trace.stop}\n")
+    if note:
+        out.write(note + "\n")
     if changes:
         width = max(len(n) for n in changes)
         for name, (old, new) in changes.items():

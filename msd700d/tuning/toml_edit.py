@@ -110,7 +110,10 @@ def _verify(text: str, changes: Mapping[str, tuple[Any, Any]]) -> None:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise TomlEditError(f"the edited config is not valid TOML ({e})") from None
+        raise TomlEditError(
+            f"cannot place {', '.join(changes)} in the config file: the edit is not valid "
+            f"TOML ({e}); is a key set inline or as a dotted key?"
+        ) from None
     for name, (_, new) in changes.items():
         node: Any = data
         for part in name.split("."):
