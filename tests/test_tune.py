@@ -164,14 +164,14 @@ def test_set_keys_keeps_layout_inserts_and_creates_tables() -> None:
 
 
 def test_set_keys_refuses_a_key_it_cannot_place() -> None:
-    with pytest.raises(TomlEditError, match="noise.after.wheel_sigma_mps"):
+    with pytest.raises(TomlEditError, match=r"noise\.after\.wheel_sigma_mps"):
         set_keys(
             "[noise]\nafter.wheel_sigma_mps = 0.1\n", {"noise.after.wheel_sigma_mps": (0.1, 0.2)}
         )
 
 
 def test_keys_resolve_and_map_to_the_unit_box_and_back() -> None:
-    with pytest.raises(TuneKeyError, match="unknown config key 'gps.nope'"):
+    with pytest.raises(TuneKeyError, match=r"unknown config key 'gps\.nope'"):
         resolve_keys(["gps.nope"])
     for key in TUNABLE.values():
         mid = key.from_unit(0.5)

@@ -151,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
             ex.map(score_seed, args.seeds, [args] * len(args.seeds), [str(tuned)] * len(args.seeds))
         )
     print(
-        f"{'seed':>5} {'oracle m':>9} {'base':>7} {'tuned':>7} {'true':>7}   (fused RMSE / oracle RMSE)"
+        f"{'seed':>5} {'oracle m':>9} {'base':>7} {'tuned':>7} {'true':>7}"
+        "   (fused RMSE / oracle RMSE)"
     )
     for seed, r in zip(args.seeds, rows, strict=True):
         o = r["oracle"]

@@ -31,8 +31,8 @@ from .. import config as config_mod
 from ..recording.rawlog import LogFormatError, parse_lines
 from ..tuning import keys as keys_mod
 from ..tuning import objective as obj
-from ..tuning.cmaes import CmaEs
 from ..tuning import wander
+from ..tuning.cmaes import CmaEs
 from ..tuning.toml_edit import TomlEditError, set_keys
 
 # Below these a log cannot tell one noise setting from another.

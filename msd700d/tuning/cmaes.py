@@ -64,7 +64,10 @@ class CmaEs:
     def tell(self, values: list[float]) -> None:
         """The objective values of the last population, in the order asked."""
         f = np.array(
-            [v + boundary_penalty(self.mean + self.sigma * y) for v, y in zip(values, self._y)]
+            [
+                v + boundary_penalty(self.mean + self.sigma * y)
+                for v, y in zip(values, self._y, strict=True)
+            ]
         )
         f = np.where(np.isfinite(f), f, np.finfo(float).max)
         order = np.argsort(f, kind="stable")
