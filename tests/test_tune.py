@@ -54,11 +54,14 @@ def _frames_log(tmp_path: Path, src: Path, keep: str, name: str) -> Path:
     return out
 
 
-def _tune(tmp_path: Path, log: Path, *extra: str, base: str = BAD_BASE) -> tuple[int, Path]:
+def _tune(
+    tmp_path: Path, log: Path | list[Path], *extra: str, base: str = BAD_BASE
+) -> tuple[int, Path]:
     cfg = tmp_path / "base.toml"
     cfg.write_text(base)
     out = tmp_path / "tuned.toml"
-    rc = cli.main(["tune", str(log), "--config", str(cfg), "--out", str(out), "-q", *extra])
+    logs = [str(p) for p in (log if isinstance(log, list) else [log])]
+    rc = cli.main(["tune", *logs, "--config", str(cfg), "--out", str(out), "-q", *extra])
     return rc, out
 
 
@@ -67,7 +70,7 @@ def test_tune_improves_a_bad_base_and_writes_a_config_check_config_accepts(
 ) -> None:
     rc, out = _tune(
         tmp_path,
-        sim_log,
+        [sim_log, sim_log],  # several logs of one robot: scored together
         "--keys",
         "gps.uere_m,gps.bias_fraction,noise.after.yaw_rate_frac",
         "--max-evals",
@@ -75,9 +78,11 @@ def test_tune_improves_a_bad_base_and_writes_a_config_check_config_accepts(
         "--jobs",
         "2",
     )
-    assert rc == 0, capsys.readouterr().err
-    report = capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    report = captured.out
     assert "objective (NLL per fix)" in report and "mean NIS" in report
+    assert "3 keys on 2 log(s)" in captured.err
     text = out.read_text()
     # BASE's comments and layout are kept; the changed lines say what changed.
     assert text.startswith("# The robot's config (a deliberately bad receiver model).\n")
