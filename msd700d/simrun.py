@@ -334,8 +334,8 @@ async def _sim(args: argparse.Namespace) -> int:
     out.write(f"accuracy from {since}, against ground truth:\n")
     out.write(evaluation.table(rows) + "\n")
     out.write(
-        "(odometry only: dead reckoning started from the TRUE pose when the calibration "
-        "ended, no GPS — a reference that drifts without bound; the fused track needs no "
+        "(odometry only: dead reckoning started from the TRUE pose where the scoring "
+        "starts, no GPS — a reference that drifts without bound; the fused track needs no "
         "true start)\n"
     )
     c = est["counters"]

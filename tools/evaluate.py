@@ -297,7 +297,7 @@ def robustness_table(results: list[Result], names: list[str]) -> str:
                 f" r{refused}" if refused else ""
             )
         lines.append(
-            f"{name:<15} | {f_rmse:6.2f} {o_rmse:6.2f} {_fmt(f_rmse / o_rmse)} | "
+            f"{name:<15} | {f_rmse:6.3f} {o_rmse:6.3f} {_fmt(f_rmse / o_rmse)} | "
             f"{_fmt(_mean(hdg) if hdg else None)} {_fmt(max(hdg) if hdg else None)} | "
             f"{sum(r.worse_than_gps for r in rs):>2}/{len(rs):<2} "
             f"{_fmt(max(w30) if w30 else None, 7)} | "
@@ -328,10 +328,10 @@ def per_seed(results: list[Result]) -> str:
         k = r.consistency
         cal = r.calibration
         lines.append(
-            f"{r.preset:<15} {r.seed:>5} {r.fused.rmse:6.2f} "
-            f"{_fmt(r.fused.heading_rmse_deg)} {r.gps.rmse:6.2f} "
+            f"{r.preset:<15} {r.seed:>5} {r.fused.rmse:6.3f} "
+            f"{_fmt(r.fused.heading_rmse_deg)} {r.gps.rmse:6.3f} "
             f"{_fmt(r.doc.rmse if r.doc else None)} "
-            f"{_fmt(r.doc.heading_rmse_deg if r.doc else None, 8)} {r.oracle.rmse:6.2f} "
+            f"{_fmt(r.doc.heading_rmse_deg if r.doc else None, 8)} {r.oracle.rmse:6.3f} "
             f"{_fmt(r.fused.rmse / r.oracle.rmse)} {'yes' if r.worse_than_gps else '':>4} "
             f"{_fmt(r.worst_window, 5)} "
             f"{_fmt(k.nees_pos if k else None)} {_fmt(k.nees_heading if k else None)} "
