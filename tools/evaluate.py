@@ -36,6 +36,7 @@ import os
 import sys
 import time
 import tomllib
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -219,6 +220,14 @@ def _fmt(v: float | None, w: int = 6, p: int = 2) -> str:
     return f"{'—':>{w}}" if v is None or not math.isfinite(v) else f"{v:{w}.{p}f}"
 
 
+def _groups(results: list[Result], names: list[str]) -> Iterator[tuple[str, list[Result]]]:
+    """Each preset with its runs, in the order of ``names`` (presets without runs left out)."""
+    for name in names:
+        rs = [r for r in results if r.preset == name]
+        if rs:
+            yield name, rs
+
+
 def _doc(rs: list[Result], f) -> list[float]:
     return [f(r.doc) for r in rs if r.doc is not None]
 
@@ -230,10 +239,7 @@ def table(results: list[Result], names: list[str]) -> str:
         f"{'hdg°':>6} | {'fused/GPS':>9} {'oracle/GPS':>10} | {'extra':<22}"
     )
     lines = [head, "-" * len(head)]
-    for name in names:
-        rs = [r for r in results if r.preset == name]
-        if not rs:
-            continue
+    for name, rs in _groups(results, names):
         f_rmse = _mean([r.fused.rmse for r in rs])
         g_rmse = _mean([r.gps.rmse for r in rs])
         extra = ""
@@ -280,10 +286,7 @@ def robustness_table(results: list[Result], names: list[str]) -> str:
         f"{'NISfix':>7} | {'cal ≤2σ':>8} {'|err|°':>6} {'σ°':>5}"
     )
     lines = [head, "-" * len(head)]
-    for name in names:
-        rs = [r for r in results if r.preset == name]
-        if not rs:
-            continue
+    for name, rs in _groups(results, names):
         f_rmse = _mean([r.fused.rmse for r in rs])
         o_rmse = _mean([r.oracle.rmse for r in rs])
         hdg = [r.fused.heading_rmse_deg for r in rs if r.fused.heading_rmse_deg is not None]
