@@ -277,3 +277,30 @@ def test_evaluate_options() -> None:
     assert cfg.robot.gps_offset_m == 0.3
     assert cfg.gps.delay_s == run.scenario.operator[0][2]
     assert cfg.gps.sigma_floor_m == 0.02 and cfg.gps.uere_m == 3.0  # --set wins
+
+
+def test_sim_command_line_sets_the_new_error_sources() -> None:
+    from msd700d.cli import build_parser
+    from msd700d.simrun import _scenario
+
+    args = build_parser().parse_args(
+        [
+            "sim",
+            "--scenario",
+            "random",
+            "--seed",
+            "5",
+            "--wheel-asymmetry",
+            "0.03",
+            "--slip",
+            "0.5",
+            "--yaw-rate-bias",
+            "0.01",
+            "--gps-wander-tau",
+            "90",
+        ]
+    )
+    sc = _scenario(args)
+    assert sc.name == "random" and sc.gps.white_sigma_m == presets.random(5).gps.white_sigma_m
+    assert sc.robot.wheel_asymmetry == 0.03 and sc.robot.slip_probability == 0.5
+    assert sc.odo.yaw_rate_bias_rad_s == 0.01 and sc.gps.wander_tau_s == 90.0
