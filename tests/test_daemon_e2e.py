@@ -14,12 +14,12 @@ import time
 import pytest
 
 from msd700d import config
+from msd700d.commands.replay import replay_file
 from msd700d.fusion import augmented
-from msd700d.hil import Bench, ControlClient, DaemonProcess, Harness, play
 from msd700d.protocol.odom import encode_odom
 from msd700d.protocol.pose_json import decode_pose
-from msd700d.recording.replay import replay_file
 from msd700d.sim import presets, simulate
+from msd700d.sim.hil import Bench, ControlClient, DaemonProcess, Harness, play
 
 pytestmark = pytest.mark.e2e
 
@@ -33,15 +33,12 @@ def _datum(run):
     return {"datum": run.datum_section()}
 
 
-Running = Harness
-
-
 @pytest.fixture
 async def running(tmp_path, sim_run):
     bench = Bench(tmp_path, {**_datum(sim_run), "record": {"dir": str(tmp_path / "logs")}})
     daemon = DaemonProcess(bench.config_path, watchdog_s=1.0)
     await daemon.wait_notify("READY=1", timeout=15)
-    yield Running(bench, daemon)
+    yield Harness(bench, daemon)
     daemon.close()
     bench.close()
 
@@ -192,7 +189,7 @@ async def test_msd700ctl_status_and_set_heading(running, sim_run):
     for f in gps:
         bench.gps.write(f.payload + b"\r\n")
     await running.wait_status(lambda s: s["fix"] is not None)
-    base = [sys.executable, "-m", "msd700d.ctl", "--socket", str(bench.socket_path)]
+    base = [sys.executable, "-m", "msd700d.commands.ctl", "--socket", str(bench.socket_path)]
 
     async def ctl(*args: str) -> subprocess.CompletedProcess[str]:
         return await asyncio.to_thread(
@@ -218,7 +215,7 @@ def test_missing_device_at_start_is_waited_for(tmp_path):
         daemon = DaemonProcess(bench.config_path)
         try:
             await daemon.wait_notify("READY=1", timeout=15)
-            r = Running(bench, daemon)
+            r = Harness(bench, daemon)
             st = await r.wait_status(lambda s: s["ports"]["odo"]["state"] == "waiting")
             assert st["ports"]["odo"]["silent"] is True
             bench.odo.replug()
@@ -248,7 +245,7 @@ def test_config_error_exits_with_a_clear_message(tmp_path):
 
 
 def test_fused_nmea_over_udp(tmp_path, sim_run):
-    from msd700d.hil import PoseReceiver
+    from msd700d.sim.hil import PoseReceiver
 
     async def main():
         nmea = PoseReceiver()
@@ -283,7 +280,7 @@ def test_gps_auto_baud_finds_nmea(tmp_path, sim_run):
         daemon = DaemonProcess(bench.config_path)
         try:
             await daemon.wait_notify("READY=1", timeout=15)
-            r = Running(bench, daemon)
+            r = Harness(bench, daemon)
             gps = sim_run.stream("gps")
             loop = asyncio.get_running_loop()
             deadline = loop.time() + 20
