@@ -287,8 +287,8 @@ def test_evaluate_options() -> None:
 
 
 def test_sim_command_line_sets_the_new_error_sources() -> None:
-    from msd700d.cli import build_parser
-    from msd700d.simrun import _scenario
+    from msd700d.commands.cli import build_parser
+    from msd700d.commands.sim import _scenario
 
     args = build_parser().parse_args(
         [
