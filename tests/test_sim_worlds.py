@@ -275,6 +275,9 @@ def test_evaluate_scores_a_no_manoeuvre_run_with_the_new_columns() -> None:
 def test_evaluate_options() -> None:
     assert evaluate.parse_seeds(["3000-3002", "7,9"]) == [3000, 3001, 3002, 7, 9]
     assert evaluate.parse_presets(["asymmetry,random", "rtk"]) == ["asymmetry", "random", "rtk"]
+    worlds = evaluate.parse_presets(["worlds"])
+    assert "random" in worlds and "nominal" not in worlds and len(worlds) == 13
+    assert evaluate.parse_presets(["base", "rtk"])[-1] == "rtk"
     with pytest.raises(SystemExit, match="unknown preset"):
         evaluate.parse_presets(["nope"])
     run = simulate(presets.rtk(seed=5, duration_s=60.0))

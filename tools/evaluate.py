@@ -361,9 +361,12 @@ def parse_seeds(items: list[str]) -> list[int]:
 
 
 def parse_presets(items: list[str]) -> list[str]:
-    names = [n for item in items for n in item.split(",") if n]
-    if names == ["all"]:
-        return list(presets.PRESETS)
+    groups = {
+        "all": list(presets.PRESETS),
+        "base": list(presets.BASE_PRESETS),
+        "worlds": list(presets.WORLD_PRESETS),
+    }
+    names = [g for item in items for n in item.split(",") if n for g in groups.get(n, [n])]
     unknown = [n for n in names if n not in presets.PRESETS]
     if unknown:
         raise SystemExit(
@@ -395,7 +398,8 @@ def main(argv: list[str] | None = None) -> int:
         "--presets",
         nargs="+",
         default=list(presets.BASE_PRESETS),
-        help="names, space- or comma-separated, or 'all' (default: the ten base presets)",
+        help="names, space- or comma-separated; groups: 'base' (the default: the ten the "
+        "defaults were chosen on), 'worlds' (the rest), 'all'",
     )
     ap.add_argument("--per-seed", action="store_true", help="also print one row per run")
     ap.add_argument("--jobs", type=int, default=0, help="worker processes (0: one per CPU)")

@@ -362,8 +362,10 @@ PRESETS: dict[str, Callable[[int, float], Scenario]] = {
     "carpark": carpark,
 }
 
-# The presets that were there before the robustness work (the accuracy tables' rows).
+# The presets the defaults were chosen on (the accuracy tables' rows), and the worlds
+# they were not chosen on.
 BASE_PRESETS = tuple(PRESETS)[:10]
+WORLD_PRESETS = tuple(PRESETS)[10:]
 
 
 def preset(name: str, seed: int = 0, duration_s: float = 300.0) -> Scenario:
