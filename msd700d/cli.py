@@ -13,9 +13,16 @@ from . import __version__
 from . import config as config_mod
 
 
-def _load_config(path: str | None, err: IO[str]) -> config_mod.Config | None:
+def _load_config(
+    path: str | None, err: IO[str], *, secrets: bool = False
+) -> config_mod.Config | None:
+    """The config, or None after printing the error. ``secrets``: also check that the
+    files holding secrets are readable and private (for run and check-config)."""
     try:
-        return config_mod.load(path)
+        cfg = config_mod.load(path)
+        if secrets and cfg.ntrip.caster:
+            config_mod.ntrip_password(cfg.ntrip)
+        return cfg
     except config_mod.ConfigError as e:
         err.write(f"msd700d: config error: {e}\n")
         return None
@@ -79,7 +86,7 @@ def _cmd_decode(args: argparse.Namespace) -> int:
 
 
 def _cmd_check_config(args: argparse.Namespace) -> int:
-    cfg = _load_config(args.file, sys.stderr)
+    cfg = _load_config(args.file, sys.stderr, secrets=True)
     if cfg is None:
         return 2
     print(f"{args.file}: OK")
@@ -94,7 +101,7 @@ def _cmd_default_config(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from .daemon import run_daemon
 
-    cfg = _load_config(args.config, sys.stderr)
+    cfg = _load_config(args.config, sys.stderr, secrets=True)
     if cfg is None:
         return 2
     return run_daemon(cfg)

@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import stat
 import textwrap
 import tomllib
 from collections.abc import Callable
@@ -65,6 +67,20 @@ def _host_port(v: Any) -> str | None:
         if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
             return f'a list of "host:port" strings (bad item {item!r})'
     return None
+
+
+def _caster(v: Any) -> str | None:
+    return None if not v or _host_port([v]) is None else 'empty, or "host:port"'
+
+
+def _mountpoint(v: Any) -> str | None:
+    if all(c.isascii() and c.isprintable() and c not in " /?#%" for c in v):
+        return None
+    return "a mountpoint name without spaces, '/', '?', '#' or '%'"
+
+
+def _ntrip_version(v: Any) -> str | None:
+    return None if v in (1, 2) else "1 or 2"
 
 
 # -- sections -------------------------------------------------------------------------------
@@ -560,6 +576,66 @@ class OutputConfig:
 
 
 @dataclass(frozen=True)
+class NtripConfig:
+    """RTK corrections from an NTRIP caster, written to the GPS port (docs/rtk.md)."""
+
+    caster: str = _key(
+        "", 'The caster as "host:port" (2101 is the usual port); empty = NTRIP off.', "", _caster
+    )
+    mountpoint: str = _key(
+        "",
+        "The caster's stream to use (its source table lists them); required with caster.",
+        "",
+        _mountpoint,
+    )
+    user: str = _key("", "User name for the caster; empty = none (anonymous casters).")
+    password_file: str = _key(
+        "",
+        "File holding the caster password (its first line), readable by the daemon's user "
+        "only: mode 0600 or stricter, else a config error. A relative path is looked up in "
+        "$CREDENTIALS_DIRECTORY when systemd sets it (LoadCredential=, docs/deployment.md), "
+        'else in the config file\'s folder. Read again at every connect. "" = no password.',
+    )
+    gga_interval_s: float = _key(
+        10.0,
+        "Send the fused position to the caster as GGA this often (and once at connect), "
+        "which VRS and nearest-base casters need before they send anything; 0 = never.",
+        "s",
+        _non_negative,
+    )
+    tls: bool = _key(False, "Connect with TLS (NTRIP 2.0 over HTTPS, usually port 443 or 2102).")
+    version: int = _key(
+        2,
+        "NTRIP version to ask for: 2 (HTTP/1.1, chunked) or 1 (for old casters). The reply "
+        "is read in either form.",
+        "",
+        _ntrip_version,
+    )
+    timeout_s: float = _key(
+        30.0,
+        "No data from the caster for this long (or no reply to the request): the "
+        "connection is taken as dead and reopened.",
+        "s",
+        _positive,
+    )
+    backoff_max_s: float = _key(
+        60.0,
+        "Longest wait between reconnect attempts (the wait doubles from 1 s after each "
+        "failed one, and starts over once a connection has streamed for a minute).",
+        "s",
+        _positive,
+    )
+    max_queue_s: float = _key(
+        0.5,
+        "Corrections waiting for the GPS port, as line time at its baud rate (at least two "
+        "maximal frames): a caster sending faster than the port carries gets whole frames "
+        "dropped and counted, never an ever-older backlog.",
+        "s",
+        _positive,
+    )
+
+
+@dataclass(frozen=True)
 class ControlConfig:
     """The local control socket (msd700ctl)."""
 
@@ -604,6 +680,7 @@ class Config:
     gps: GpsConfig = field(default_factory=GpsConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    ntrip: NtripConfig = field(default_factory=NtripConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
     log: LogConfig = field(default_factory=LogConfig)
@@ -639,8 +716,62 @@ def from_dict(data: dict[str, Any], base_dir: Path | None = None) -> Config:
     cfg = _build(Config(), data, "")
     if base_dir is not None:
         cfg = _resolve_paths(cfg, base_dir)
+    cfg = _resolve_credential(cfg, base_dir)
     _check_cross(cfg)
     return cfg
+
+
+def _resolve_credential(cfg: Config, base: Path | None) -> Config:
+    """A relative ntrip.password_file names a systemd credential when the service runs
+    with LoadCredential= (systemd then sets $CREDENTIALS_DIRECTORY), else a file beside
+    the config. Only resolved here; the file is read by :func:`ntrip_password`."""
+    value = cfg.ntrip.password_file
+    if not value or Path(value).is_absolute():
+        return cfg
+    creds = os.environ.get("CREDENTIALS_DIRECTORY")
+    root = Path(creds) if creds else base
+    if root is None:
+        return cfg
+    return dataclasses.replace(
+        cfg, ntrip=dataclasses.replace(cfg.ntrip, password_file=str(root / value))
+    )
+
+
+def ntrip_password(n: NtripConfig) -> str:
+    """The caster password from ``n.password_file`` ("" without one). ConfigError if the
+    file cannot be read or other users could read it. Not part of :func:`load`: a user
+    of ``msd700ctl --config`` must not need the daemon's secret."""
+    if not n.password_file:
+        return ""
+    path = n.password_file
+    shown = f"ntrip.password_file = {_show(path)}"
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError as e:
+        hint = ""
+        if not Path(path).is_absolute() or "CREDENTIALS_DIRECTORY" not in os.environ:
+            hint = (
+                " (a relative path is looked up in $CREDENTIALS_DIRECTORY, else beside the config)"
+            )
+        raise ConfigError(f"{shown}: cannot read it: {e.strerror}{hint}") from None
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(f.fileno())
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"{shown}: expected a regular file")
+        mode = stat.S_IMODE(st.st_mode)
+        if mode & 0o077:
+            raise ConfigError(
+                f"{shown}: mode {mode:04o} lets other users read the password; expected "
+                f"0600 or stricter (chmod 600 {path})"
+            )
+        data = f.read(4097)
+    if len(data) > 4096:
+        raise ConfigError(f"{shown}: expected a password, got a file over 4 KiB")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{shown}: expected UTF-8 text") from None
+    return text.splitlines()[0] if text else ""
 
 
 def _build(defaults: Any, data: Any, prefix: str) -> Any:
@@ -728,6 +859,11 @@ def _check_cross(cfg: Config) -> None:
         raise ConfigError(
             f"record.max_total_bytes = {r.max_total_bytes}: expected at least "
             f"record.max_bytes ({r.max_bytes})"
+        )
+    n = cfg.ntrip
+    if n.caster and not n.mountpoint:
+        raise ConfigError(
+            f"ntrip.mountpoint is missing: ntrip.caster = {_show(n.caster)} needs one"
         )
     b = cfg.bandpass
     if b.low_rad_s >= b.high_rad_s:

@@ -31,14 +31,17 @@ from .messages import Command, Frame
 from .pipeline import Pipeline
 from .protocol.control import encode
 from .protocol.nmea_encode import checksum
+from .protocol.nmea_fused import fused_gga
 from .protocol.rosserial import RosserialDecoder
+from .protocol.rtcm3 import MAX_FRAME
 from .recording.rawlog import LogWriter
 from .rosserial_source import RosserialSource
-from .sinks import PoseOutput
+from .sinks import PoseOutput, nmea_clock
 from .sources import PortSource
 from .systemd import Notifier
 from .transport.clock import stamp
 from .transport.control_socket import ControlServer, Peer
+from .transport.ntrip import NtripClient
 from .transport.serial import SerialPort
 
 QUEUE_SIZE = 4096
@@ -105,6 +108,8 @@ class Daemon:
                 odo_port, dec.odo, self.record, self.queue, wall=time.time
             )
         # -- end rosserial --
+        self.gps_port = gps_port
+        self.ntrip = NtripClient(cfg.ntrip, self._forward_correction, self._position_gga, self.log)
         self.control = ControlServer(cfg.control.socket, self.handle_request, cfg.control.group)
         self._stop = asyncio.Event()
 
@@ -177,6 +182,24 @@ class Daemon:
         except asyncio.QueueFull:
             return {"ok": False, "error": "daemon busy (queue full), try again"}
         return await asyncio.wait_for(fut, 5.0)
+
+    # -- RTK corrections --------------------------------------------------------------------
+
+    def _forward_correction(self, frame: bytes) -> bool:
+        """One RTCM frame to the receiver, whole, or dropped whole when more than
+        ``ntrip.max_queue_s`` of line time is already waiting for the port."""
+        port = self.gps_port
+        bytes_per_s = (port.baud or 115200) / 10  # 8N1: ten bits a byte
+        limit = max(2 * MAX_FRAME, int(bytes_per_s * self.cfg.ntrip.max_queue_s))
+        return port.write_nowait(frame, max_buffer=limit)
+
+    def _position_gga(self) -> bytes | None:
+        est = self.pipeline.estimator
+        pose = est.last_pose
+        if pose is None:
+            return None
+        utc, _ = nmea_clock(pose.t, est.last_fix)
+        return fused_gga(pose, utc, est.last_fix, self.cfg.gps.timeout_s)
 
     # -- the EKF task -----------------------------------------------------------------------
 
@@ -338,6 +361,7 @@ class Daemon:
                 "calibrated": pose.calibrated,
                 "fix_age": None if pose.fix_age is None else round(pose.fix_age, 3),
             },
+            "ntrip": self.ntrip.status(now),
             "queue_depth": self.queue.qsize(),
             "outputs": self.output.stats(),
             "control": dict(self.control.counts) | {"clients": self.control.clients},
@@ -388,6 +412,8 @@ class Daemon:
         helpers = [asyncio.create_task(self.tick_loop(), name="tick")]
         if self._serial_out is not None:
             helpers.append(asyncio.create_task(self.serial_out_loop(), name="nmea-serial"))
+        if self.ntrip.enabled:
+            helpers.append(asyncio.create_task(self.ntrip.run(), name="ntrip"))
         self.notifier.ready(self.status_line())
         self.log.info(
             "started",
@@ -397,6 +423,9 @@ class Daemon:
             odometry=self.cfg.odometry.device,
             control=self.cfg.control.socket,
             udp=self.cfg.output.udp,
+            ntrip=f"{self.cfg.ntrip.caster}/{self.cfg.ntrip.mountpoint}"
+            if self.ntrip.enabled
+            else None,
         )
         stop_wait = asyncio.create_task(self._stop.wait(), name="stop")
         done, _ = await asyncio.wait(

@@ -31,6 +31,18 @@ def resolve(dests: list[str]) -> list[tuple[int, tuple[str, int]]]:
     return out
 
 
+def nmea_clock(t: float, last_fix: GpsFix | None) -> tuple[float, tuple[int, int, int] | None]:
+    """UTC seconds of day and date for a sentence about time ``t``: the receiver's clock
+    advanced by its last fix's age (consistent with its epochs), else the system's."""
+    if last_fix is not None and last_fix.utc is not None:
+        return last_fix.utc + (t - last_fix.t), last_fix.date
+    now = datetime.now(UTC)
+    return (
+        now.hour * 3600 + now.minute * 60 + now.second + now.microsecond / 1e6,
+        (now.year, now.month, now.day),
+    )
+
+
 class UdpSender:
     """Sends each datagram to every destination; never blocks, counts what it drops."""
 
@@ -99,14 +111,7 @@ class PoseOutput:
         course = None
         if pose.calibrated and speed > 0.05:
             course = pose.heading if v > 0 else (pose.heading + 180.0) % 360.0
-        if last_fix is not None and last_fix.utc is not None:
-            # The receiver's clock, advanced by the fix's age: consistent with its epochs.
-            utc = last_fix.utc + (pose.t - last_fix.t)
-            date = last_fix.date
-        else:
-            now = datetime.now(UTC)
-            utc = now.hour * 3600 + now.minute * 60 + now.second + now.microsecond / 1e6
-            date = (now.year, now.month, now.day)
+        utc, date = nmea_clock(pose.t, last_fix)
         try:
             sentences = fused_sentences(pose, utc, date, speed, course, last_fix, self._fix_timeout)
         except ValueError:

@@ -31,6 +31,29 @@ def error_ellipse(cov: tuple[float, ...]) -> tuple[float, float, float]:
     return major, minor, bearing
 
 
+def fused_gga(
+    pose: Pose,
+    utc_s: float,
+    last_fix: GpsFix | None,
+    fix_timeout_s: float,
+    talker: str = "GP",
+) -> bytes:
+    """GGA of the fused position: the last fix's quality while it is fresh, else dead
+    reckoning; satellites, HDOP and altitude from the last fix. Also what goes up to an
+    NTRIP caster."""
+    fresh = pose.fix_age is not None and pose.fix_age <= fix_timeout_s
+    quality = DEAD_RECKONING
+    sats = hdop = alt = sep = None
+    if last_fix is not None:
+        sats, hdop, alt, sep = last_fix.satellites, last_fix.hdop, last_fix.alt, last_fix.geoid_sep
+        if alt is not None and sep is not None:
+            alt -= sep  # GGA carries MSL altitude plus the separation, as received
+        if fresh:
+            quality = last_fix.quality or 1
+    utc_s %= 86400.0
+    return enc.gga(utc_s, pose.lat, pose.lon, quality, sats, hdop, alt, sep, talker=talker)
+
+
 def fused_sentences(
     pose: Pose,
     utc_s: float,
@@ -42,20 +65,12 @@ def fused_sentences(
     talker: str = "GP",
 ) -> list[bytes]:
     fresh = pose.fix_age is not None and pose.fix_age <= fix_timeout_s
-    quality = DEAD_RECKONING
-    sats = hdop = alt = sep = None
-    if last_fix is not None:
-        sats, hdop, alt, sep = last_fix.satellites, last_fix.hdop, last_fix.alt, last_fix.geoid_sep
-        if alt is not None and sep is not None:
-            alt -= sep  # GGA carries MSL altitude plus the separation, as received
-        if fresh:
-            quality = last_fix.quality or 1
     major, minor, orient = error_ellipse(pose.cov)
     sig_e = math.sqrt(max(pose.cov[0], 0.0))
     sig_n = math.sqrt(max(pose.cov[4], 0.0))
     utc_s %= 86400.0
     out = [
-        enc.gga(utc_s, pose.lat, pose.lon, quality, sats, hdop, alt, sep, talker=talker),
+        fused_gga(pose, utc_s, last_fix, fix_timeout_s, talker),
         enc.rmc(
             utc_s,
             date,

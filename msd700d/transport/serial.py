@@ -274,13 +274,22 @@ class SerialPort:
         """
         if not self._iterating and self._serve_task is None and not self._closed:
             self._serve_task = asyncio.get_running_loop().create_task(self._serve())
+        return self.write_nowait(data)
+
+    def write_nowait(self, data: bytes, max_buffer: int | None = None) -> bool:
+        """Queue ``data`` whole, or drop it whole: the same rules as :meth:`write`, with
+        ``max_buffer`` (if given) in place of ``max_write_buffer``, for a port someone
+        iterates. One call is one ``transport.write``: the transport sends buffers in
+        order and whole, so what one call queues is never interleaved with another's
+        bytes (RTCM frames to a receiver that also gets other writes)."""
+        limit = self.max_write_buffer if max_buffer is None else max_buffer
         link = self._link
         tr = link.transport if link is not None else None
         if (
             tr is None
             or self._state != "open"
             or tr.is_closing()
-            or tr.get_write_buffer_size() + len(data) > self.max_write_buffer
+            or tr.get_write_buffer_size() + len(data) > limit
         ):
             self.counters.writes_dropped += 1
             return False
