@@ -135,6 +135,7 @@ def _fmt_status(s: dict[str, Any]) -> str:
                 f"{ros.get('hardware_state_id')}, layout {ros.get('layout')}, last time request "
                 f"{ros.get('last_time_request_age_s')} s ago"
             )
+    lines += _fmt_ntrip(s.get("ntrip"))
     cal = s.get("estimator", {}).get("calibration", {})
     if cal:
         lines.append(
@@ -153,6 +154,23 @@ def _fmt_status(s: dict[str, Any]) -> str:
         state = "recording" if rec["active"] else f"NOT recording ({rec['error']})"
         lines.append(f"record    {state} {rec['path'] or ''}")
     return "\n".join(lines)
+
+
+def _fmt_ntrip(n: dict[str, Any] | None) -> list[str]:
+    if not n or n.get("state") == "off":
+        return []
+    proto = f" ({n['protocol']})" if n.get("protocol") else ""
+    age = n.get("last_correction_age_s")
+    types = ", ".join(f"{k} x{v}" for k, v in list(n.get("message_types", {}).items())[:8])
+    out = [
+        f"ntrip     {n['state']} from {n['caster']}/{n['mountpoint']}{proto}: "
+        f"{n['frames']} frames" + (f" ({types})" if types else "") + f", {n['bytes']} bytes, "
+        f"last {'never' if age is None else f'{age:.1f} s ago'}, {n['crc_errors']} CRC errors, "
+        f"{n['dropped_frames']} dropped, {n['connects']} connects"
+    ]
+    if n.get("last_error"):
+        out.append(f"          last error: {n['last_error']}")
+    return out
 
 
 def _wait_enter(prompt: str, show: Any, out: IO[str], inp: IO[str], interval: float) -> bool:

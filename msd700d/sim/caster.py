@@ -54,6 +54,7 @@ class FakeCaster:
         self._writer: asyncio.StreamWriter | None = None
         self.connected = asyncio.Event()  # a rover is streaming
         self.changed = asyncio.Event()  # set on each request and GGA line
+        self._tasks: set[asyncio.Task[None]] = set()
 
     @property
     def address(self) -> str:
@@ -68,6 +69,9 @@ class FakeCaster:
         self.drop()
         if self._server is not None:
             self._server.close()
+        if self._tasks:  # let the handlers see their connection end, not be cancelled
+            await asyncio.wait(self._tasks, timeout=2.0)
+        if self._server is not None:
             await self._server.wait_closed()
 
     def send(self, data: bytes) -> bool:
@@ -81,11 +85,11 @@ class FakeCaster:
         return True
 
     def drop(self) -> None:
-        """Hang up on the streaming rover."""
+        """Hang up on the streaming rover, after what was sent has gone out."""
         w, self._writer = self._writer, None
         self.connected.clear()
         if w is not None:
-            w.transport.abort()
+            w.close()
 
     async def wait_for(self, pred: object, timeout: float = 10.0) -> None:
         """Wait until ``pred()`` holds, re-checked at every request and GGA line."""
@@ -98,6 +102,10 @@ class FakeCaster:
         self.changed.set()
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        task = asyncio.current_task()
+        if task is not None:
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
         try:
             head = await reader.readuntil(b"\r\n\r\n")
         except (asyncio.IncompleteReadError, asyncio.LimitOverrunError, ConnectionError):
