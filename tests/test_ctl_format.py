@@ -80,3 +80,31 @@ def test_status_text_shows_the_learnt_scales_and_where_they_are_kept():
     assert "kept in /var/lib/msd700d/learned.json (started from it, 2 saves)" in text
     st["learned_state"] |= {"loaded": None, "error": "is not JSON"}
     assert "(NOT used: is not JSON)" in _fmt_status(st)
+
+
+def test_status_text_shows_ntrip_state_and_error():
+    ntrip = {
+        "state": "error",
+        "caster": "caster.example:2101",
+        "mountpoint": "MYBASE",
+        "protocol": None,
+        "last_error": "caster.example:2101/MYBASE: HTTP 401 Unauthorized: wrong user or password",
+        "http_status": 401,
+        "connects": 3,
+        "bytes": 0,
+        "frames": 0,
+        "crc_errors": 0,
+        "dropped_frames": 0,
+        "last_correction_age_s": None,
+        "message_types": {},
+    }
+    text = _fmt_status({"ntrip": ntrip})
+    assert "ntrip     error from caster.example:2101/MYBASE: 0 frames" in text
+    assert "last never" in text and "3 connects" in text
+    assert "last error: caster.example:2101/MYBASE: HTTP 401 Unauthorized" in text
+    streaming = {**ntrip, "state": "streaming", "protocol": "v1", "frames": 12, "bytes": 900}
+    streaming |= {"last_correction_age_s": 0.25, "message_types": {"1005": 2, "1074": 10}}
+    text = _fmt_status({"ntrip": streaming})
+    assert "streaming from caster.example:2101/MYBASE (v1): 12 frames (1005 x2, 1074 x10)" in text
+    assert "last 0.2 s ago" in text or "last 0.3 s ago" in text
+    assert "ntrip" not in _fmt_status({"ntrip": {"state": "off"}})
