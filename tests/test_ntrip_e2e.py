@@ -162,19 +162,23 @@ async def test_v1_wrong_password_then_fixed_and_a_flood_is_bounded(tmp_path):
 
         # Flood: nobody reads the receiver side, the caster sends far more than the line
         # carries. Frames are dropped whole and counted; the filter keeps publishing.
-        flood = _frames(1500, 4)  # ~300 kB
-        caster.send(b"".join(flood))
+        pool = _frames(100, 4)  # ~20 kB a round, until the port's buffers are full
+        flood: list[bytes] = []
         n_poses = len(h.collect())
         t_ms = 2000
         async with asyncio.timeout(30):
             while True:
+                flood += pool
+                caster.send(b"".join(pool))
                 for _ in range(5):
                     h.bench.odo.write(encode_odom(t_ms, 0.0, 0.0) + b"\r\n")
                     t_ms += 20
-                st = await h.status()
+                sent = 15 + len(flood)
+                st = await h.wait_status(
+                    lambda s, n=sent: s["ntrip"]["frames"] == n or s["ntrip"]["dropped_frames"] > 0
+                )
                 if st["ntrip"]["dropped_frames"] > 0:
                     break
-                await asyncio.sleep(0.05)
         await h.wait_poses(n_poses + 5)
         assert st["queue_depth"] < 100
         # What did reach the port is whole frames of the flood, in order, nothing else.
@@ -186,7 +190,7 @@ async def test_v1_wrong_password_then_fixed_and_a_flood_is_bounded(tmp_path):
         assert framer.counts["garbage_bytes"] == 0 and framer.pending == 0
         assert 0 < len(got) < len(flood)
         it = iter(flood)
-        assert all(any(f == g for f in it) for g in got)  # a subsequence
+        assert all(any(f == g for f in it) for g in got)  # a subsequence, frames whole
     finally:
         _close(h)
         await caster.close()

@@ -48,3 +48,8 @@ def test_bench_rawlog_and_rosserial_run():
     assert "read_log" in _run("bench_rawlog.py", "--seconds", "60")
     out = _run("bench_rosserial.py", "--seconds", "60")
     assert "0 lost to resync" in out
+
+
+def test_bench_rtcm3_runs():
+    out = _run("bench_rtcm3.py", "--mb", "0.05", "--repeat", "1")
+    assert re.search(r"msd700d Rtcm3Framer\s+[\d.]+ ms", out), out
