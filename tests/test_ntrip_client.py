@@ -11,7 +11,7 @@ import stat
 
 import pytest
 
-from msd700d import cli
+from msd700d.commands import cli
 from msd700d.config import ConfigError, NtripConfig, from_dict, ntrip_password
 from msd700d.protocol.ntrip import (
     ChunkedDecoder,
@@ -21,8 +21,8 @@ from msd700d.protocol.ntrip import (
     parse_reply_head,
 )
 from msd700d.protocol.rtcm3 import encode_frame
-from msd700d.sim.caster import FakeCaster
-from msd700d.transport.ntrip import NtripClient
+from msd700d.sim.devices.caster import FakeCaster
+from msd700d.sources.ntrip import NtripClient
 
 
 class Log:

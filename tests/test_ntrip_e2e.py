@@ -10,12 +10,12 @@ import random
 
 import pytest
 
-from msd700d import ctl
-from msd700d.hil import Bench, DaemonProcess, Harness
+from msd700d.commands import ctl
 from msd700d.protocol.nmea_encode import gga
 from msd700d.protocol.odom import encode_odom
 from msd700d.protocol.rtcm3 import Rtcm3Framer, encode_frame
-from msd700d.sim.caster import FakeCaster
+from msd700d.sim.devices.caster import FakeCaster
+from msd700d.sim.hil import Bench, DaemonProcess, Harness
 from msd700d.transport.pty import FakePty
 
 pytestmark = pytest.mark.e2e

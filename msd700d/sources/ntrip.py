@@ -35,7 +35,7 @@ from ..protocol.ntrip import (
     parse_reply_head,
 )
 from ..protocol.rtcm3 import Rtcm3Framer, message_number
-from .clock import stamp
+from ..transport.clock import stamp
 
 __all__ = ["NtripClient"]
 
