@@ -461,6 +461,42 @@ class GpsConfig:
     bias_tau_s: float = _key(
         30.0, "Correlation time of the wandering part of the fix error.", "s", _positive
     )
+    # An RTK receiver's error is another kind in each regime: centimetres that hardly
+    # wander when fixed, decimetres that do while float. sigma_floor_m, bias_fraction
+    # and bias_tau_s above are for every other fix.
+    rtk_fixed_sigma_floor_m: float = _key(
+        0.01,
+        "Smallest per-axis fix sigma believed for an RTK fixed fix (GGA quality 4); its "
+        "sigma comes from GST (docs/rtk.md: enable GST).",
+        "m",
+        _positive,
+    )
+    rtk_fixed_bias_fraction: float = _key(
+        0.2,
+        "Share of an RTK fixed fix's error variance that wanders (a fixed solution is "
+        "mostly white noise).",
+        "",
+        _unit_interval,
+    )
+    rtk_fixed_bias_tau_s: float = _key(
+        60.0, "Correlation time of an RTK fixed fix's wander.", "s", _positive
+    )
+    rtk_float_sigma_floor_m: float = _key(
+        0.05,
+        "Smallest per-axis fix sigma believed for an RTK float fix (GGA quality 5).",
+        "m",
+        _positive,
+    )
+    rtk_float_bias_fraction: float = _key(
+        0.8,
+        "Share of an RTK float fix's error variance that wanders (the unresolved "
+        "ambiguities drift the solution by decimetres).",
+        "",
+        _unit_interval,
+    )
+    rtk_float_bias_tau_s: float = _key(
+        20.0, "Correlation time of an RTK float fix's wander.", "s", _positive
+    )
     gate_nis: float = _key(
         13.8,
         "Innovation gate: a fix whose normalised innovation squared exceeds this is "

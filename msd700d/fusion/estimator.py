@@ -242,7 +242,17 @@ class Estimator:
             sigma, src = self.gps_sigma, "config"
         if not math.isfinite(sigma):
             sigma, src = self.gps_sigma, "config"
-        return max(sigma, g.sigma_floor_m), src
+        return max(sigma, self._regime(m)[0]), src
+
+    def _regime(self, m: GpsFix) -> tuple[float, float, float]:
+        """(sigma floor, wander share, wander tau) of the fix's receiver regime: RTK fixed
+        (GGA quality 4), RTK float (5), or any other fix."""
+        g = self.cfg.gps
+        if m.quality == 4:
+            return g.rtk_fixed_sigma_floor_m, g.rtk_fixed_bias_fraction, g.rtk_fixed_bias_tau_s
+        if m.quality == 5:
+            return g.rtk_float_sigma_floor_m, g.rtk_float_bias_fraction, g.rtk_float_bias_tau_s
+        return g.sigma_floor_m, g.bias_fraction, g.bias_tau_s
 
     def on_fix(self, m: GpsFix) -> None:
         problem = self._fix_problem(m)
@@ -260,11 +270,13 @@ class Estimator:
         sigma, src = self.fix_sigma(m)
         self.stats[f"fix_sigma_from_{src}"] += 1
         g = self.cfg.gps
+        floor, fraction, tau = self._regime(m)
         var = sigma * sigma
-        bias_var = g.bias_fraction * var
-        r_white = max((1.0 - g.bias_fraction) * var, g.sigma_floor_m**2)
+        bias_var = fraction * var
+        r_white = max((1.0 - fraction) * var, floor**2)
         ekf = self.ekf
         ekf.bias_var = bias_var
+        ekf.tau_b = self.chords.tau_s = tau
         t_meas = m.t - g.delay_s
         if not self.initialised:
             self._initialise(zx, zy, var, bias_var)
