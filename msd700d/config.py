@@ -488,9 +488,10 @@ class GpsConfig:
         _positive,
     )
     rtk_float_bias_fraction: float = _key(
-        0.8,
+        0.5,
         "Share of an RTK float fix's error variance that wanders (the unresolved "
-        "ambiguities drift the solution by decimetres).",
+        "ambiguities drift the solution by decimetres, and it jumps as they change: "
+        "0.5 did best on the simulated rtk receiver, docs/rtk.md).",
         "",
         _unit_interval,
     )

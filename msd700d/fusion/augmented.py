@@ -502,6 +502,21 @@ class _Filter:
         P[IBX, IBX] = P[IBY, IBY] = bias_var
         self.P = P
 
+    def restart_wander(self, bias_var: float) -> None:
+        """The receiver's error changed kind (RTK float ↔ fixed): its new wander owes
+        nothing to the old one. The wander restarts from zero with its own variance and
+        no correlations; the position keeps its estimate and variance, so the next fixes
+        move it by what the regime change moved them."""
+        s = self.s
+        s[IBX], s[IBY] = 0.0, 0.0
+        self.s = s
+        P = self.P
+        for i in (IBX, IBY):
+            P[i, :] = 0.0
+            P[:, i] = 0.0
+        P[IBX, IBX] = P[IBY, IBY] = bias_var
+        self.P = P
+
     def set_yaw(self, yaw: float, var_yaw: float) -> None:
         """Replace the heading (set by hand): its correlations are dropped."""
         s = self.s

@@ -33,7 +33,7 @@ from typing import Any
 
 from ..config import Config, NoiseConfig
 from ..messages import Command, GpsEpoch, GpsFix, Heading, Message, Pose, WheelSpeeds
-from .augmented import IBX, IBY, IC, IK, IX, IY, IYAW, AugmentedEkf, AugmentedNoise
+from .augmented import IBX, IBY, IC, IK, IX, IY, IYAW, AugmentedEkf, AugmentedNoise, N
 from .autocal import AutoCalibration
 from .calibration import Calibration, CalibrationError, CalState
 from .chord import Chord, ChordTracker
@@ -99,6 +99,7 @@ class Estimator:
         self.last_pose: Pose | None = None
         self._last_odo_t: float | None = None
         self._gst: tuple[float, float] | None = None  # (t, per-axis sigma m)
+        self._regime_q: int | None = None  # the last used fix's regime (4, 5 or 1)
         self._rejects = 0
         self._reject_since: float | None = None
         self._course_rejects = 0
@@ -171,6 +172,9 @@ class Estimator:
             return ekf.update_yaw(d[0], d[1], d[2])
         if kind == "spd":
             return ekf.update_speed(d[0], d[1], d[2], d[3], d[4])
+        if kind == "wdr":
+            ekf.restart_wander(d)
+            return True
         return None  # pragma: no cover
 
     # -- odometry -------------------------------------------------------------------------
@@ -244,6 +248,10 @@ class Estimator:
             sigma, src = self.gps_sigma, "config"
         return max(sigma, self._regime(m)[0]), src
 
+    def _wander_var(self) -> float:
+        p = self.ekf.p_flat
+        return max(p[IBX * N + IBX], p[IBY * N + IBY])
+
     def _regime(self, m: GpsFix) -> tuple[float, float, float]:
         """(sigma floor, wander share, wander tau) of the fix's receiver regime: RTK fixed
         (GGA quality 4), RTK float (5), or any other fix."""
@@ -278,10 +286,21 @@ class Estimator:
         ekf.bias_var = bias_var
         ekf.tau_b = self.chords.tau_s = tau
         t_meas = m.t - g.delay_s
+        regime = m.quality if m.quality in (4, 5) else 1
         if not self.initialised:
             self._initialise(zx, zy, var, bias_var)
             accepted = True
         else:
+            changed = self._regime_q is not None and regime != self._regime_q
+            # RTK fixed <-> float <-> none, or an RTK wander more than 2 sigma more
+            # uncertain than this receiver's (the first fix came before its GST, with an
+            # HDOP sigma of metres): the wander starts over, or it would hold a stale
+            # offset for minutes (its tau) against centimetre fixes.
+            if changed or (regime != 1 and self._wander_var() > 4.0 * bias_var):
+                self.stats["gps_regime_changes" if changed else "gps_wander_restarts"] += 1
+                if self.history.insert(ekf, t_meas, "wdr", bias_var, self._apply) is None:
+                    ekf.restart_wander(bias_var)
+                self.chords.clear()  # a chord across the change would mix two errors
             hfp = self._heading_from_position(m.t)
             accepted = self.history.insert(
                 ekf, t_meas, "pos", (zx, zy, r_white, g.gate_nis, hfp), self._apply
@@ -289,6 +308,7 @@ class Estimator:
             if accepted is None:  # older than the history: fuse it now
                 self.stats["fixes_late"] += 1
                 accepted = ekf.update_position(zx, zy, r_white, g.gate_nis, hfp)
+        self._regime_q = regime
         if accepted:
             self.stats["fixes_used"] += 1
             self._rejects = 0
