@@ -35,6 +35,7 @@ from ..protocol.rosserial import RosserialDecoder
 from ..protocol.rtcm3 import MAX_FRAME
 from ..recording.rawlog import LogWriter
 from ..sinks.udp_serial import PoseOutput, nmea_clock
+from ..sources.base import Source
 from ..sources.ntrip import NtripClient
 from ..sources.port import PortSource
 from ..sources.rosserial import RosserialSource
@@ -92,7 +93,7 @@ class Daemon:
             on_state=lambda o, n: self._port_state("odo", o, n),
             hold_dtr=cfg.odometry.hold_dtr,
         )
-        self.sources = {
+        self.sources: dict[str, Source] = {
             "gps": PortSource("gps", gps_port, dec.gps.decode, self.record, self.queue),
             "odo": PortSource("odo", odo_port, dec.odo.decode, self.record, self.queue),
         }
