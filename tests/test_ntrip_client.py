@@ -286,3 +286,23 @@ async def test_refused_frames_are_counted_as_dropped(caster, tmp_path):
         caster.send(b"".join(frames))
         await _until(lambda: client.counts["dropped_frames"] == 5)
         assert client.status(0.0)["forwarded_frames"] == 0
+
+
+async def test_tls_to_a_plain_caster_is_a_clear_connect_error(tmp_path):
+    async def plain(reader, writer):  # a caster without TLS answers the ClientHello in clear
+        writer.write(b"HTTP/1.1 400 Bad Request\r\n\r\n")
+        await writer.drain()
+        writer.close()
+
+    server = await asyncio.start_server(plain, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    cfg = from_dict(
+        {"ntrip": {"caster": f"127.0.0.1:{port}", "mountpoint": "M", "tls": True}}
+    ).ntrip
+    async with _running(cfg) as (client, _out, log):
+        await _until(lambda: client.last_error is not None)
+        assert client.state == "backoff"
+        assert client.last_error.startswith(f"cannot connect to 127.0.0.1:{port}: ")
+        assert "ssl" in client.last_error.lower(), client.last_error
+        assert len(log.lines) == 1
+    server.close()

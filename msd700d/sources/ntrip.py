@@ -142,8 +142,9 @@ class NtripClient:
                     host, port, ssl=context, server_hostname=host if cfg.tls else None
                 )
         except TimeoutError:
+            what = "no TLS handshake" if cfg.tls else "no answer"
             raise _Problem(
-                f"cannot connect to {cfg.caster}: no answer in {cfg.timeout_s:g} s"
+                f"cannot connect to {cfg.caster}: {what} in {cfg.timeout_s:g} s"
             ) from None
         except (OSError, ssl.SSLError) as e:
             raise _Problem(f"cannot connect to {cfg.caster}: {e.strerror or e}") from None
