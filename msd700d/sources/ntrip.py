@@ -105,6 +105,9 @@ class NtripClient:
                 problem = _Problem("the caster closed the connection")
             except _Problem as p:
                 problem = p
+            except Exception as e:  # a bug here must not stop the daemon (it ends on a task)
+                problem = _Problem(f"internal error: {e!r}")
+                self.log.exception("ntrip: internal error")
             finally:
                 self.framer.discard()  # a half frame is never completed by the next link
             if self.stream_started is not None and stamp() - self.stream_started >= _STABLE_S:
