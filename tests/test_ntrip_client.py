@@ -35,6 +35,9 @@ class Log:
     def warning(self, msg: str, **kw: object) -> None:
         self.lines.append(("warning", msg, kw))
 
+    def exception(self, msg: str, **kw: object) -> None:
+        self.lines.append(("exception", msg, kw))
+
 
 def _frames(n: int, seed: int = 0) -> list[bytes]:
     rng = random.Random(seed)
@@ -306,3 +309,14 @@ async def test_tls_to_a_plain_caster_is_a_clear_connect_error(tmp_path):
         assert "ssl" in client.last_error.lower(), client.last_error
         assert len(log.lines) == 1
     server.close()
+
+
+async def test_a_bug_in_the_client_is_shown_and_retried_not_fatal(caster, tmp_path):
+    def broken_gga() -> bytes:
+        raise RuntimeError("no pose for you")
+
+    cfg = _cfg(caster, tmp_path, gga_interval_s=0.05)
+    async with _running(cfg, gga=broken_gga) as (client, _out, log):
+        await _until(lambda: client.counts["connects"] >= 3)
+        assert "internal error: RuntimeError('no pose for you')" in client.last_error
+        assert [lvl for lvl, _, _ in log.lines].count("warning") == 1

@@ -156,11 +156,11 @@ class FakeCaster:
         self.connected.set()
         try:
             while True:
-                line = await reader.readline()
-                if not line:
+                up = await reader.readline()
+                if not up:
                     break
-                if line.startswith(b"$") and b"GGA," in line[:7]:
-                    self.gga.append(line.rstrip(b"\r\n"))
+                if up.startswith(b"$") and b"GGA," in up[:7]:
+                    self.gga.append(up.rstrip(b"\r\n"))
                     self._notify()
         except ConnectionError:
             pass
