@@ -288,6 +288,14 @@ class CalibrationConfig:
         "deg",
         _positive,
     )
+    calibrated_sigma_deg: float = _key(
+        10.0,
+        "The heading counts as calibrated (poses say calibrated, noise.after is used) once "
+        "its 1-sigma is below this, however it got there: the A->B manoeuvre, set_heading, "
+        "the course, chords or the yaw estimator (an A->B baseline of 20 m gives ~7 deg).",
+        "deg",
+        _positive,
+    )
 
 
 @dataclass(frozen=True)
@@ -378,6 +386,74 @@ class HeadingAidingConfig:
         "which the drive counts as straight.",
         "rad/s",
         _positive,
+    )
+
+
+@dataclass(frozen=True)
+class HeadingWatchConfig:
+    """Heading from motion alone (a Gaussian-sum yaw estimator); resets of a wrong heading."""
+
+    window: int = _key(
+        10,
+        "Heading innovations (course, chords, compass) in the one-sided test: this many "
+        "in a row of one sign, beyond one_sided_z together, reset the heading.",
+        "",
+        _positive,
+    )
+    one_sided_z: float = _key(
+        3.5,
+        "Threshold of |sum of normalised innovations| / sqrt(window) for the one-sided "
+        "test (a consistent filter's innovations are white).",
+        "",
+        _positive,
+    )
+    trust_hold_s: float = _key(
+        30.0, "Status says heading_trust = reset for this long after a reset.", "s", _positive
+    )
+    gsf_enabled: bool = _key(
+        True,
+        "Run the Gaussian-sum yaw estimator (a bank of EKFs over yaw hypotheses, fed by the "
+        "fixes and the odometry) while no course is fused, and reset the heading to it.",
+    )
+    gsf_models: int = _key(8, "Yaw hypotheses in the estimator's bank.", "", _positive)
+    gsf_yaw_noise_frac: float = _key(
+        0.1,
+        "Estimator: 1-sigma of the odometry turn as a fraction of it (scale, skid).",
+        "",
+        _non_negative,
+    )
+    gsf_yaw_noise_deg_per_sqrt_m: float = _key(
+        1.0,
+        "Estimator: yaw random walk per metre driven (wheel asymmetry, slip).",
+        "deg/sqrt(m)",
+        _non_negative,
+    )
+    gsf_confident_sigma_deg: float = _key(
+        5.0,
+        "The estimator's yaw is used once its composite 1-sigma is below this.",
+        "deg",
+        _positive,
+    )
+    gsf_handover_ratio: float = _key(
+        2.0,
+        "The heading is reset to the confident estimator's when the filter's heading "
+        "sigma exceeds this many times the estimator's.",
+        "",
+        _positive,
+    )
+    gsf_disagree_s: float = _key(
+        10.0,
+        "The heading is reset to the confident estimator's when the two disagree beyond "
+        "heading_aiding.gate_nis for this long.",
+        "s",
+        _positive,
+    )
+    gsf_min_interval_s: float = _key(
+        0.35,
+        "Shortest time between two estimator updates (faster receivers are decimated: its "
+        "cost is per update).",
+        "s",
+        _non_negative,
     )
 
 
@@ -601,6 +677,7 @@ class Config:
     bandpass: BandpassConfig = field(default_factory=BandpassConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     heading_aiding: HeadingAidingConfig = field(default_factory=HeadingAidingConfig)
+    heading_watch: HeadingWatchConfig = field(default_factory=HeadingWatchConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     output: OutputConfig = field(default_factory=OutputConfig)

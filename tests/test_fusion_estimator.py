@@ -223,7 +223,8 @@ def test_course_over_ground_finds_the_heading_without_calibration():
     assert est.stats["course_used"] > 20
     err = math.degrees(abs(math.remainder(est.ekf.yaw - true_yaw, 2 * math.pi)))
     assert err < 2.0
-    assert not est.calibrated  # the flag stays the operator's
+    # Calibrated follows from the heading sigma, whatever brought it down.
+    assert est.calibrated and est.stats["calibrated_by_sigma"] == 1
 
 
 def test_course_is_ignored_when_turning_or_slow():

@@ -153,7 +153,7 @@ class ChordTracker:
                 del ts[:n], self._x[:n], self._y[:n], self._psi[:n]
                 self._i1 -= n
 
-    def _at(self, t: float) -> tuple[float, float, float] | None:
+    def pose_at(self, t: float) -> tuple[float, float, float] | None:
         """The dead-reckoned (x, y, psi) at ``t``, interpolated; None outside the path
         (a little past its end is extrapolated: a fix epoch can follow the last sample)."""
         ts = self._t
@@ -169,6 +169,10 @@ class ChordTracker:
             ps[i - 1] + f * (ps[i] - ps[i - 1]),
         )
 
+    def turn_since(self, psi: float) -> float:
+        """The odometry's turn from a dead-reckoned ``psi`` to the latest sample."""
+        return self._psi[-1] - psi if self._psi else 0.0
+
     def on_fix(
         self, t: float, zx: float, zy: float, white_var: float, bias_var: float
     ) -> Chord | None:
@@ -181,7 +185,7 @@ class ChordTracker:
         its white error is divided by its length. So a chord is returned one fix late.
         """
         here = _Anchor(t, zx, zy, white_var, bias_var)
-        if self._at(t) is None:
+        if self.pose_at(t) is None:
             self._anchors.clear()
             self._pending = None
             return None
@@ -207,7 +211,7 @@ class ChordTracker:
 
     def _measure(self, a: _Anchor, b: _Anchor) -> Chord | None:
         """The chord from fix ``a`` to fix ``b``, or None if it is too short."""
-        pa, pb = self._at(a.t), self._at(b.t)
+        pa, pb = self.pose_at(a.t), self.pose_at(b.t)
         if pa is None or pb is None:
             return None
         # The antenna's displacement in the body frame at the first fix.

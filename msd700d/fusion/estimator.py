@@ -38,8 +38,10 @@ from .autocal import AutoCalibration
 from .calibration import Calibration, CalibrationError, CalState
 from .chord import Chord, ChordTracker
 from .geodesy import Datum, LocalFrame
+from .heading_watch import HeadingWatch, WatchParams
 from .history import Event, History
 from .motion import wrap_angle
+from .yaw_gsf import GsfParams, MotionYaw
 
 _HALF_PI = 0.5 * math.pi
 
@@ -101,7 +103,6 @@ class Estimator:
         self._gst: tuple[float, float] | None = None  # (t, per-axis sigma m)
         self._rejects = 0
         self._reject_since: float | None = None
-        self._course_rejects = 0
         self._last_course_t: float | None = None
         h = cfg.heading_aiding
         self.chords = ChordTracker(
@@ -111,7 +112,29 @@ class Estimator:
             h.chord_max_yaw_rate_rad_s,
             cfg.gps.bias_tau_s,
         )
-        self._chord_rejects = 0
+        hw = cfg.heading_watch
+        self.watch = HeadingWatch(
+            WatchParams(
+                window=hw.window,
+                one_sided_z=hw.one_sided_z,
+                gate=h.gate_nis,
+                hold_s=hw.trust_hold_s,
+                gsf_confident=math.radians(hw.gsf_confident_sigma_deg),
+                gsf_handover=hw.gsf_handover_ratio,
+                gsf_disagree_s=hw.gsf_disagree_s,
+            ),
+            {"course": h.reject_limit, "chord": h.chord_reject_limit},
+        )
+        gsf = GsfParams(
+            n_models=hw.gsf_models,
+            yaw_noise_frac=hw.gsf_yaw_noise_frac,
+            yaw_noise_per_m=math.radians(hw.gsf_yaw_noise_deg_per_sqrt_m),
+            lever_arm=r.gps_offset_m,
+        )
+        self.motion_yaw = (
+            MotionYaw(gsf, hw.gsf_min_interval_s, cfg.gps.bias_tau_s) if hw.gsf_enabled else None
+        )
+        self.heading_events: list[str] = []
 
     def _new_calibration(self) -> None:
         c = self.cfg.calibration
@@ -266,6 +289,7 @@ class Estimator:
         ekf = self.ekf
         ekf.bias_var = bias_var
         t_meas = m.t - g.delay_s
+        live = self._chords_live(m.t)
         if not self.initialised:
             self._initialise(zx, zy, var, bias_var)
             accepted = True
@@ -284,13 +308,10 @@ class Estimator:
             self.last_fix_t = m.t
             self.last_fix = m
             self.cal.on_fix(zx, zy)
-            chord = (
-                self.chords.on_fix(t_meas, zx, zy, r_white, bias_var)
-                if self._chords_live(m.t)
-                else None
-            )
+            chord = self.chords.on_fix(t_meas, zx, zy, r_white, bias_var) if live else None
             if chord is not None:
                 self._chord(m.t, chord)
+            self._motion_yaw(live, t_meas, zx, zy, r_white, bias_var)
             return
         self.stats["fixes_rejected"] += 1
         self.stats["fixes_rejected:innovation"] += 1
@@ -312,6 +333,7 @@ class Estimator:
             self._reject_since = None
             self.last_fix_t = m.t
             self.last_fix = m
+        self._motion_yaw(live, t_meas, zx, zy, r_white, bias_var)
 
     def _heading_from_position(self, t: float) -> bool:
         """Whether a fix may correct the heading (through its correlation with position).
@@ -397,18 +419,14 @@ class Estimator:
         if ok is None:
             return
         if ok:
-            self._course_rejects = 0
             self._last_course_t = t
-            return
-        self._course_rejects += 1
-        if self._course_rejects >= h.reject_limit:
+        reason = self._watch("course", ok)
+        if reason is not None:
             hp, _row = self.ekf.course_prediction(v, w)
             # Course and heading disagree for good: take the course (the heading may have
             # been set wrong by hand, or a spin with an unlearnt yaw-rate scale).
-            self.ekf.set_yaw(self.ekf.yaw + wrap_angle(z - hp), sigma * sigma)
-            self.history.clear()
-            self.stats["heading_resets"] += 1
-            self._course_rejects = 0
+            yaw = self.ekf.yaw + wrap_angle(z - hp)
+            self._reset_heading(t_now, "course", reason, yaw, sigma * sigma)
 
     def _chords_live(self, t: float) -> bool:
         """Whether the chord tracker follows the drive: only while a chord could be used
@@ -441,16 +459,70 @@ class Estimator:
         ok = self._fuse_at(t_now, "yaw", (z, var, h.gate_nis), "chord")
         if ok is None:  # pragma: no cover - t_now is the latest event
             return
-        if ok:
-            self._chord_rejects = 0
+        reason = self._watch("chord", ok)
+        if reason is not None:
+            self._reset_heading(t_now, "chord", reason, z, var)
+
+    # -- heading from motion, heading trust -------------------------------------------------
+
+    def _watch(self, source: str, ok: bool) -> str | None:
+        """Show the heading watch the innovation just fused (or refused) from ``source``;
+        returns its reason to reset the heading, if any."""
+        innov = self.ekf.innovation
+        reason = self.watch.on_innovation(source, innov[0] if innov else 0.0, self.ekf.nis, ok)
+        self._check_calibrated()
+        return reason
+
+    def _reset_heading(self, t: float, source: str, reason: str, yaw: float, var: float) -> None:
+        """Replace a heading that is wrong (as PX4's EKF2 resets its yaw): to ``yaw`` with
+        the variance of the measurement it comes from; counted and kept in the events."""
+        old = self.ekf.yaw
+        self.ekf.set_yaw(yaw, var)
+        self.history.clear()
+        self.watch.reset_done(t, source, reason)
+        self.stats["heading_resets"] += 1
+        self.stats[f"heading_resets:{source}"] += 1
+        self.heading_events.append(
+            f"t={t:.1f} heading reset from {source} ({reason}): "
+            f"{yaw_to_heading(old):.1f}° → {yaw_to_heading(yaw):.1f}° "
+            f"± {math.degrees(math.sqrt(var)):.1f}°"
+        )
+        del self.heading_events[:-10]
+        self._check_calibrated()
+
+    def _motion_yaw(
+        self, live: bool, t: float, zx: float, zy: float, white_var: float, bias_var: float
+    ) -> None:
+        """Feed the Gaussian-sum yaw estimator a fix while no course is fused (it shares
+        the chord tracker's dead reckoning); reset the heading to it when it is sure and
+        the filter is not, or when the two disagree for good."""
+        my = self.motion_yaw
+        if my is None:
             return
-        self._chord_rejects += 1
-        if self._chord_rejects >= h.chord_reject_limit:
-            # Chord and heading disagree for good (a heading set wrong by hand).
-            self.ekf.set_yaw(z, var)
-            self.history.clear()
-            self.stats["heading_resets"] += 1
-            self._chord_rejects = 0
+        if not live:
+            my.stop()
+            return
+        yaw = my.on_fix(t, self.chords, zx, zy, white_var, bias_var)
+        if yaw is None:
+            return
+        self.stats["gsf_updates"] += 1
+        ekf = self.ekf
+        gvar = my.bank.var
+        t_now = self._last_odo_t if self._last_odo_t is not None else t
+        reason = self.watch.on_gsf(t_now, ekf.yaw, ekf.p_flat[IYAW * 8], yaw, gvar)
+        if reason is not None:
+            self._reset_heading(t_now, "gsf", reason, yaw, gvar)
+        else:
+            self._check_calibrated()
+
+    def _check_calibrated(self) -> None:
+        """Calibrated once the heading sigma is below ``calibration.calibrated_sigma_deg``,
+        whichever measurement brought it there."""
+        if self.calibrated or not self.initialised:
+            return
+        if self.ekf.p_flat[IYAW * 8] < math.radians(self.cfg.calibration.calibrated_sigma_deg) ** 2:
+            self.stats["calibrated_by_sigma"] += 1
+            self._mark_calibrated()
 
     # -- compass ---------------------------------------------------------------------------
 
@@ -472,7 +544,9 @@ class Estimator:
         gate = self.cfg.heading_aiding.gate_nis
         # Through the history, so a late fix fused before it does not drop its effect.
         t = max(m.t, self._last_odo_t) if self._last_odo_t is not None else m.t
-        self._fuse_at(t, "yaw", (z, var, gate), "compass")
+        ok = self._fuse_at(t, "yaw", (z, var, gate), "compass")
+        if ok is not None:
+            self._watch("compass", ok)
 
     # -- what outlives a restart --------------------------------------------------------
 
@@ -564,6 +638,7 @@ class Estimator:
                     raise CalibrationError("no fix yet: the position is unknown")
                 self.ekf.set_yaw(heading_to_yaw(deg), sigma * sigma)
                 self.history.clear()
+                self.watch.clear()
                 self._mark_calibrated()
                 return {"ok": True, "heading": round(yaw_to_heading(self.ekf.yaw), 3)}
             if cmd == "reset":
@@ -603,6 +678,7 @@ class Estimator:
         if not ekf.update_yaw(yaw, result.sigma_yaw**2):  # pragma: no cover - gate is inf
             ekf.set_yaw(yaw, result.sigma_yaw**2)
         self.history.clear()
+        self.watch.clear()
         self._mark_calibrated()
 
     def _mark_calibrated(self) -> None:
@@ -623,8 +699,9 @@ class Estimator:
         self.last_pose = None
         self._rejects = 0
         self._reject_since = None
-        self._course_rejects = 0
-        self._chord_rejects = 0
+        self.watch.clear()
+        if self.motion_yaw is not None:
+            self.motion_yaw.stop()
         self.chords.clear()
 
     # -- output ---------------------------------------------------------------------------
@@ -657,6 +734,19 @@ class Estimator:
         st["auto"] = self.auto.status()
         return st
 
+    def _heading_status(self) -> dict[str, Any]:
+        my = self.motion_yaw
+        w = self.watch.status(self._last_odo_t)
+        return {
+            "heading_trust": w.pop("heading_trust"),
+            "heading_watch": {
+                **w,
+                "resets": self.stats["heading_resets"],
+                "yaw_estimator": None if my is None else my.bank.status(),
+                "events": list(self.heading_events[-5:]),
+            },
+        }
+
     def status(self) -> dict[str, Any]:
         e = self.ekf
         P = e.P
@@ -676,5 +766,6 @@ class Estimator:
             "speed_scale": round(s[IC], 4),
             "gps_wander_m": [round(s[IBX], 3), round(s[IBY], 3)],
             "calibration": self._cal_status(),
+            **self._heading_status(),
             "counters": dict(sorted(self.stats.items())),
         }
