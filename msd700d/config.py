@@ -288,6 +288,20 @@ class CalibrationConfig:
         "deg",
         _positive,
     )
+    asymmetry_sigma: float = _key(
+        0.005,
+        "Prior 1-sigma of the left/right wheel scale difference (a fraction of the speed); "
+        "what it can turn the odometry by over the baseline enters the turn's sigma.",
+        "",
+        _non_negative,
+    )
+    max_sigma_deg: float = _key(
+        15.0,
+        "When the odometry's turn A->B disagrees with the fix track's, the track's is used; "
+        "a result less certain than this is refused instead.",
+        "deg",
+        _positive,
+    )
     calibrated_sigma_deg: float = _key(
         10.0,
         "The heading counts as calibrated (poses say calibrated, noise.after is used) once "

@@ -9,8 +9,14 @@ from msd700d.fusion.calibration import Calibration, CalibrationError, CalState
 from msd700d.fusion.motion import wrap_angle
 
 
-def _drive(cal, yaw_a, dyaw, length, l1=0.0, noise=0.0, n=10, seed=0):
-    """Robot at A with heading yaw_a drives an arc turning dyaw over `length` m to B."""
+def _drive(
+    cal, yaw_a, dyaw, length, l1=0.0, noise=0.0, n=10, seed=0, odo_dyaw=None, moving_noise=None
+):
+    """Robot at A with heading yaw_a drives an arc turning dyaw over `length` m to B.
+
+    ``odo_dyaw``: the turn the odometry reports (default: the true one);
+    ``moving_noise``: send a fix (with this noise) at each step of the drive, else none.
+    """
     rng = np.random.default_rng(seed)
     ax, ay = 100.0, -50.0
     # Chord of an arc: direction yaw_a + dyaw/2, length from the arc length.
@@ -25,9 +31,17 @@ def _drive(cal, yaw_a, dyaw, length, l1=0.0, noise=0.0, n=10, seed=0):
             ay + l1 * math.sin(yaw_a) + rng.normal(0, noise),
         )
     cal.step("move")
-    for _ in range(100):
-        cal.on_motion(dyaw / 100, length / 100)
-        cal.on_fix(0.0, 0.0)  # fixes while moving are not collected
+    odo = dyaw if odo_dyaw is None else odo_dyaw
+    for i in range(1, 101):
+        cal.on_motion(odo / 100, length / 100)
+        if moving_noise is not None and i % 3 == 0:
+            psi = dyaw * i / 100  # the true arc, by its turn so far
+            s = length * i / 100
+            c = s if psi == 0 else s * math.sin(psi / 2) / (psi / 2)
+            cal.on_fix(
+                ax + c * math.cos(yaw_a + psi / 2) + rng.normal(0, moving_noise),
+                ay + c * math.sin(yaw_a + psi / 2) + rng.normal(0, moving_noise),
+            )
     cal.step("b")
     for _ in range(n):
         cal.on_fix(
@@ -69,7 +83,7 @@ def test_antenna_ahead_of_axle_on_an_arc(dyaw_deg):
 def test_noisy_fixes_give_a_sigma_that_covers_the_error():
     errors, sigmas = [], []
     for seed in range(200):
-        cal = Calibration(min_fixes=5, min_baseline_m=5.0, gps_sigma_m=0.1)
+        cal = Calibration(min_fixes=5, min_baseline_m=5.0, gps_sigma_m=0.1, asymmetry_sigma=0.0)
         yaw_b = _drive(cal, 1.0, 0.1, 20.0, noise=1.0, n=20, seed=seed)
         r = cal.finish()
         errors.append(wrap_angle(r.yaw - yaw_b))
@@ -108,3 +122,46 @@ def test_order_is_enforced_and_abort_resets():
     cal.on_fix(1.0, 1.0)
     cal.step("abort")
     assert cal.state is CalState.IDLE and cal.a.n == 0
+
+
+@pytest.mark.parametrize("dyaw_deg", [0, 20])
+def test_fix_track_agreeing_with_the_odometry_is_fused(dyaw_deg):
+    """Straight or on an arc: the track's turn agrees with the odometry's, both are used."""
+    cal = Calibration(min_fixes=5, min_baseline_m=5.0, gps_sigma_m=1.0)
+    yaw_b = _drive(cal, 0.3, math.radians(dyaw_deg), 20.0, noise=0.3, moving_noise=0.3)
+    r = cal.finish()
+    assert r.dyaw_source == "odometry+track"
+    assert math.degrees(r.track_dyaw) == pytest.approx(
+        dyaw_deg, abs=3 * math.degrees(r.track_dyaw_sigma)
+    )
+    assert r.implied_asymmetry is None
+    assert abs(wrap_angle(r.yaw - yaw_b)) < 2 * r.sigma_yaw
+
+
+@pytest.mark.parametrize("dyaw_deg", [0, 25])
+def test_odometry_turn_disagreeing_with_the_track_is_not_used(dyaw_deg):
+    """A left/right asymmetry: the odometry says -74° over 20 m; the fixes say otherwise.
+    The track's turn is used, the asymmetry that explains the difference is reported,
+    and the sigma covers the error."""
+    cal = Calibration(min_fixes=5, min_baseline_m=5.0, gps_sigma_m=0.5)
+    true = math.radians(dyaw_deg)
+    yaw_b = _drive(
+        cal, -2.0, true, 20.0, noise=0.3, n=20, odo_dyaw=math.radians(-74), moving_noise=0.3
+    )
+    r = cal.finish()
+    assert r.dyaw_source == "track"
+    assert math.degrees(r.dyaw) == pytest.approx(-74)  # what the odometry said, reported
+    err = abs(wrap_angle(r.yaw - yaw_b))
+    assert err < 2 * r.sigma_yaw and math.degrees(err) < 5.0
+    # (odo − true) turn = asymmetry × distance / L2.
+    want = (math.radians(-74) - true) * 0.325 / 20.0
+    assert r.implied_asymmetry == pytest.approx(want, abs=3 * r.implied_asymmetry_sigma)
+    assert r.implied_asymmetry_sigma < 0.25 * abs(want)
+
+
+def test_disagreement_with_a_track_too_noisy_to_use_is_refused():
+    cal = Calibration(min_fixes=5, min_baseline_m=5.0, gps_sigma_m=0.5, max_sigma_deg=3.0)
+    _drive(cal, 0.5, 0.0, 8.0, noise=0.3, odo_dyaw=math.radians(120), moving_noise=0.3)
+    with pytest.raises(CalibrationError, match="disagrees with the fix track"):
+        cal.finish()
+    assert cal.state is CalState.AT_B  # refused: nothing changed

@@ -11,6 +11,19 @@ yaw change Δψ is integrated from odometry. ``b``: it stands at B, fixes are co
 corrected for an antenna L1 ahead of the axle: on an arc, the antenna chord is the axle
 chord plus 2·L1·sin(Δψ/2) sideways, which tilts it by atan2(2 L1 sin(Δψ/2), D).
 ``abort`` returns to idle from anywhere. Refusals leave the state unchanged.
+
+The turn Δψ is not taken from the odometry on trust. The fixes collected while moving
+say whether the robot drove straight or on an arc: an arc turning Δψ over a chord D
+lies −(D·Δψ/2)·s(1−s) to the left of the chord at the fraction s along it, so a least-
+squares fit of those lateral offsets (each fix ``gps_sigma_m``) gives the track's own
+turn with its sigma. The odometry's turn has the sigma ``odo_dyaw_frac``·|Δψ| plus what
+an unknown left/right wheel asymmetry (``asymmetry_sigma``, a fraction of the speed,
+ω error = a·v/L2) adds over the distance. When the two agree within 3 sigma they are
+fused; when they do not, the odometry is wrong (a softer tyre, a worn track): the
+track's turn is used, and the asymmetry that explains the difference is reported
+(``implied_asymmetry``) so the filter can start from it. When the track's turn alone
+is too uncertain (the result's sigma above ``max_sigma_deg``) the calibration is
+refused with the reason.
 """
 
 from __future__ import annotations
@@ -44,8 +57,14 @@ class CalibrationResult:
     n_b: int
     sigma_a_m: float  # spread (1-sigma per axis) of the fixes at A
     sigma_b_m: float
+    dyaw_used: float = 0.0  # rad, the turn the result uses (odometry, track or both)
+    dyaw_source: str = "odometry"  # "odometry", "odometry+track" or "track"
+    track_dyaw: float | None = None  # rad, the turn fitted to the fixes while moving
+    track_dyaw_sigma: float | None = None
+    implied_asymmetry: float | None = None  # left/right scale difference (fraction)
+    implied_asymmetry_sigma: float | None = None
 
-    def as_dict(self) -> dict[str, float | int]:
+    def as_dict(self) -> dict[str, float | int | str | None]:
         heading = (90.0 - math.degrees(self.yaw)) % 360.0
         return {
             "yaw": round(self.yaw, 6),
@@ -57,7 +76,21 @@ class CalibrationResult:
             "n_b": self.n_b,
             "sigma_a_m": round(self.sigma_a_m, 3),
             "sigma_b_m": round(self.sigma_b_m, 3),
+            "dyaw_used_deg": round(math.degrees(self.dyaw_used), 3),
+            "dyaw_source": self.dyaw_source,
+            "track_dyaw_deg": _deg(self.track_dyaw),
+            "track_dyaw_sigma_deg": _deg(self.track_dyaw_sigma),
+            "implied_asymmetry": _round(self.implied_asymmetry, 5),
+            "implied_asymmetry_sigma": _round(self.implied_asymmetry_sigma, 5),
         }
+
+
+def _deg(v: float | None) -> float | None:
+    return None if v is None else round(math.degrees(v), 3)
+
+
+def _round(v: float | None, n: int) -> float | None:
+    return None if v is None else round(v, n)
 
 
 @dataclass(slots=True)
@@ -98,12 +131,16 @@ class Calibration:
     gps_offset_m: float = 0.0
     gps_sigma_m: float = 2.0  # floor for the fixes' error when their spread looks too small
     odo_dyaw_frac: float = 0.1  # 1-sigma of Δψ as a fraction of |Δψ| (skid, scale)
+    wheel_base_m: float = 0.325  # L2, for the asymmetry's effect on the turn
+    asymmetry_sigma: float = 0.005  # prior 1-sigma of the left/right scale difference
+    max_sigma_deg: float = 15.0  # refuse a result less certain than this
     state: CalState = CalState.IDLE
     dyaw: float = 0.0
     dyaw_since_b: float = 0.0
     distance_m: float = 0.0
     a: _Points = field(default_factory=_Points)
     b: _Points = field(default_factory=_Points)
+    moving: list[tuple[float, float]] = field(default_factory=list)
     result: CalibrationResult | None = None
 
     # -- commands -------------------------------------------------------------------------
@@ -143,7 +180,7 @@ class Calibration:
                 f"baseline A→B is {chord_len:.2f} m, below the minimum "
                 f"{self.min_baseline_m:g} m: drive further before 'b'"
             )
-        dyaw = self.dyaw
+        dyaw, var_dyaw, source, track, asym = self._turn(ax, ay, de, dn, chord_len)
         side = 2.0 * self.gps_offset_m * math.sin(0.5 * dyaw)
         axle_len = math.sqrt(max(chord_len * chord_len - side * side, 1e-9))
         chord_yaw = math.atan2(dn, de) - math.atan2(side, axle_len)
@@ -158,22 +195,95 @@ class Calibration:
         var_a = max(sa * sa / self.a.n, floor * floor)
         var_b = max(sb * sb / self.b.n, floor * floor)
         var_chord = (var_a + var_b) / (chord_len * chord_len)
-        var_dyaw = (self.odo_dyaw_frac * dyaw) ** 2
         sigma = math.sqrt(var_chord + 0.25 * var_dyaw)
+        if source == "track" and sigma > math.radians(self.max_sigma_deg):
+            why = (
+                f"the odometry's turn {math.degrees(self.dyaw):.0f}° disagrees with the fix "
+                f"track's {math.degrees(track[0]):.0f}° ± {math.degrees(track[1]):.0f}°, and "
+                if track is not None
+                else ""
+            )
+            raise CalibrationError(
+                f"{why}the heading would be ± {math.degrees(sigma):.1f}°, above "
+                f"{self.max_sigma_deg:g}°: drive a longer, straighter baseline"
+            )
         result = CalibrationResult(
             yaw=wrap_angle(yaw),
             sigma_yaw=sigma,
             baseline_m=chord_len,
             chord_yaw=wrap_angle(chord_yaw),
-            dyaw=dyaw,
+            dyaw=self.dyaw,
             n_a=self.a.n,
             n_b=self.b.n,
             sigma_a_m=sa,
             sigma_b_m=sb,
+            dyaw_used=dyaw,
+            dyaw_source=source,
+            track_dyaw=None if track is None else track[0],
+            track_dyaw_sigma=None if track is None else track[1],
+            implied_asymmetry=None if asym is None else asym[0],
+            implied_asymmetry_sigma=None if asym is None else asym[1],
         )
         self.result = result
         self.state = CalState.IDLE
         return result
+
+    def _turn(
+        self, ax: float, ay: float, de: float, dn: float, d: float
+    ) -> tuple[float, float, str, tuple[float, float] | None, tuple[float, float] | None]:
+        """The turn A→B to use: (Δψ, its variance, its source, the track's (Δψ, σ) or
+        None, the implied asymmetry (value, σ) or None)."""
+        odo = self.dyaw
+        per_turn = self.distance_m / self.wheel_base_m  # Δψ error per unit asymmetry
+        var_odo = (self.odo_dyaw_frac * odo) ** 2 + (self.asymmetry_sigma * per_turn) ** 2
+        track = self._track_turn(ax, ay, de, dn, d)
+        if track is None:
+            return odo, var_odo, "odometry", None, None
+        tz, tvar = track
+        diff = odo - tz
+        trk = (tz, math.sqrt(tvar))
+        if diff * diff <= 9.0 * (var_odo + tvar):
+            w = tvar / (tvar + var_odo)
+            return (
+                w * odo + (1.0 - w) * tz,
+                var_odo * tvar / (var_odo + tvar),
+                "odometry+track",
+                trk,
+                None,
+            )
+        # The odometry turned where the robot did not (or the other way): an asymmetry.
+        asym = None
+        if per_turn > 0:
+            asym = (diff / per_turn, math.sqrt(tvar + (self.odo_dyaw_frac * odo) ** 2) / per_turn)
+        return tz, tvar, "track", trk, asym
+
+    def _track_turn(
+        self, ax: float, ay: float, de: float, dn: float, d: float
+    ) -> tuple[float, float] | None:
+        """The turn (rad, variance) of a circular arc from A to B fitted to the fixes
+        taken while moving, or None with fewer than 3 fixes well inside the chord."""
+        ux, uy = de / d, dn / d
+        sgg = sge = sg = 0.0
+        n = 0
+        for x, y in self.moving:
+            px, py = x - ax, y - ay
+            s = (px * ux + py * uy) / d
+            if not 0.05 < s < 0.95:
+                continue
+            lateral = ux * py - uy * px  # left of the chord, m
+            g = -0.5 * d * s * (1.0 - s)
+            sgg += g * g
+            sge += g * lateral
+            sg += g
+            n += 1
+        if n < 3 or sgg <= 0.0:
+            return None
+        # The white part of the fixes' error averages out over the fit; their wander, a
+        # metre or two over the drive, does not: it bends the track as a whole, taken
+        # here as a common lateral error of half gps_sigma_m (so a 20 m baseline knows
+        # its turn to ~±35° on a consumer receiver, and only a large disagreement counts).
+        corr = 0.5 * self.gps_sigma_m * sg / sgg
+        return sge / sgg, self.gps_sigma_m**2 / sgg + corr * corr
 
     # -- inputs ---------------------------------------------------------------------------
 
@@ -182,6 +292,8 @@ class Calibration:
             self.a.add(x, y)
         elif self.state is CalState.AT_B:
             self.b.add(x, y)
+        elif self.state is CalState.MOVING:
+            self.moving.append((x, y))
 
     def on_motion(self, dyaw: float, distance: float) -> None:
         if self.state is CalState.MOVING:
@@ -214,6 +326,7 @@ class Calibration:
         self.state = state
         self.a = _Points()
         self.b = _Points()
+        self.moving = []
         self.dyaw = 0.0
         self.dyaw_since_b = 0.0
         self.distance_m = 0.0

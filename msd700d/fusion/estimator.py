@@ -135,6 +135,7 @@ class Estimator:
             MotionYaw(gsf, hw.gsf_min_interval_s, cfg.gps.bias_tau_s) if hw.gsf_enabled else None
         )
         self.heading_events: list[str] = []
+        self.implied_asymmetry: tuple[float, float | None] | None = None
 
     def _new_calibration(self) -> None:
         c = self.cfg.calibration
@@ -144,6 +145,9 @@ class Estimator:
             gps_offset_m=self.cfg.robot.gps_offset_m,
             gps_sigma_m=self.cfg.noise.after.gps_sigma_m,
             odo_dyaw_frac=c.dyaw_sigma_frac,
+            wheel_base_m=self.cfg.robot.wheel_base_m,
+            asymmetry_sigma=c.asymmetry_sigma,
+            max_sigma_deg=c.max_sigma_deg,
         )
         self.auto = AutoCalibration(
             self.cal,
@@ -673,6 +677,11 @@ class Estimator:
         result = cal.finish()
         # Fused, not imposed: if GPS course aiding already knows the heading better, the
         # calibration refines it; if the heading was a guess, this replaces it.
+        if result.implied_asymmetry is not None:
+            # The odometry's turn disagreed with the fix track: kept to seed the filter's
+            # wheel asymmetry (value, sigma; fraction of the speed).
+            self.implied_asymmetry = (result.implied_asymmetry, result.implied_asymmetry_sigma)
+            self.stats["calibration_odometry_disagrees"] += 1
         yaw = result.yaw + cal.dyaw_since_b
         ekf = self.ekf
         if not ekf.update_yaw(yaw, result.sigma_yaw**2):  # pragma: no cover - gate is inf
