@@ -289,7 +289,7 @@ class CalibrationConfig:
         _positive,
     )
     asymmetry_sigma: float = _key(
-        0.005,
+        0.012,
         "Prior 1-sigma of the left/right wheel scale difference (a fraction of the speed); "
         "what it can turn the odometry by over the baseline enters the turn's sigma.",
         "",
@@ -418,6 +418,15 @@ class HeadingWatchConfig:
         3.5,
         "Threshold of |sum of normalised innovations| / sqrt(window) for the one-sided "
         "test (a consistent filter's innovations are white).",
+        "",
+        _positive,
+    )
+    distrust_after: int = _key(
+        1,
+        "After this many resets of a known heading (its course or chords rejected or one-sided) "
+        "the odometry's turns are distrusted: the "
+        "before-calibration noise set stays in use (its heading drifts one way, a wheel "
+        "asymmetry the filter has not learnt).",
         "",
         _positive,
     )

@@ -143,7 +143,8 @@ def test_odometry_turn_disagreeing_with_the_track_is_not_used(dyaw_deg):
     """A left/right asymmetry: the odometry says -74° over 20 m; the fixes say otherwise.
     The track's turn is used, the asymmetry that explains the difference is reported,
     and the sigma covers the error."""
-    cal = Calibration(min_fixes=5, min_baseline_m=5.0, gps_sigma_m=0.5)
+    # A robot believed nearly symmetric (0.3 %): the -74° cannot be explained as noise.
+    cal = Calibration(min_fixes=5, min_baseline_m=5.0, gps_sigma_m=0.5, asymmetry_sigma=0.003)
     true = math.radians(dyaw_deg)
     yaw_b = _drive(
         cal, -2.0, true, 20.0, noise=0.3, n=20, odo_dyaw=math.radians(-74), moving_noise=0.3

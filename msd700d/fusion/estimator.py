@@ -136,6 +136,7 @@ class Estimator:
         )
         self.heading_events: list[str] = []
         self.implied_asymmetry: tuple[float, float | None] | None = None
+        self.odometry_turn_distrusted = False
 
     def _new_calibration(self) -> None:
         c = self.cfg.calibration
@@ -492,6 +493,17 @@ class Estimator:
             f"± {math.degrees(math.sqrt(var)):.1f}°"
         )
         del self.heading_events[:-10]
+        wrong = reason in ("one-sided", "rejected") and source != "gsf"
+        if wrong:
+            self.stats["heading_resets:wrong"] += 1
+        if wrong and self.stats["heading_resets:wrong"] >= self.cfg.heading_watch.distrust_after:
+            # A known heading went wrong again and again: the odometry's turns drift (a
+            # wheel asymmetry the filter has not learnt), so they are not trusted as the
+            # after-calibration noise set would.
+            if not self.odometry_turn_distrusted:
+                self.heading_events.append(f"t={t:.1f} odometry turns distrusted")
+            self.odometry_turn_distrusted = True
+            self.ekf.noise = self._noise_before
         self._check_calibrated()
 
     def _motion_yaw(
@@ -693,12 +705,14 @@ class Estimator:
     def _mark_calibrated(self) -> None:
         if not self.calibrated:
             self.calibrated = True
-            self.ekf.noise = self._noise_after
+            if not self.odometry_turn_distrusted:
+                self.ekf.noise = self._noise_after
 
     def reset(self) -> None:
         """Forget the state: wait for a fix, heading uncalibrated (the datum is kept)."""
         self.initialised = False
         self.calibrated = False
+        self.odometry_turn_distrusted = False
         self.ekf.noise = self._noise_before
         self.auto.stop()
         self._new_calibration()
@@ -751,6 +765,7 @@ class Estimator:
             "heading_watch": {
                 **w,
                 "resets": self.stats["heading_resets"],
+                "odometry_turn_distrusted": self.odometry_turn_distrusted,
                 "yaw_estimator": None if my is None else my.bank.status(),
                 "events": list(self.heading_events[-5:]),
             },

@@ -1,0 +1,116 @@
+"""Heading from motion alone (the Gaussian-sum yaw estimator) and the heading watch."""
+
+import math
+
+import numpy as np
+import pytest
+
+from msd700d.fusion.heading_watch import HeadingWatch, WatchParams
+from msd700d.fusion.motion import wrap_angle
+from msd700d.fusion.yaw_gsf import GsfParams, MotionYaw
+
+
+class _Path:
+    """A dead-reckoned odometry path (the chord tracker's role), in its own frame."""
+
+    def __init__(self, t, x, y, psi):
+        self.t, self.x, self.y, self.psi = t, x, y, psi
+
+    def pose_at(self, t):
+        if t < self.t[0] or t > self.t[-1]:
+            return None
+        return (
+            float(np.interp(t, self.t, self.x)),
+            float(np.interp(t, self.t, self.y)),
+            float(np.interp(t, self.t, self.psi)),
+        )
+
+    def turn_since(self, psi):
+        return float(self.psi[-1] - psi)
+
+
+def _curvy_drive(yaw0, seconds=200.0, rate=20.0):
+    """0.7 m/s with the yaw rate swinging ±0.3 rad/s: arcs all the way, no straight."""
+    t = np.arange(0.0, seconds, 1.0 / rate)
+    w = 0.3 * np.sin(2 * np.pi * t / 40.0)
+    psi = np.concatenate([[0.0], np.cumsum(w[:-1]) / rate])
+    x = np.concatenate([[0.0], np.cumsum(0.7 * np.cos(psi[:-1])) / rate])
+    y = np.concatenate([[0.0], np.cumsum(0.7 * np.sin(psi[:-1])) / rate])
+    c, s = math.cos(yaw0), math.sin(yaw0)
+    world = (t, 10.0 + c * x - s * y, -5.0 + s * x + c * y, yaw0 + psi)
+    return _Path(t, x, y, psi), world
+
+
+@pytest.mark.parametrize("yaw0_deg", [-170, -60, 20, 135])
+def test_gsf_finds_an_unknown_yaw_on_a_curvy_drive(yaw0_deg):
+    yaw0 = math.radians(yaw0_deg)
+    path, (t, wx, wy, wpsi) = _curvy_drive(yaw0)
+    rng = np.random.default_rng(yaw0_deg + 500)
+    my = MotionYaw(GsfParams(n_models=8), min_interval_s=0.35, tau_s=30.0)
+    yaw = None
+    n = 0
+    for k in range(0, len(t), 20):  # 1 Hz fixes, 1 m white noise
+        zx = wx[k] + rng.normal(0, 1.0)
+        zy = wy[k] + rng.normal(0, 1.0)
+        got = my.on_fix(float(t[k]), path, zx, zy, 1.0, 0.5)
+        if got is not None:
+            yaw, n = got, n + 1
+    assert n > 150
+    err = math.degrees(abs(wrap_angle(yaw - wpsi[-1])))
+    assert err < 6.0
+    assert my.bank.sigma < math.radians(8.0)
+    assert abs(math.degrees(wrap_angle(yaw - wpsi[-1]))) < 3 * math.degrees(my.bank.sigma)
+
+
+def test_gsf_restarts_when_the_path_does_not_cover_the_fix():
+    path, (_t, wx, wy, _) = _curvy_drive(0.3, seconds=20.0)
+    my = MotionYaw(GsfParams(), min_interval_s=0.0, tau_s=30.0)
+    assert my.on_fix(1.0, path, wx[20], wy[20], 1.0, 0.5) is None  # starts
+    assert my.on_fix(2.0, path, wx[40], wy[40], 1.0, 0.5) is not None
+    assert my.on_fix(50.0, path, 0.0, 0.0, 1.0, 0.5) is None  # beyond the path: stop
+    assert not my.bank.started
+
+
+def _watch():
+    return HeadingWatch(WatchParams(window=10, one_sided_z=3.5), {"course": 5, "chord": 2})
+
+
+def test_rejected_streak_resets_only_at_its_sources_limit():
+    w = _watch()
+    for _ in range(4):
+        assert w.on_innovation("course", 0.5, 30.0, False) is None
+    assert w.trust(0.0) == "suspect"
+    assert w.on_innovation("course", 0.5, 30.0, False) == "rejected"
+    assert w.on_innovation("chord", 0.5, 30.0, False) is None
+    assert w.on_innovation("chord", 0.5, 30.0, False) == "rejected"
+    # The compass has no limit: it is never imposed.
+    assert all(w.on_innovation("compass", 0.5, 30.0, False) is None for _ in range(20))
+
+
+def test_one_sided_streak_resets_but_white_innovations_do_not():
+    w = _watch()
+    got = [w.on_innovation("course", 0.05, 1.5**2, True) for _ in range(10)]
+    assert got[:9] == [None] * 9 and got[9] == "one-sided"
+    w.reset_done(10.0, "course", "one-sided")
+    assert w.trust(20.0) == "reset" and w.trust(50.0) == "ok"
+    assert w.stats["heading_resets:course"] == 1
+    # A consistent filter's (white) innovations: false alarms at most ~1 in 1000.
+    rng = np.random.default_rng(3)
+    alarms = 0
+    for z in rng.normal(0.0, 1.0, 3000):
+        if w.on_innovation("course", float(z) * 0.1, float(z) ** 2, True) is not None:
+            alarms += 1
+            w.clear()
+    assert alarms <= 3
+
+
+def test_confident_gsf_takes_over_an_unknown_or_contradicted_heading():
+    w = _watch()
+    s5 = math.radians(4.0) ** 2
+    assert w.on_gsf(0.0, 0.0, math.radians(60) ** 2, 1.0, math.radians(20) ** 2) is None
+    assert w.on_gsf(0.0, 0.0, math.radians(60) ** 2, 1.0, s5) == "unknown"
+    # A confident heading 40° off the estimator's, for longer than gsf_disagree_s.
+    small = math.radians(3.0) ** 2
+    assert w.on_gsf(0.0, 0.0, small, math.radians(40), s5) is None
+    assert w.trust(1.0) == "suspect"
+    assert w.on_gsf(11.0, 0.0, small, math.radians(40), s5) == "disagrees with the yaw estimator"
