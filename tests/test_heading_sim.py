@@ -1,0 +1,38 @@
+"""Simulator-backed: the heading without an A→B manoeuvre, and with a wheel asymmetry."""
+
+import math
+
+import numpy as np
+
+from msd700d import config, evaluation
+from msd700d.recording.replay import replay_frames
+from msd700d.sim import presets, simulate
+
+
+def _replay(name, seed, duration):
+    run = simulate(presets.preset(name, seed=seed, duration_s=duration))
+    cfg = config.from_dict({"datum": run.datum_section()})
+    return run, replay_frames(run.frames, cfg, keep=True)
+
+
+def test_gga_only_drive_without_manoeuvre_finds_the_heading():
+    run, res = _replay("nocal_gga_2_5hz", 7, 200.0)
+    t_from = run.frames[0].t + run.route[0].duration + 60.0
+    fused = evaluation.pose_errors("fused", run, res.poses, t_from)
+    gps = evaluation.gps_errors(run, t_from)
+    assert fused.heading_rmse_deg < 12.0  # 50° before the yaw estimator and the threshold
+    assert fused.rmse < gps.rmse
+    assert res.pipeline.estimator.calibrated
+    assert res.estimator["heading_trust"] in ("ok", "suspect", "reset")
+    assert res.estimator["counters"]["gsf_updates"] > 100
+
+
+def test_asymmetric_wheels_calibration_sigma_covers_the_error():
+    run, res = _replay("asymmetry", 2, 90.0)
+    est = res.pipeline.estimator
+    r = est.cal.result
+    assert r is not None
+    _, _, tyaw = run.truth_at(np.array([run.calibration["finish"]]))
+    err = abs(math.remainder(r.yaw + est.cal.dyaw_since_b - tyaw[0], 2 * math.pi))
+    assert err <= 2.0 * r.sigma_yaw
+    assert math.degrees(err) < 30.0  # the odometry alone says ~60° more than the truth
