@@ -4,8 +4,9 @@ import math
 
 import numpy as np
 
-from msd700d import config, evaluation
-from msd700d.recording.replay import replay_frames
+from msd700d import config
+from msd700d.sim import evaluation
+from msd700d.commands.replay import replay_frames
 from msd700d.sim import presets, simulate
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import pynmea2
 import pytest
 
-from msd700d import evaluation
+from msd700d.sim import evaluation
 from msd700d.messages import Pose
 from msd700d.sim import EncoderFault, OdometryModel, RobotModel, Scenario, presets, simulate
 from msd700d.sim import route as rt

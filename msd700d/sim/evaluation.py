@@ -13,12 +13,12 @@ from typing import Any
 
 import numpy as np
 
-from .config import Config
-from .fusion import motion
-from .messages import Frame, Pose
-from .pipeline import Pipeline
-from .protocol.odom import OdomDecoder
-from .sim import SimRun
+from ..config import Config
+from ..fusion import motion
+from ..messages import Frame, Pose
+from ..pipeline import Pipeline
+from ..protocol.odom import OdomDecoder
+from . import SimRun
 
 # Runs without the A→B manoeuvre are scored from this long after the first motion: the
 # heading must have come from the drive itself by then.
