@@ -5,9 +5,8 @@ import math
 import numpy as np
 
 from msd700d import config
-from msd700d.sim import evaluation
 from msd700d.commands.replay import replay_frames
-from msd700d.sim import presets, simulate
+from msd700d.sim import evaluation, presets, simulate
 
 
 def _replay(name, seed, duration):

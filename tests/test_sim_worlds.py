@@ -15,9 +15,16 @@ import numpy as np
 import pynmea2
 import pytest
 
-from msd700d.sim import evaluation
 from msd700d.messages import Pose
-from msd700d.sim import EncoderFault, OdometryModel, RobotModel, Scenario, presets, simulate
+from msd700d.sim import (
+    EncoderFault,
+    OdometryModel,
+    RobotModel,
+    Scenario,
+    evaluation,
+    presets,
+    simulate,
+)
 from msd700d.sim import route as rt
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
