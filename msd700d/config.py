@@ -452,8 +452,9 @@ class HeadingWatchConfig:
         _non_negative,
     )
     gsf_confident_sigma_deg: float = _key(
-        5.0,
-        "The estimator's yaw is used once its composite 1-sigma is below this.",
+        10.0,
+        "The estimator's yaw is used once its composite 1-sigma is below this (on a "
+        "consumer receiver its sigma settles at 6-9 deg while driving).",
         "deg",
         _positive,
     )

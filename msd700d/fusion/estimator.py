@@ -518,14 +518,16 @@ class Estimator:
         if not live:
             my.stop()
             return
-        yaw = my.on_fix(t, self.chords, zx, zy, white_var, bias_var)
+        ekf = self.ekf
+        p = ekf.p_flat
+        k = ekf.s[IK]
+        yaw = my.on_fix(t, self.chords, zx, zy, white_var, bias_var, p[IK * 8] / (k * k))
         if yaw is None:
             return
         self.stats["gsf_updates"] += 1
-        ekf = self.ekf
         gvar = my.bank.var
         t_now = self._last_odo_t if self._last_odo_t is not None else t
-        reason = self.watch.on_gsf(t_now, ekf.yaw, ekf.p_flat[IYAW * 8], yaw, gvar)
+        reason = self.watch.on_gsf(t_now, ekf.yaw, p[IYAW * 8], yaw, gvar)
         if reason is not None:
             self._reset_heading(t_now, "gsf", reason, yaw, gvar)
         else:

@@ -42,7 +42,7 @@ class WatchParams:
     one_sided_z: float = 3.5
     gate: float = 16.0
     hold_s: float = 30.0
-    gsf_confident: float = math.radians(5.0)
+    gsf_confident: float = math.radians(10.0)
     gsf_handover: float = 2.0
     gsf_disagree_s: float = 10.0
 

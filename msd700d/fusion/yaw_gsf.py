@@ -121,16 +121,26 @@ class YawGsf:
         return [m.psi for m in self._models]
 
     def predict(
-        self, dx: float, dy: float, dpsi: float, distance: float, dt: float, q_xy: float
+        self,
+        dx: float,
+        dy: float,
+        dpsi: float,
+        distance: float,
+        dt: float,
+        q_xy: float,
+        turn_var_frac: float = 0.0,
     ) -> None:
         """Move every model by the odometry's displacement (dx, dy) of the axle, given in
         a frame whose x axis is the heading at the previous fix, and its turn ``dpsi``;
         ``distance`` (m) driven and ``dt`` (s) elapsed set the noise; ``q_xy`` (m²) is
-        the position's random-walk variance over the step (the wander's change)."""
+        the position's random-walk variance over the step (the wander's change);
+        ``turn_var_frac`` the relative variance of the turn's scale (the yaw-rate scale
+        the odometry was integrated with is itself uncertain)."""
         if not self.started:
             return
         p = self.p
-        var_psi = (p.yaw_noise_frac * dpsi) ** 2 + p.yaw_noise_per_m**2 * abs(distance)
+        var_psi = (p.yaw_noise_frac**2 + turn_var_frac) * dpsi * dpsi
+        var_psi += p.yaw_noise_per_m**2 * abs(distance)
         for m in self._models:
             c = math.cos(m.psi)
             s = math.sin(m.psi)
@@ -265,10 +275,18 @@ class MotionYaw:
         self._anchor_t = None
 
     def on_fix(
-        self, t: float, path: PathLike, zx: float, zy: float, white_var: float, bias_var: float
+        self,
+        t: float,
+        path: PathLike,
+        zx: float,
+        zy: float,
+        white_var: float,
+        bias_var: float,
+        turn_var_frac: float = 0.0,
     ) -> float | None:
         """A fix at its epoch ``t``; returns the composite yaw carried to the path's
-        latest sample when the bank was updated, else None."""
+        latest sample when the bank was updated, else None. ``turn_var_frac``: the
+        relative variance of the path's turns (its yaw-rate scale's)."""
         here = path.pose_at(t)
         bank = self.bank
         a = self._anchor_t
@@ -290,7 +308,7 @@ class MotionYaw:
         ex, ey = here[0] - prev[0], here[1] - prev[1]
         dx, dy = c * ex + s * ey, -s * ex + c * ey
         q_xy = 2.0 * bias_var * dt / self.tau_s if self.tau_s > 0 else 0.0
-        bank.predict(dx, dy, here[2] - prev[2], math.hypot(dx, dy), dt, q_xy)
+        bank.predict(dx, dy, here[2] - prev[2], math.hypot(dx, dy), dt, q_xy, turn_var_frac)
         bank.update(zx, zy, white_var)
         self._anchor_t = t
         return wrap_angle(bank.yaw + path.turn_since(here[2]))
