@@ -80,3 +80,15 @@ def test_status_text_shows_the_learnt_scales_and_where_they_are_kept():
     assert "kept in /var/lib/msd700d/learned.json (started from it, 2 saves)" in text
     st["learned_state"] |= {"loaded": None, "error": "is not JSON"}
     assert "(NOT used: is not JSON)" in _fmt_status(st)
+
+
+def test_status_text_shows_the_heading_trust():
+    from msd700d import config
+    from msd700d.fusion.estimator import Estimator
+    from msd700d.messages import GpsFix
+
+    est = Estimator(config.from_dict({"datum": {"lat": -6.9, "lon": 107.6}}))
+    est.handle(GpsFix(1.0, -6.9, 107.6, None, 1, 9, 0.9))
+    est._reset_heading(1.0, "course", "one-sided", 0.3, 0.01)
+    text = _fmt_status({"version": "0.1.0", "uptime_s": 2.0, "estimator": est.status()})
+    assert "heading   trust reset, 1 resets (last course: one-sided)" in text

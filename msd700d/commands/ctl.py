@@ -83,6 +83,14 @@ def _fmt_status(s: dict[str, Any]) -> str:
         + ", heading "
         + ("calibrated" if est.get("calibrated") else "NOT calibrated")
     )
+    watch = est.get("heading_watch")
+    if est.get("initialised") and watch is not None:
+        last = watch.get("last_reset")
+        lines.append(
+            f"heading   trust {est.get('heading_trust', '?')}, {watch.get('resets', 0)} resets"
+            + (f" (last {last})" if last else "")
+            + (", odometry turns distrusted" if watch.get("odometry_turn_distrusted") else "")
+        )
     if est.get("initialised") and "yaw_rate_scale" in est:
         lines.append(
             f"learnt    yaw-rate scale {est['yaw_rate_scale']:.3f} (effective track "

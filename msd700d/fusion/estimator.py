@@ -134,7 +134,8 @@ class Estimator:
         self.motion_yaw = (
             MotionYaw(gsf, hw.gsf_min_interval_s, cfg.gps.bias_tau_s) if hw.gsf_enabled else None
         )
-        self.heading_events: list[str] = []
+        self.heading_events: list[str] = []  # the latest few, for status and the log
+        self.heading_events_total = 0
         self.implied_asymmetry: tuple[float, float | None] | None = None
         self.odometry_turn_distrusted = False
 
@@ -487,12 +488,11 @@ class Estimator:
         self.watch.reset_done(t, source, reason)
         self.stats["heading_resets"] += 1
         self.stats[f"heading_resets:{source}"] += 1
-        self.heading_events.append(
+        self._heading_event(
             f"t={t:.1f} heading reset from {source} ({reason}): "
             f"{yaw_to_heading(old):.1f}° → {yaw_to_heading(yaw):.1f}° "
             f"± {math.degrees(math.sqrt(var)):.1f}°"
         )
-        del self.heading_events[:-10]
         wrong = reason in ("one-sided", "rejected") and source != "gsf"
         if wrong:
             self.stats["heading_resets:wrong"] += 1
@@ -501,10 +501,15 @@ class Estimator:
             # wheel asymmetry the filter has not learnt), so they are not trusted as the
             # after-calibration noise set would.
             if not self.odometry_turn_distrusted:
-                self.heading_events.append(f"t={t:.1f} odometry turns distrusted")
+                self._heading_event(f"t={t:.1f} odometry turns distrusted")
             self.odometry_turn_distrusted = True
             self.ekf.noise = self._noise_before
         self._check_calibrated()
+
+    def _heading_event(self, text: str) -> None:
+        self.heading_events.append(text)
+        del self.heading_events[:-10]
+        self.heading_events_total += 1
 
     def _motion_yaw(
         self, live: bool, t: float, zx: float, zy: float, white_var: float, bias_var: float
@@ -761,7 +766,7 @@ class Estimator:
 
     def _heading_status(self) -> dict[str, Any]:
         my = self.motion_yaw
-        w = self.watch.status(self._last_odo_t)
+        w = self.watch.status(self._last_odo_t if self._last_odo_t is not None else self.last_fix_t)
         return {
             "heading_trust": w.pop("heading_trust"),
             "heading_watch": {

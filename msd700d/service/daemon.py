@@ -70,6 +70,7 @@ class Daemon:
         self.queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=QUEUE_SIZE)
         self.started = stamp()
         self.counts: Counter[str] = Counter()
+        self._heading_logged = 0  # estimator heading events already logged
         self.recorder: LogWriter | None = None
         self._record_warned = False
         self._serial_out: asyncio.Queue[bytes] | None = (
@@ -185,6 +186,7 @@ class Daemon:
                 self.notifier.watchdog()
                 self.notifier.status(self.status_line())
                 self._keep_learned()
+                self._log_heading_events()
                 continue
             if cls is _Stop:
                 return
@@ -217,6 +219,15 @@ class Daemon:
             self.log.info("starting from learnt scales", path=str(keeper.path), **data)
         elif keeper.error is not None:
             self.log.warning("learnt state not used", path=str(keeper.path), error=keeper.error)
+
+    def _log_heading_events(self) -> None:
+        """Log the estimator's heading resets (and distrust) since the last tick."""
+        est = self.pipeline.estimator
+        new = est.heading_events_total - self._heading_logged
+        if new > 0:
+            for text in est.heading_events[-new:]:
+                self.log.warning("heading", event=text)
+            self._heading_logged = est.heading_events_total
 
     def _keep_learned(self) -> None:
         keeper = self.learned
