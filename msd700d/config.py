@@ -430,6 +430,26 @@ class HeadingWatchConfig:
         "",
         _positive,
     )
+    lateral_window: int = _key(
+        50,
+        "Fixes (while driving, after calibration) whose innovation across the track is "
+        "watched: a mean leaning to one side says the odometry's turns drift.",
+        "",
+        _positive,
+    )
+    lateral_t: float = _key(
+        4.0,
+        "Standard errors from zero at which that mean distrusts the odometry's turns.",
+        "",
+        _positive,
+    )
+    lateral_min_m: float = _key(
+        0.2,
+        "...and at least this far from zero (a cm-level RTK track leaning by millimetres "
+        "says nothing about the heading).",
+        "m",
+        _non_negative,
+    )
     trust_hold_s: float = _key(
         30.0, "Status says heading_trust = reset for this long after a reset.", "s", _positive
     )

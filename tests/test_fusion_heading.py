@@ -114,3 +114,14 @@ def test_confident_gsf_takes_over_an_unknown_or_contradicted_heading():
     assert w.on_gsf(0.0, 0.0, small, math.radians(40), s5) is None
     assert w.trust(1.0) == "suspect"
     assert w.on_gsf(11.0, 0.0, small, math.radians(40), s5) == "disagrees with the yaw estimator"
+
+
+def test_fixes_leaning_to_one_side_of_the_track_are_noticed():
+    rng = np.random.default_rng(8)
+    w = HeadingWatch(WatchParams(lateral_window=50, lateral_t=4.0, lateral_min_m=0.2), {})
+    assert not any(w.on_lateral(float(y)) for y in rng.normal(0.0, 1.0, 2000))
+    hits = [w.on_lateral(float(y)) for y in rng.normal(0.8, 1.0, 50)]
+    assert hits[-1] and not any(hits[:10])
+    # Significant but tiny (an RTK track off by millimetres): not a heading problem.
+    w.clear()
+    assert not any(w.on_lateral(float(y)) for y in rng.normal(0.01, 0.002, 200))

@@ -122,6 +122,9 @@ class Estimator:
                 gsf_confident=math.radians(hw.gsf_confident_sigma_deg),
                 gsf_handover=hw.gsf_handover_ratio,
                 gsf_disagree_s=hw.gsf_disagree_s,
+                lateral_window=hw.lateral_window,
+                lateral_t=hw.lateral_t,
+                lateral_min_m=hw.lateral_min_m,
             ),
             {"course": h.reject_limit, "chord": h.chord_reject_limit},
         )
@@ -317,6 +320,7 @@ class Estimator:
             chord = self.chords.on_fix(t_meas, zx, zy, r_white, bias_var) if live else None
             if chord is not None:
                 self._chord(m.t, chord)
+            self._watch_lateral(t_meas)
             self._motion_yaw(live, t_meas, zx, zy, r_white, bias_var)
             return
         self.stats["fixes_rejected"] += 1
@@ -497,14 +501,31 @@ class Estimator:
         if wrong:
             self.stats["heading_resets:wrong"] += 1
         if wrong and self.stats["heading_resets:wrong"] >= self.cfg.heading_watch.distrust_after:
-            # A known heading went wrong again and again: the odometry's turns drift (a
-            # wheel asymmetry the filter has not learnt), so they are not trusted as the
-            # after-calibration noise set would.
-            if not self.odometry_turn_distrusted:
-                self._heading_event(f"t={t:.1f} odometry turns distrusted")
-            self.odometry_turn_distrusted = True
-            self.ekf.noise = self._noise_before
+            self._distrust_odometry(t, f"the {source} reset a known heading")
         self._check_calibrated()
+
+    def _distrust_odometry(self, t: float, why: str) -> None:
+        """The odometry's turns drift (a wheel asymmetry the filter has not learnt, a skid
+        it has not caught up with): they are not trusted as the after-calibration noise
+        set would, so the before set stays in use."""
+        if not self.odometry_turn_distrusted:
+            self._heading_event(f"t={t:.1f} odometry turns distrusted: {why}")
+            self.stats["odometry_turn_distrusted"] += 1
+        self.odometry_turn_distrusted = True
+        self.ekf.noise = self._noise_before
+
+    def _watch_lateral(self, t: float) -> None:
+        """Show the heading watch the fix just fused, across the track, while driving
+        on the after-calibration noise set (the fixes keep the before set's honest)."""
+        if not self.calibrated or self.odometry_turn_distrusted:
+            return
+        odo = self.history.event_before(t, "odo")
+        innov = self.ekf.innovation
+        if odo is None or abs(odo[2][0]) < self.cfg.heading_aiding.min_speed_mps or len(innov) != 2:
+            return
+        yaw = self.ekf.yaw
+        if self.watch.on_lateral(-math.sin(yaw) * innov[0] + math.cos(yaw) * innov[1]):
+            self._distrust_odometry(t, "the fixes drift to one side of the track")
 
     def _heading_event(self, text: str) -> None:
         self.heading_events.append(text)
@@ -530,6 +551,8 @@ class Estimator:
         if yaw is None:
             return
         self.stats["gsf_updates"] += 1
+        if self.odometry_turn_distrusted:
+            return  # its hypotheses turn with the odometry: no better than the filter's
         gvar = my.bank.var
         t_now = self._last_odo_t if self._last_odo_t is not None else t
         reason = self.watch.on_gsf(t_now, ekf.yaw, p[IYAW * 8], yaw, gvar)
@@ -543,9 +566,11 @@ class Estimator:
         whichever measurement brought it there."""
         if self.calibrated or not self.initialised:
             return
-        if self.ekf.p_flat[IYAW * 8] < math.radians(self.cfg.calibration.calibrated_sigma_deg) ** 2:
-            self.stats["calibrated_by_sigma"] += 1
-            self._mark_calibrated()
+        p = self.ekf.p_flat
+        if p[IYAW * 8] >= math.radians(self.cfg.calibration.calibrated_sigma_deg) ** 2:
+            return
+        self.stats["calibrated_by_sigma"] += 1
+        self._mark_calibrated()
 
     # -- compass ---------------------------------------------------------------------------
 

@@ -15,6 +15,13 @@ Two streaks over the heading innovations of the course, the chords and the compa
   all of one sign with |Σz|/√n above ``one_sided_z`` — a consistent filter's
   innovations are white, so that is a bias, not bad luck.
 
+The fixes say it too, without any heading measurement: a heading that is off makes the
+predicted track veer to one side, so the fixes' innovations across the track lean one
+way. Their mean over the last ``lateral_window`` fixes while driving, ``lateral_t``
+standard errors away from zero and at least ``lateral_min_m``, says the odometry's
+turns are wrong (an unlearnt wheel asymmetry, a skid the yaw-rate scale has not caught
+up with).
+
 A third opinion is the Gaussian-sum yaw estimator (``fusion.yaw_gsf``), which needs no
 heading to start from. Once it is confident (sigma below ``gsf_confident``) it resets
 the heading when the filter knows the heading worse than it does (``gsf_handover`` ×
@@ -45,6 +52,9 @@ class WatchParams:
     gsf_confident: float = math.radians(10.0)
     gsf_handover: float = 2.0
     gsf_disagree_s: float = 10.0
+    lateral_window: int = 50
+    lateral_t: float = 4.0
+    lateral_min_m: float = 0.2
 
 
 class HeadingWatch:
@@ -52,6 +62,8 @@ class HeadingWatch:
         "_disagree_since",
         "_last_reason",
         "_last_reset_t",
+        "_lat",
+        "_lat_sums",
         "_rejects",
         "_z",
         "limits",
@@ -69,6 +81,8 @@ class HeadingWatch:
         self._last_reset_t: float | None = None
         self._last_reason = ""
         self._disagree_since: float | None = None
+        self._lat: deque[float] = deque(maxlen=params.lateral_window)
+        self._lat_sums = [0.0, 0.0]  # running sum and sum of squares of _lat
         self.stats: Counter[str] = Counter()
 
     def clear(self) -> None:
@@ -76,6 +90,31 @@ class HeadingWatch:
         self._z.clear()
         self._rejects.clear()
         self._disagree_since = None
+        self._lat.clear()
+        self._lat_sums = [0.0, 0.0]
+
+    def on_lateral(self, y: float) -> bool:
+        """A fix's innovation across the track (m, left positive) while driving; True
+        when the recent ones lean to one side beyond chance."""
+        if not math.isfinite(y):
+            return False
+        lat = self._lat
+        if len(lat) == lat.maxlen:
+            old = lat[0]
+            self._lat_sums[0] -= old
+            self._lat_sums[1] -= old * old
+        lat.append(y)
+        sums = self._lat_sums
+        sums[0] += y
+        sums[1] += y * y
+        n = len(lat)
+        if n < self.p.lateral_window:
+            return False
+        mean = sums[0] / n
+        var = (sums[1] - n * mean * mean) / (n - 1)
+        if abs(mean) < self.p.lateral_min_m:
+            return False  # significant, but too small to matter (an RTK receiver's cm)
+        return var > 0.0 and mean * mean * n > self.p.lateral_t**2 * var
 
     def on_innovation(self, source: str, y: float, nis: float, accepted: bool) -> str | None:
         """One heading innovation ``y`` (rad) with its NIS; returns the reason when the
