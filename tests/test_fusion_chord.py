@@ -165,18 +165,28 @@ def test_chord_brings_back_a_heading_set_wrong_by_hand():
     a row refused at the gate reset the heading to the chord."""
     true_yaw = heading_to_yaw(30.0)
     results = {}
-    for enabled in (True, False):
-        est = Estimator(_cfg(heading_aiding={"chord_enabled": enabled}, noise__before=TRUSTED))
+    for enabled, gsf in ((True, False), (False, False), (False, True)):
+        est = Estimator(
+            _cfg(
+                heading_aiding={"chord_enabled": enabled},
+                heading_watch={"gsf_enabled": gsf},
+                noise__before=TRUSTED,
+            )
+        )
         wrong = Command(2.0, {"cmd": "set_heading", "deg": 210.0})
         end_yaw = _drive_estimator(
             est, true_yaw, [(2.0, 0.0, 0.0), (150.0, 1.0, 0.0)], command=(2.0, wrong)
         )
-        results[enabled] = (_err_deg(est.ekf.yaw, end_yaw), est.stats)
-    err, stats = results[True]
-    assert results[False][0] > 90.0  # without the chord the heading stays wrong
-    assert results[False][1]["position_resets"] >= 3
+        results[enabled, gsf] = (_err_deg(est.ekf.yaw, end_yaw), est.stats)
+    err, stats = results[True, False]
+    assert results[False, False][0] > 90.0  # without chord or yaw estimator it stays wrong
+    assert results[False, False][1]["position_resets"] >= 3
     assert stats["chord_rejected"] >= 2
     assert stats["heading_resets"] == 1
+    assert err < 3.0
+    # The yaw estimator alone (no chords) finds the confident, wrong heading out too.
+    err, stats = results[False, True]
+    assert stats["heading_resets:gsf"] == 1
     assert err < 3.0
 
 

@@ -439,12 +439,13 @@ class Estimator:
             self._reset_heading(t_now, "course", reason, yaw, sigma * sigma)
 
     def _chords_live(self, t: float) -> bool:
-        """Whether the chord tracker follows the drive: only while a chord could be used
-        (no course fused for ``course_recent_s``), so a receiver with a course pays
-        nothing for it. It starts afresh each time it comes on."""
+        """Whether the chord tracker follows the drive: only while a chord or the yaw
+        estimator could be used (no course fused for ``course_recent_s``), so a receiver
+        with a course pays nothing for it. It starts afresh each time it comes on."""
         h = self.cfg.heading_aiding
         last = self._last_course_t
-        live = h.enabled and h.chord_enabled and (last is None or t - last > h.course_recent_s)
+        used = h.chord_enabled or self.motion_yaw is not None
+        live = h.enabled and used and (last is None or t - last > h.course_recent_s)
         if live and not self._chords_were_live:
             self.chords.clear()
         self._chords_were_live = live
