@@ -445,8 +445,8 @@ class HeadingWatchConfig:
     )
     lateral_min_m: float = _key(
         0.2,
-        "...and at least this far from zero (a cm-level RTK track leaning by millimetres "
-        "says nothing about the heading).",
+        "The lateral test's mean must also be at least this far from zero (a cm-level RTK "
+        "track leaning by millimetres says nothing about the heading).",
         "m",
         _non_negative,
     )

@@ -24,7 +24,9 @@ def test_gga_only_drive_without_manoeuvre_finds_the_heading():
     assert fused.rmse < gps.rmse
     assert res.pipeline.estimator.calibrated
     assert res.estimator["heading_trust"] in ("ok", "suspect", "reset")
-    assert res.estimator["counters"]["gsf_updates"] > 100
+    counters = res.estimator["counters"]
+    assert counters["gsf_updates"] > 100
+    assert counters["heading_resets:gsf"] >= 1  # the yaw estimator found the heading
 
 
 def test_asymmetric_wheels_calibration_sigma_covers_the_error():
