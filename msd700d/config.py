@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import stat
 import textwrap
 import tomllib
 from collections.abc import Callable
@@ -65,6 +67,20 @@ def _host_port(v: Any) -> str | None:
         if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
             return f'a list of "host:port" strings (bad item {item!r})'
     return None
+
+
+def _caster(v: Any) -> str | None:
+    return None if not v or _host_port([v]) is None else 'empty, or "host:port"'
+
+
+def _mountpoint(v: Any) -> str | None:
+    if all(c.isascii() and c.isprintable() and c not in " /?#%" for c in v):
+        return None
+    return "a mountpoint name without spaces, '/', '?', '#' or '%'"
+
+
+def _ntrip_version(v: Any) -> str | None:
+    return None if v in (1, 2) else "1 or 2"
 
 
 # -- sections -------------------------------------------------------------------------------
@@ -288,6 +304,28 @@ class CalibrationConfig:
         "deg",
         _positive,
     )
+    asymmetry_sigma: float = _key(
+        0.012,
+        "Prior 1-sigma of the left/right wheel scale difference (a fraction of the speed); "
+        "what it can turn the odometry by over the baseline enters the turn's sigma.",
+        "",
+        _non_negative,
+    )
+    max_sigma_deg: float = _key(
+        15.0,
+        "When the odometry's turn A->B disagrees with the fix track's, the track's is used; "
+        "a result less certain than this is refused instead.",
+        "deg",
+        _positive,
+    )
+    calibrated_sigma_deg: float = _key(
+        10.0,
+        "The heading counts as calibrated (poses say calibrated, noise.after is used) once "
+        "its 1-sigma is below this, however it got there: the A->B manoeuvre, set_heading, "
+        "the course, chords or the yaw estimator (an A->B baseline of 20 m gives ~7 deg).",
+        "deg",
+        _positive,
+    )
 
 
 @dataclass(frozen=True)
@@ -382,6 +420,104 @@ class HeadingAidingConfig:
 
 
 @dataclass(frozen=True)
+class HeadingWatchConfig:
+    """Heading from motion alone (a Gaussian-sum yaw estimator); resets of a wrong heading."""
+
+    window: int = _key(
+        10,
+        "Heading innovations (course, chords, compass) in the one-sided test: this many "
+        "in a row of one sign, beyond one_sided_z together, reset the heading.",
+        "",
+        _positive,
+    )
+    one_sided_z: float = _key(
+        3.5,
+        "Threshold of |sum of normalised innovations| / sqrt(window) for the one-sided "
+        "test (a consistent filter's innovations are white).",
+        "",
+        _positive,
+    )
+    distrust_after: int = _key(
+        1,
+        "After this many resets of a known heading (its course or chords rejected or one-sided) "
+        "the odometry's turns are distrusted: the "
+        "before-calibration noise set stays in use (its heading drifts one way, a wheel "
+        "asymmetry the filter has not learnt).",
+        "",
+        _positive,
+    )
+    lateral_window: int = _key(
+        50,
+        "Fixes (while driving, after calibration) whose innovation across the track is "
+        "watched: a mean leaning to one side says the odometry's turns drift.",
+        "",
+        _positive,
+    )
+    lateral_t: float = _key(
+        4.0,
+        "Standard errors from zero at which that mean distrusts the odometry's turns.",
+        "",
+        _positive,
+    )
+    lateral_min_m: float = _key(
+        0.2,
+        "The lateral test's mean must also be at least this far from zero (a cm-level RTK "
+        "track leaning by millimetres says nothing about the heading).",
+        "m",
+        _non_negative,
+    )
+    trust_hold_s: float = _key(
+        30.0, "Status says heading_trust = reset for this long after a reset.", "s", _positive
+    )
+    gsf_enabled: bool = _key(
+        True,
+        "Run the Gaussian-sum yaw estimator (a bank of EKFs over yaw hypotheses, fed by the "
+        "fixes and the odometry) while no course is fused, and reset the heading to it.",
+    )
+    gsf_models: int = _key(8, "Yaw hypotheses in the estimator's bank.", "", _positive)
+    gsf_yaw_noise_frac: float = _key(
+        0.1,
+        "Estimator: 1-sigma of the odometry turn as a fraction of it (scale, skid).",
+        "",
+        _non_negative,
+    )
+    gsf_yaw_noise_deg_per_sqrt_m: float = _key(
+        1.0,
+        "Estimator: yaw random walk per metre driven (wheel asymmetry, slip).",
+        "deg/sqrt(m)",
+        _non_negative,
+    )
+    gsf_confident_sigma_deg: float = _key(
+        10.0,
+        "The estimator's yaw is used once its composite 1-sigma is below this (on a "
+        "consumer receiver its sigma settles at 6-9 deg while driving).",
+        "deg",
+        _positive,
+    )
+    gsf_handover_ratio: float = _key(
+        2.0,
+        "The heading is reset to the confident estimator's when the filter's heading "
+        "sigma exceeds this many times the estimator's.",
+        "",
+        _positive,
+    )
+    gsf_disagree_s: float = _key(
+        10.0,
+        "The heading is reset to the confident estimator's when the two disagree beyond "
+        "heading_aiding.gate_nis for this long.",
+        "s",
+        _positive,
+    )
+    gsf_min_interval_s: float = _key(
+        0.35,
+        "Shortest time between two estimator updates (faster receivers are decimated: its "
+        "cost is per update).",
+        "s",
+        _non_negative,
+    )
+
+
+@dataclass(frozen=True)
 class GpsConfig:
     """The GNSS receiver port."""
 
@@ -444,6 +580,43 @@ class GpsConfig:
     )
     bias_tau_s: float = _key(
         30.0, "Correlation time of the wandering part of the fix error.", "s", _positive
+    )
+    # An RTK receiver's error is another kind in each regime: centimetres that hardly
+    # wander when fixed, decimetres that do while float. sigma_floor_m, bias_fraction
+    # and bias_tau_s above are for every other fix.
+    rtk_fixed_sigma_floor_m: float = _key(
+        0.01,
+        "Smallest per-axis fix sigma believed for an RTK fixed fix (GGA quality 4); its "
+        "sigma comes from GST (docs/rtk.md: enable GST).",
+        "m",
+        _positive,
+    )
+    rtk_fixed_bias_fraction: float = _key(
+        0.2,
+        "Share of an RTK fixed fix's error variance that wanders (a fixed solution is "
+        "mostly white noise).",
+        "",
+        _unit_interval,
+    )
+    rtk_fixed_bias_tau_s: float = _key(
+        60.0, "Correlation time of an RTK fixed fix's wander.", "s", _positive
+    )
+    rtk_float_sigma_floor_m: float = _key(
+        0.05,
+        "Smallest per-axis fix sigma believed for an RTK float fix (GGA quality 5).",
+        "m",
+        _positive,
+    )
+    rtk_float_bias_fraction: float = _key(
+        0.5,
+        "Share of an RTK float fix's error variance that wanders (the unresolved "
+        "ambiguities drift the solution by decimetres, and it jumps as they change: "
+        "0.5 did best on the simulated rtk receiver, docs/rtk.md).",
+        "",
+        _unit_interval,
+    )
+    rtk_float_bias_tau_s: float = _key(
+        20.0, "Correlation time of an RTK float fix's wander.", "s", _positive
     )
     gate_nis: float = _key(
         13.8,
@@ -559,6 +732,66 @@ class OutputConfig:
 
 
 @dataclass(frozen=True)
+class NtripConfig:
+    """RTK corrections from an NTRIP caster, written to the GPS port (docs/rtk.md)."""
+
+    caster: str = _key(
+        "", 'The caster as "host:port" (2101 is the usual port); empty = NTRIP off.', "", _caster
+    )
+    mountpoint: str = _key(
+        "",
+        "The caster's stream to use (its source table lists them); required with caster.",
+        "",
+        _mountpoint,
+    )
+    user: str = _key("", "User name for the caster; empty = none (anonymous casters).")
+    password_file: str = _key(
+        "",
+        "File holding the caster password (its first line), readable by the daemon's user "
+        "only: mode 0600 or stricter, else a config error. A relative path is looked up in "
+        "$CREDENTIALS_DIRECTORY when systemd sets it (LoadCredential=, docs/deployment.md), "
+        'else in the config file\'s folder. Read again at every connect. "" = no password.',
+    )
+    gga_interval_s: float = _key(
+        10.0,
+        "Send the fused position to the caster as GGA this often (and once at connect), "
+        "which VRS and nearest-base casters need before they send anything; 0 = never.",
+        "s",
+        _non_negative,
+    )
+    tls: bool = _key(False, "Connect with TLS (NTRIP 2.0 over HTTPS, usually port 443 or 2102).")
+    version: int = _key(
+        2,
+        "NTRIP version to ask for: 2 (HTTP/1.1, chunked) or 1 (for old casters). The reply "
+        "is read in either form.",
+        "",
+        _ntrip_version,
+    )
+    timeout_s: float = _key(
+        30.0,
+        "No data from the caster for this long (or no reply to the request): the "
+        "connection is taken as dead and reopened.",
+        "s",
+        _positive,
+    )
+    backoff_max_s: float = _key(
+        60.0,
+        "Longest wait between reconnect attempts (the wait doubles from 1 s after each "
+        "failed one, and starts over once a connection has streamed for a minute).",
+        "s",
+        _positive,
+    )
+    max_queue_s: float = _key(
+        0.5,
+        "Corrections waiting for the GPS port, as line time at its baud rate (at least two "
+        "maximal frames): a caster sending faster than the port carries gets whole frames "
+        "dropped and counted, never an ever-older backlog.",
+        "s",
+        _positive,
+    )
+
+
+@dataclass(frozen=True)
 class ControlConfig:
     """The local control socket (msd700ctl)."""
 
@@ -600,9 +833,11 @@ class Config:
     bandpass: BandpassConfig = field(default_factory=BandpassConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     heading_aiding: HeadingAidingConfig = field(default_factory=HeadingAidingConfig)
+    heading_watch: HeadingWatchConfig = field(default_factory=HeadingWatchConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    ntrip: NtripConfig = field(default_factory=NtripConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
     log: LogConfig = field(default_factory=LogConfig)
@@ -638,8 +873,62 @@ def from_dict(data: dict[str, Any], base_dir: Path | None = None) -> Config:
     cfg = _build(Config(), data, "")
     if base_dir is not None:
         cfg = _resolve_paths(cfg, base_dir)
+    cfg = _resolve_credential(cfg, base_dir)
     _check_cross(cfg)
     return cfg
+
+
+def _resolve_credential(cfg: Config, base: Path | None) -> Config:
+    """A relative ntrip.password_file names a systemd credential when the service runs
+    with LoadCredential= (systemd then sets $CREDENTIALS_DIRECTORY), else a file beside
+    the config. Only resolved here; the file is read by :func:`ntrip_password`."""
+    value = cfg.ntrip.password_file
+    if not value or Path(value).is_absolute():
+        return cfg
+    creds = os.environ.get("CREDENTIALS_DIRECTORY")
+    root = Path(creds) if creds else base
+    if root is None:
+        return cfg
+    return dataclasses.replace(
+        cfg, ntrip=dataclasses.replace(cfg.ntrip, password_file=str(root / value))
+    )
+
+
+def ntrip_password(n: NtripConfig) -> str:
+    """The caster password from ``n.password_file`` ("" without one). ConfigError if the
+    file cannot be read or other users could read it. Not part of :func:`load`: a user
+    of ``msd700ctl --config`` must not need the daemon's secret."""
+    if not n.password_file:
+        return ""
+    path = n.password_file
+    shown = f"ntrip.password_file = {_show(path)}"
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError as e:
+        hint = ""
+        if not Path(path).is_absolute() or "CREDENTIALS_DIRECTORY" not in os.environ:
+            hint = (
+                " (a relative path is looked up in $CREDENTIALS_DIRECTORY, else beside the config)"
+            )
+        raise ConfigError(f"{shown}: cannot read it: {e.strerror}{hint}") from None
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(f.fileno())
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"{shown}: expected a regular file")
+        mode = stat.S_IMODE(st.st_mode)
+        if mode & 0o077:
+            raise ConfigError(
+                f"{shown}: mode {mode:04o} lets other users read the password; expected "
+                f"0600 or stricter (chmod 600 {path})"
+            )
+        data = f.read(4097)
+    if len(data) > 4096:
+        raise ConfigError(f"{shown}: expected a password, got a file over 4 KiB")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{shown}: expected UTF-8 text") from None
+    return text.splitlines()[0] if text else ""
 
 
 def _build(defaults: Any, data: Any, prefix: str) -> Any:
@@ -727,6 +1016,11 @@ def _check_cross(cfg: Config) -> None:
         raise ConfigError(
             f"record.max_total_bytes = {r.max_total_bytes}: expected at least "
             f"record.max_bytes ({r.max_bytes})"
+        )
+    n = cfg.ntrip
+    if n.caster and not n.mountpoint:
+        raise ConfigError(
+            f"ntrip.mountpoint is missing: ntrip.caster = {_show(n.caster)} needs one"
         )
     b = cfg.bandpass
     if b.low_rad_s >= b.high_rad_s:

@@ -30,10 +30,13 @@ from ..messages import Command, Frame
 from ..pipeline import Pipeline
 from ..protocol.control import encode
 from ..protocol.nmea import looks_like_nmea
+from ..protocol.nmea_fused import fused_gga
 from ..protocol.rosserial import RosserialDecoder
+from ..protocol.rtcm3 import MAX_FRAME
 from ..recording.rawlog import LogWriter
-from ..sinks.udp_serial import PoseOutput
+from ..sinks.udp_serial import PoseOutput, nmea_clock
 from ..sources.base import Source
+from ..sources.ntrip import NtripClient
 from ..sources.port import PortSource
 from ..sources.rosserial import RosserialSource
 from ..transport.clock import stamp
@@ -71,6 +74,7 @@ class Daemon:
         self.queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=QUEUE_SIZE)
         self.started = stamp()
         self.counts: Counter[str] = Counter()
+        self._heading_logged = 0  # estimator heading events already logged
         self.recorder: LogWriter | None = None
         self._record_warned = False
         self._serial_out: asyncio.Queue[bytes] | None = (
@@ -99,6 +103,8 @@ class Daemon:
             self.sources["odo"] = RosserialSource(
                 odo_port, dec.odo, self.record, self.queue, wall=time.time
             )
+        self.gps_port = gps_port
+        self.ntrip = NtripClient(cfg.ntrip, self._forward_correction, self._position_gga, self.log)
         self.control = ControlServer(cfg.control.socket, self.handle_request, cfg.control.group)
         self._stop = asyncio.Event()
 
@@ -172,6 +178,24 @@ class Daemon:
             return {"ok": False, "error": "daemon busy (queue full), try again"}
         return await asyncio.wait_for(fut, 5.0)
 
+    # -- RTK corrections --------------------------------------------------------------------
+
+    def _forward_correction(self, frame: bytes) -> bool:
+        """One RTCM frame to the receiver, whole, or dropped whole when more than
+        ``ntrip.max_queue_s`` of line time is already waiting for the port."""
+        port = self.gps_port
+        bytes_per_s = (port.baud or 115200) / 10  # 8N1: ten bits a byte
+        limit = max(2 * MAX_FRAME, int(bytes_per_s * self.cfg.ntrip.max_queue_s))
+        return port.write_nowait(frame, max_buffer=limit)
+
+    def _position_gga(self) -> bytes | None:
+        est = self.pipeline.estimator
+        pose = est.last_pose
+        if pose is None:
+            return None
+        utc, _ = nmea_clock(pose.t, est.last_fix)
+        return fused_gga(pose, utc, est.last_fix, self.cfg.gps.timeout_s)
+
     # -- the EKF task -----------------------------------------------------------------------
 
     async def ekf_loop(self) -> None:
@@ -186,6 +210,7 @@ class Daemon:
                 self.notifier.watchdog()
                 self.notifier.status(self.status_line())
                 self._keep_learned()
+                self._log_heading_events()
                 continue
             if cls is _Stop:
                 return
@@ -218,6 +243,15 @@ class Daemon:
             self.log.info("starting from learnt scales", path=str(keeper.path), **data)
         elif keeper.error is not None:
             self.log.warning("learnt state not used", path=str(keeper.path), error=keeper.error)
+
+    def _log_heading_events(self) -> None:
+        """Log the estimator's heading resets (and distrust) since the last tick."""
+        est = self.pipeline.estimator
+        new = est.heading_events_total - self._heading_logged
+        if new > 0:
+            for text in est.heading_events[-new:]:
+                self.log.warning("heading", event=text)
+            self._heading_logged = est.heading_events_total
 
     def _keep_learned(self) -> None:
         keeper = self.learned
@@ -332,6 +366,7 @@ class Daemon:
                 "calibrated": pose.calibrated,
                 "fix_age": None if pose.fix_age is None else round(pose.fix_age, 3),
             },
+            "ntrip": self.ntrip.status(now),
             "queue_depth": self.queue.qsize(),
             "outputs": self.output.stats(),
             "control": dict(self.control.counts) | {"clients": self.control.clients},
@@ -382,6 +417,8 @@ class Daemon:
         helpers = [asyncio.create_task(self.tick_loop(), name="tick")]
         if self._serial_out is not None:
             helpers.append(asyncio.create_task(self.serial_out_loop(), name="nmea-serial"))
+        if self.ntrip.enabled:
+            helpers.append(asyncio.create_task(self.ntrip.run(), name="ntrip"))
         self.notifier.ready(self.status_line())
         self.log.info(
             "started",
@@ -391,6 +428,9 @@ class Daemon:
             odometry=self.cfg.odometry.device,
             control=self.cfg.control.socket,
             udp=self.cfg.output.udp,
+            ntrip=f"{self.cfg.ntrip.caster}/{self.cfg.ntrip.mountpoint}"
+            if self.ntrip.enabled
+            else None,
         )
         stop_wait = asyncio.create_task(self._stop.wait(), name="stop")
         done, _ = await asyncio.wait(
