@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import tomllib
 from dataclasses import replace
@@ -68,6 +69,8 @@ def _tune(
 def test_tune_improves_a_bad_base_and_writes_a_config_check_config_accepts(
     tmp_path: Path, sim_log: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    png = tmp_path / "objective.png"
+    plot = ["--plot", str(png)] if importlib.util.find_spec("matplotlib") else []
     rc, out = _tune(
         tmp_path,
         [sim_log, sim_log],  # several logs of one robot: scored together
@@ -77,12 +80,14 @@ def test_tune_improves_a_bad_base_and_writes_a_config_check_config_accepts(
         "40",
         "--jobs",
         "2",
+        *plot,
     )
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     report = captured.out
     assert "objective (NLL per fix)" in report and "mean NIS" in report
     assert "3 keys on 2 log(s)" in captured.err
+    assert not plot or png.stat().st_size > 10_000
     text = out.read_text()
     # BASE's comments and layout are kept; the changed lines say what changed.
     assert text.startswith("# The robot's config (a deliberately bad receiver model).\n")
