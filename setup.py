@@ -9,6 +9,7 @@ setup(
         Extension(
             "msd700d.fusion._ekf7",
             ["msd700d/fusion/_ekf7.c"],
+            depends=["msd700d/fusion/_ekf_generated.h"],
             extra_compile_args=["-O2", "-Wall", "-Wextra"],
             libraries=["m"],  # sin, cos, exp, remainder: not every libpython pulls libm in
             optional=True,

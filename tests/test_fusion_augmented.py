@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from msd700d.fusion import _generated as gen
 from msd700d.fusion import augmented, motion
 from msd700d.fusion.augmented import AugmentedNoise, PyAugmentedEkf
 
@@ -41,6 +42,16 @@ def test_the_compiled_core_is_built():
 
 
 L2, L1, TAU = 0.325, 0.35, 30.0
+N = gen.N
+
+
+def _predict(s, v, w, dt):
+    """The generated transition f with its yaw wrapped."""
+    out = gen.transition(s, v, w, dt, TAU)[0]
+    out[2] = motion.wrap_angle(out[2])
+    return out
+
+
 NOISE = AugmentedNoise(0.03, 0.05, 0.002, 0.15, 0.1)
 
 
@@ -73,15 +84,30 @@ aug_states = st.tuples(
 def test_augmented_jacobians_match_finite_differences(p):
     yaw, k, c, v, w, dt = p
     s = [1.0, -2.0, yaw, k, c, 0.7, -0.4]
-    f, g = motion.augmented_jacobians(s, v, w, dt, TAU)
-    fd = _fd(lambda ss: motion.predict_augmented(ss, v, w, dt, TAU), s)
-    for i in range(7):
-        for j in range(7):
+    _s, f, g = gen.transition(s, v, w, dt, TAU)
+    fd = _fd(lambda ss: _predict(ss, v, w, dt), s)
+    for i in range(N):
+        for j in range(N):
             assert f[i][j] == pytest.approx(fd[i][j], abs=1e-6), (i, j)
-    fdg = _fd(lambda u: motion.predict_augmented(s, u[0], u[1], dt, TAU), [v, w])
-    for i in range(7):
+    fdg = _fd(lambda u: _predict(s, u[0], u[1], dt), [v, w])
+    for i in range(N):
         for j in range(2):
             assert g[i][j] == pytest.approx(fdg[i][j], abs=1e-6), (i, j)
+
+
+@settings(max_examples=200, deadline=None)
+@given(aug_states)
+def test_the_generated_motion_is_the_readable_arc_with_the_scales(p):
+    """The derivation's f moves the pose as ``motion.predict_state`` at (c·v, k·ω), keeps
+    the scales and decays the wander: an independent check of what sympy was told."""
+    yaw, k, c, v, w, dt = p
+    s = [1.0, -2.0, yaw, k, c, 0.7, -0.4]
+    got = _predict(s, v, w, dt)
+    x, y, yw = motion.predict_state(1.0, -2.0, yaw, c * v, k * w, dt)
+    assert got[0] == pytest.approx(x, abs=1e-12) and got[1] == pytest.approx(y, abs=1e-12)
+    assert motion.wrap_angle(got[2] - yw) == pytest.approx(0.0, abs=1e-12)
+    assert got[3:5] == [k, c]
+    assert got[5:7] == pytest.approx([0.7 * math.exp(-dt / TAU), -0.4 * math.exp(-dt / TAU)])
 
 
 @settings(max_examples=200, deadline=None)
@@ -89,28 +115,30 @@ def test_augmented_jacobians_match_finite_differences(p):
 def test_measurement_jacobians_match_finite_differences(p):
     yaw, k, c, v, w, _dt = p
     s = [1.0, -2.0, yaw, k, c, 0.7, -0.4]
-    _h, hj = motion.gps_measurement(s, L1)
-    fd = _fd(lambda ss: motion.gps_measurement(ss, L1)[0] + [0.0], s)  # pad: no angle row
+    h, hj = gen.gps_position(s, L1)
+    assert h == pytest.approx([1.0 + L1 * math.cos(yaw) + 0.7, -2.0 + L1 * math.sin(yaw) - 0.4])
+    fd = _fd(lambda ss: gen.gps_position(ss, L1)[0] + [0.0], s)  # pad: no angle row
     for i in range(2):
-        for j in range(7):
+        for j in range(N):
             assert hj[i][j] == pytest.approx(fd[i][j], abs=1e-6)
-    _hs, srow = motion.speed_measurement(s, L1, v, w)
+    hs, srow = gen.speed(s, L1, v, w)
+    assert hs == pytest.approx(math.hypot(c * v, k * w * L1))
+    hc, _row = gen.course(s, L1, v, w)
+    if hs > 0:
+        assert motion.wrap_angle(hc - yaw - math.atan2(k * w * L1, c * v)) == pytest.approx(0.0)
     if abs(v) > 0.05:
-        for j in range(7):
+        for j in range(N):
             hi, lo = list(s), list(s)
             hi[j] += 1e-6
             lo[j] -= 1e-6
-            d = (
-                motion.speed_measurement(hi, L1, v, w)[0]
-                - motion.speed_measurement(lo, L1, v, w)[0]
-            ) / 2e-6
+            d = (gen.speed(hi, L1, v, w)[0] - gen.speed(lo, L1, v, w)[0]) / 2e-6
             assert srow[j] == pytest.approx(d, abs=1e-5)
-        _hc, row = motion.course_measurement(s, L1, v, w)
+        _hc, row = gen.course(s, L1, v, w)
 
         def course(ss):
-            return [motion.course_measurement(ss, L1, v, w)[0]]
+            return [gen.course(ss, L1, v, w)[0]]
 
-        for j in range(7):
+        for j in range(N):
             hi, lo = list(s), list(s)
             hi[j] += 1e-6
             lo[j] -= 1e-6
@@ -120,7 +148,7 @@ def test_measurement_jacobians_match_finite_differences(p):
 
 def _reference_q(s, vl, vr, dt, n):
     v, w = motion.body_rates(vl, vr, L2)
-    _f, g = motion.augmented_jacobians(s, v, w, dt, TAU)
+    _s, _f, g = gen.transition(s, v, w, dt, TAU)
     sv, svw, sw = motion.wheel_input_covariance(
         vl, vr, L2, dt, n.wheel_sigma_mps, n.wheel_sigma_frac, n.yaw_rate_density, n.yaw_rate_frac
     )
@@ -145,15 +173,15 @@ class AugmentedReference(filterpy_ekf.ExtendedKalmanFilter):
 
     def predict_x(self, u=None):
         v, w, dt = u
-        self.x = np.array([motion.predict_augmented(list(self.x[:, 0]), v, w, dt, TAU)]).T
+        self.x = np.array([_predict(list(self.x[:, 0]), v, w, dt)]).T
 
 
 def _hx(x):
-    return np.array([motion.gps_measurement(list(x[:, 0]), L1)[0]]).T
+    return np.array([gen.gps_position(list(x[:, 0]), L1)[0]]).T
 
 
 def _hj(x):
-    return np.array(motion.gps_measurement(list(x[:, 0]), L1)[1])
+    return np.array(gen.gps_position(list(x[:, 0]), L1)[1])
 
 
 def _angle_residual(a, b):
@@ -187,7 +215,7 @@ def test_core_matches_filterpy_over_thousands_of_steps(Ekf):
         wr = vr + rng.normal(0, 0.02)
         v, w = motion.body_rates(wl, wr, L2)
         s = list(ref.x[:, 0])
-        f, _g = motion.augmented_jacobians(s, v, w, dt, TAU)
+        _s, f, _g = gen.transition(s, v, w, dt, TAU)
         ref.F = np.array(f)
         ref.Q = _reference_q(s, wl, wr, dt, NOISE) + _slow_q(dt)
         ref.predict(u=(v, w, dt))
@@ -204,10 +232,10 @@ def test_core_matches_filterpy_over_thousands_of_steps(Ekf):
             r = 0.05**2
 
             def hc(x, v=v, w=w):
-                return np.array([[motion.course_measurement(list(x[:, 0]), L1, v, w)[0]]])
+                return np.array([[motion.wrap_angle(gen.course(list(x[:, 0]), L1, v, w)[0])]])
 
             def hcj(x, v=v, w=w):
-                return np.array([motion.course_measurement(list(x[:, 0]), L1, v, w)[1]])
+                return np.array([gen.course(list(x[:, 0]), L1, v, w)[1]])
 
             core.update_course(z, r, v, w)
             ref.update(np.array([[z]]), hcj, hc, R=np.array([[r]]), residual=_angle_residual)
@@ -218,10 +246,10 @@ def test_core_matches_filterpy_over_thousands_of_steps(Ekf):
             rs = 0.05**2
 
             def hs(x, v=v, w=w):
-                return np.array([[motion.speed_measurement(list(x[:, 0]), L1, v, w)[0]]])
+                return np.array([[gen.speed(list(x[:, 0]), L1, v, w)[0]]])
 
             def hsj(x, v=v, w=w):
-                return np.array([motion.speed_measurement(list(x[:, 0]), L1, v, w)[1]])
+                return np.array([gen.speed(list(x[:, 0]), L1, v, w)[1]])
 
             assert core.update_speed(zs, rs, v, w)
             ref.update(np.array([[zs]]), hsj, hs, R=np.array([[rs]]))

@@ -92,11 +92,14 @@ def test_only_the_edge_reads_a_clock():
 
 
 def test_the_compiled_filter_core_is_pure_too():
-    """_ekf7.c includes the Python API and the maths, nothing that does I/O or reads a
-    clock, and calls none of the functions that would."""
+    """_ekf7.c includes the Python API, the maths and its generated model, nothing that
+    does I/O or reads a clock, and calls none of the functions that would."""
     src = (PKG / "fusion" / "_ekf7.c").read_text()
     includes = set(re.findall(r"^#include\s+[<\"]([^>\"]+)[>\"]", src, re.M))
-    assert includes == {"Python.h", "structmember.h", "math.h", "string.h"}, includes
+    assert includes == {"Python.h", "structmember.h", "math.h", "string.h", "_ekf_generated.h"}
+    generated = (PKG / "fusion" / "_ekf_generated.h").read_text()
+    assert set(re.findall(r"^#include\s+[<\"]([^>\"]+)[>\"]", generated, re.M)) == {"math.h"}
+    src += generated
     calls = set(re.findall(r"\b(\w+)\s*\(", src))
     banned = {
         "time",

@@ -1,11 +1,14 @@
-/* The estimator's 7-state EKF core in C: the same algebra as augmented.PyCore, line for
- * line, so a predict is ~0.3 µs and an update ~0.5 µs instead of ~20 / ~55 µs in Python.
+/* The estimator's EKF core in C: the same algebra as augmented.PyCore, so a predict is
+ * ~0.3 µs and an update ~0.5 µs instead of ~20 / ~55 µs in Python.
  *
- * State s = [x, y, yaw, k, c, bx, by], covariance p (7×7, row-major). See augmented.py for
- * the model; motion.py has it written readably, and the tests hold this file to both and to
- * FilterPy. Pure like the rest of fusion/: no I/O, no clock, no allocation in the hot path
- * (only the Python objects a caller asks for). Built as an optional extension: without a
- * compiler the pure-Python core is used.
+ * The model (prediction, covariance prediction, measurement functions and Jacobians) is
+ * generated from its symbolic derivation (tools/derive_ekf.py) into _ekf_generated.h, the
+ * same expressions the Python core runs from _generated.py; this file holds what is not
+ * the model: the guards, the angle wrap, the scale bounds, the Joseph update and the
+ * Python interface. The tests hold it to FilterPy and to the Python core. Pure like the
+ * rest of fusion/: no I/O, no clock, no allocation in the hot path (only the Python
+ * objects a caller asks for). Built as an optional extension: without a compiler the
+ * pure-Python core is used.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -13,10 +16,11 @@
 #include <math.h>
 #include <string.h>
 
-#define N 7
+#include "_ekf_generated.h"
+
+#define N EKF_N
 /* π as Python's math.pi (M_PI is not standard C). */
 #define PI 3.141592653589793
-enum { IX, IY, IYAW, IK, IC, IBX, IBY };
 
 typedef struct {
     PyObject_HEAD
@@ -94,112 +98,18 @@ static void predict(Core *self, double v_odo, double w_odo, double dt, double v_
     if (!(dt > 0.0) || !isfinite(dt) || !isfinite(v_odo) || !isfinite(w_odo) ||
         !isfinite(v_left) || !isfinite(v_right))
         return;
-    double *s = self->s;
-    double yaw = s[IYAW], k = s[IK], c = s[IC];
-    double w = k * w_odo;
-    double half = 0.5 * w * dt;
-    double sn_h, sc;
-    if (half != 0.0) {
-        sn_h = sin(half);
-        sc = sn_h / half;
-    } else {
-        sn_h = 0.0;
-        sc = 1.0;
-    }
-    double base = v_odo * dt * sc; /* the chord per unit speed scale */
-    double chord = c * base;
-    double phi = yaw + half;
-    double cp = cos(phi), sp = sin(phi);
-    double dx = chord * cp, dy = chord * sp;
-    s[IX] += dx;
-    s[IY] += dy;
-    yaw += w * dt;
+    double in[3] = {0.0, 0.0, 0.0}, q[3] = {0.0, 0.0, 0.0};
+    if (self->document_noise)
+        ekf_document_noise(self->document_sigma, self->l2, dt, q);
+    else
+        ekf_wheel_input_covariance(v_left, v_right, dt, self->l2, self->wheel_sigma_mps,
+                                   self->wheel_sigma_frac, self->yaw_rate_density,
+                                   self->yaw_rate_frac, in);
+    ekf_predict(self->s, self->p, v_odo, w_odo, dt, self->tau_b, in[0], in[1], in[2], q[0],
+                q[1], q[2], self->k_density, self->c_density, self->bias_var, self->s, self->p);
+    double yaw = self->s[IYAW];
     if (yaw > PI || yaw <= -PI)
-        yaw = wrap_angle(yaw);
-    s[IYAW] = yaw;
-    double fb = exp(-dt / self->tau_b);
-    s[IBX] *= fb;
-    s[IBY] *= fb;
-
-    /* ∂chord/∂ω through sinc, then the Jacobian's yaw, k and c columns. */
-    double dsc;
-    if (-1e-2 < half && half < 1e-2) {
-        double h2 = half * half;
-        dsc = half * (-1.0 / 3.0 + h2 * (1.0 / 30.0 - h2 / 840.0));
-    } else {
-        dsc = (half * cos(half) - sn_h) / (half * half);
-    }
-    double hdt = 0.5 * dt;
-    double dchord_dw = c * v_odo * dt * dsc * hdt;
-    double gw0 = cp * dchord_dw - dy * hdt; /* ∂(x, y)/∂ω */
-    double gw1 = sp * dchord_dw + dx * hdt;
-    double f02 = -dy, f12 = dx;
-    double f03 = gw0 * w_odo, f13 = gw1 * w_odo, f23 = dt * w_odo;
-    double f04 = base * cp, f14 = base * sp;
-
-    /* P ← F P Fᵀ: F is the identity but for those columns and the wander's decay, so
-     * A = F P is three row combinations and two scalings, and A Fᵀ the same on columns. */
-    double *p = self->p;
-    double a[N * N];
-    for (int j = 0; j < N; j++) {
-        double x2 = p[2 * N + j], x3 = p[3 * N + j], x4 = p[4 * N + j];
-        a[0 * N + j] = p[0 * N + j] + f02 * x2 + f03 * x3 + f04 * x4;
-        a[1 * N + j] = p[1 * N + j] + f12 * x2 + f13 * x3 + f14 * x4;
-        a[2 * N + j] = x2 + f23 * x3;
-        a[3 * N + j] = x3;
-        a[4 * N + j] = x4;
-        a[5 * N + j] = fb * p[5 * N + j];
-        a[6 * N + j] = fb * p[6 * N + j];
-    }
-    for (int i = 0; i < N; i++) {
-        const double *b = a + i * N;
-        double *r = p + i * N;
-        r[0] = b[0] + f02 * b[2] + f03 * b[3] + f04 * b[4];
-        r[1] = b[1] + f12 * b[2] + f13 * b[3] + f14 * b[4];
-        r[2] = b[2] + f23 * b[3];
-        r[3] = b[3];
-        r[4] = b[4];
-        r[5] = fb * b[5];
-        r[6] = fb * b[6];
-    }
-
-    if (self->document_noise) {
-        double q = self->document_sigma * dt;
-        double hq = self->document_sigma / self->l2;
-        p[0] += q * q;
-        p[8] += q * q;
-        p[16] += hq * hq;
-    } else {
-        double sl = self->wheel_sigma_mps + self->wheel_sigma_frac * fabs(v_left);
-        double sr = self->wheel_sigma_mps + self->wheel_sigma_frac * fabs(v_right);
-        double inv_dt = 1.0 / dt;
-        double ql = sl * sl * inv_dt, qr = sr * sr * inv_dt;
-        double inv_l2 = 1.0 / self->l2;
-        double sv = 0.25 * (ql + qr);
-        double svw = 0.5 * (qr - ql) * inv_l2;
-        double wk = self->yaw_rate_frac * (v_right - v_left) * inv_l2;
-        double sw = (ql + qr) * inv_l2 * inv_l2 + (self->yaw_rate_density + wk * wk) * inv_dt;
-        /* G = ∂f/∂(v_odo, ω_odo): the (v, ω) columns scaled by c and k. */
-        double g00 = cp * dt * sc * c, g10 = sp * dt * sc * c;
-        double g01 = gw0 * k, g11 = gw1 * k, g21 = dt * k;
-        double m00 = sv * g00 + svw * g01, m01 = svw * g00 + sw * g01;
-        double m10 = sv * g10 + svw * g11, m11 = svw * g10 + sw * g11;
-        double q01 = g10 * m00 + g11 * m01, q02 = g21 * m01, q12 = g21 * m11;
-        p[0] += g00 * m00 + g01 * m01;
-        p[1] += q01;
-        p[7] += q01;
-        p[8] += g10 * m10 + g11 * m11;
-        p[2] += q02;
-        p[14] += q02;
-        p[9] += q12;
-        p[15] += q12;
-        p[16] += g21 * g21 * sw;
-    }
-    double qb = self->bias_var * (1.0 - fb * fb);
-    p[24] += self->k_density * dt;
-    p[32] += self->c_density * dt;
-    p[40] += qb;
-    p[48] += qb;
+        self->s[IYAW] = wrap_angle(yaw);
 }
 
 static PyObject *Core_predict(Core *self, PyObject *const *args, Py_ssize_t nargs)
@@ -376,11 +286,9 @@ static PyObject *Core_update_position(Core *self, PyObject *const *args, Py_ssiz
     int hfp;
     if (update_args(args, nargs, kwnames, 3, a, &gate, &hfp, "update_position") < 0)
         return NULL;
-    const double *s = self->s;
-    double l1 = self->l1, cy = cos(s[IYAW]), sy = sin(s[IYAW]);
-    double y[2] = {a[0] - (s[IX] + l1 * cy + s[IBX]), a[1] - (s[IY] + l1 * sy + s[IBY])};
-    double H[2 * N] = {1.0, 0.0, -l1 * sy, 0.0, 0.0, 1.0, 0.0,
-                       0.0, 1.0, l1 * cy,  0.0, 0.0, 0.0, 1.0};
+    double h[2], H[2 * N];
+    ekf_gps_position(self->s, self->l1, h, H);
+    double y[2] = {a[0] - h[0], a[1] - h[1]};
     double R[4] = {a[2], 0.0, 0.0, a[2]};
     static const char freeze_heading[N] = {0, 0, 1, 1, 0, 0, 0};
     return PyBool_FromLong(update(self, 2, y, H, R, gate, hfp ? NULL : freeze_heading));
@@ -389,15 +297,8 @@ static PyObject *Core_update_position(Core *self, PyObject *const *args, Py_ssiz
 static void course_prediction(const Core *self, double v_odo, double w_odo, double *h,
                               double *row)
 {
-    const double *s = self->s;
-    double a = s[IK] * w_odo * self->l1;
-    double b = s[IC] * v_odo;
-    double d = a * a + b * b;
-    *h = wrap_angle(s[IYAW] + atan2(a, b));
-    memset(row, 0, N * sizeof(double));
-    row[IYAW] = 1.0;
-    row[IK] = d > 0 ? (w_odo * self->l1 * b) / d : 0.0;
-    row[IC] = d > 0 ? (-a * v_odo) / d : 0.0;
+    ekf_course(self->s, self->l1, v_odo, w_odo, h, row);
+    *h = wrap_angle(*h);
 }
 
 /* The antenna's speed over ground |(c·v, k·ω·L1)| and its H row: GPS measures it from
@@ -405,13 +306,7 @@ static void course_prediction(const Core *self, double v_odo, double w_odo, doub
 static void speed_prediction(const Core *self, double v_odo, double w_odo, double *h,
                              double *row)
 {
-    const double *s = self->s;
-    double a = s[IK] * w_odo * self->l1;
-    double b = s[IC] * v_odo;
-    *h = hypot(a, b);
-    memset(row, 0, N * sizeof(double));
-    row[IK] = *h > 0 ? (a * w_odo * self->l1) / *h : 0.0;
-    row[IC] = *h > 0 ? (b * v_odo) / *h : 0.0;
+    ekf_speed(self->s, self->l1, v_odo, w_odo, h, row);
 }
 
 /* The Python side of a 1-D measurement of the motion (course or speed over ground):
@@ -474,8 +369,9 @@ static PyObject *Core_update_yaw(Core *self, PyObject *const *args, Py_ssize_t n
     double a[2], gate;
     if (update_args(args, nargs, kwnames, 2, a, &gate, NULL, "update_yaw") < 0)
         return NULL;
-    double y = wrap_angle(a[0] - self->s[IYAW]);
-    double row[N] = {0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0};
+    double h, row[N];
+    ekf_heading(self->s, &h, row);
+    double y = wrap_angle(a[0] - h);
     return PyBool_FromLong(update(self, 1, &y, row, &a[1], gate, NULL));
 }
 

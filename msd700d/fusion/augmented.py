@@ -12,10 +12,13 @@ State s = [x, y, yaw, k, c, bx, by] (see ``fusion.motion``, "the augmented model
   constant τ and stationary variance set from the current fix sigma, so consecutive
   fixes are not treated as independent.
 
-Prediction uses the arc motion with (c·v_odo, k·ω_odo); its Jacobians F = ∂f/∂s and
-G = ∂f/∂(v_odo, ω_odo) are written out by hand below and checked against the readable
-``motion.augmented_jacobians`` and finite differences in the tests; the FilterPy oracle
-test drives ``filterpy.kalman.ExtendedKalmanFilter`` with the same model.
+Prediction uses the arc motion with (c·v_odo, k·ω_odo). The model is written once, in
+``tools/derive_ekf.py``: sympy derives its Jacobians F = ∂f/∂s and G = ∂f/∂(v_odo,
+ω_odo), the covariance prediction and the measurement functions with their Jacobians, and
+prints them as ``_generated.py`` (used here) and ``_ekf_generated.h`` (compiled into the C
+core). The tests check the generated Jacobians against finite differences, the motion
+against ``motion.predict_state``, and drive ``filterpy.kalman.ExtendedKalmanFilter`` with
+the same model as an oracle for the filter's algebra.
 
 Two cores carry the same algebra behind one interface: the compiled ``_ekf7.Core``
 (``_ekf7.c``, ~0.3 µs a predict) and :class:`PyCore` below, plain floats on a flat
@@ -33,6 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _generated as _gen
+from ._generated import IBX, IBY, IC, IK, IX, IY, IYAW, N
 from .motion import wrap_angle
 
 try:
@@ -40,12 +45,11 @@ try:
 except ImportError:  # pragma: no cover - built without a compiler
     _ekf7 = None
 
-N = 7
-IX, IY, IYAW, IK, IC, IBX, IBY = range(N)
+__all__ = ["IBX", "IBY", "IC", "IK", "IX", "IY", "IYAW", "N"]
 
-_sin = math.sin
-_cos = math.cos
-_exp = math.exp
+_predict = _gen.predict
+_wheel_input_covariance = _gen.wheel_input_covariance
+_document_noise = _gen.document_noise
 _isfinite = math.isfinite
 _PI = math.pi
 
@@ -174,129 +178,36 @@ class PyCore:
         No time (dt ≤ 0) or a non-finite input is no motion: nothing changes."""
         if not (dt > 0.0 and _isfinite(dt) and _isfinite(v_odo + w_odo + v_left + v_right)):
             return
-        s = self.s
-        yaw, k, c = s[IYAW], s[IK], s[IC]
-        w = k * w_odo
-        half = 0.5 * w * dt
-        if half != 0.0:
-            sn_h = _sin(half)
-            sc = sn_h / half
-        else:
-            sn_h = 0.0
-            sc = 1.0
-        base = v_odo * dt * sc  # the chord per unit speed scale
-        chord = c * base
-        phi = yaw + half
-        cp = _cos(phi)
-        sp = _sin(phi)
-        dx = chord * cp
-        dy = chord * sp
-        s[IX] += dx
-        s[IY] += dy
-        yaw += w * dt
-        if yaw > _PI or yaw <= -_PI:
-            yaw = wrap_angle(yaw)
-        s[IYAW] = yaw
-        fb = _exp(-dt / self.tau_b)
-        s[IBX] *= fb
-        s[IBY] *= fb
-
-        # ∂chord/∂ω (through sinc) and the Jacobian columns for yaw, k, c.
-        if -1e-2 < half < 1e-2:
-            h2 = half * half
-            dsc = half * (-1.0 / 3.0 + h2 * (1.0 / 30.0 - h2 / 840.0))
-        else:
-            dsc = (half * _cos(half) - sn_h) / (half * half)
-        hdt = 0.5 * dt
-        dchord_dw = c * v_odo * dt * dsc * hdt
-        gw0 = cp * dchord_dw - dy * hdt  # ∂(x, y)/∂ω
-        gw1 = sp * dchord_dw + dx * hdt
-        f02 = -dy
-        f12 = dx
-        f03 = gw0 * w_odo
-        f13 = gw1 * w_odo
-        f23 = dt * w_odo
-        f04 = base * cp
-        f14 = base * sp
-        # P ← F P Fᵀ on the flat row-major list: F is the identity but for the yaw, k and
-        # c columns of the first three rows and the wander's decay, so A = F P is three
-        # row combinations and two scalings, and A Fᵀ the same on columns.
-        p = self._p
-        r2 = p[14:21]
-        r3 = p[21:28]
-        r4 = p[28:35]
-        a0 = [
-            x0 + f02 * x2 + f03 * x3 + f04 * x4
-            for x0, x2, x3, x4 in zip(p[0:7], r2, r3, r4, strict=True)
-        ]
-        a1 = [
-            x1 + f12 * x2 + f13 * x3 + f14 * x4
-            for x1, x2, x3, x4 in zip(p[7:14], r2, r3, r4, strict=True)
-        ]
-        a2 = [x2 + f23 * x3 for x2, x3 in zip(r2, r3, strict=True)]
-        a5 = [fb * x for x in p[35:42]]
-        a6 = [fb * x for x in p[42:49]]
-        P: list[float] = []
-        ext = P.extend
-        for b0, b1, b2, b3, b4, b5, b6 in (a0, a1, a2, r3, r4, a5, a6):
-            ext(
-                (
-                    b0 + f02 * b2 + f03 * b3 + f04 * b4,
-                    b1 + f12 * b2 + f13 * b3 + f14 * b4,
-                    b2 + f23 * b3,
-                    b3,
-                    b4,
-                    fb * b5,
-                    fb * b6,
-                )
-            )
-
         wheel_mps, wheel_frac, yaw_density, yaw_frac, document_sigma = self._noise
         if self.document_noise:
-            q = document_sigma * dt
-            hq = document_sigma / self.l2
-            P[0] += q * q
-            P[8] += q * q
-            P[16] += hq * hq
+            sv = svw = sw = 0.0
+            qx, qy, qyaw = _document_noise(document_sigma, self.l2, dt)
         else:
-            sl = wheel_mps + wheel_frac * abs(v_left)
-            sr = wheel_mps + wheel_frac * abs(v_right)
-            inv_dt = 1.0 / dt
-            ql = sl * sl * inv_dt
-            qr = sr * sr * inv_dt
-            inv_l2 = 1.0 / self.l2
-            sv = 0.25 * (ql + qr)
-            svw = 0.5 * (qr - ql) * inv_l2
-            wk = yaw_frac * (v_right - v_left) * inv_l2
-            sw = (ql + qr) * inv_l2 * inv_l2 + (yaw_density + wk * wk) * inv_dt
-            # G = ∂f/∂(v_odo, ω_odo): the (v, ω) columns scaled by c and k.
-            g00 = cp * dt * sc * c
-            g10 = sp * dt * sc * c
-            g01 = gw0 * k
-            g11 = gw1 * k
-            g21 = dt * k
-            m00 = sv * g00 + svw * g01
-            m01 = svw * g00 + sw * g01
-            m10 = sv * g10 + svw * g11
-            m11 = svw * g10 + sw * g11
-            q01 = g10 * m00 + g11 * m01
-            q02 = g21 * m01
-            q12 = g21 * m11
-            P[0] += g00 * m00 + g01 * m01
-            P[1] += q01
-            P[7] += q01
-            P[8] += g10 * m10 + g11 * m11
-            P[2] += q02
-            P[14] += q02
-            P[9] += q12
-            P[15] += q12
-            P[16] += g21 * g21 * sw
-        qb = self.bias_var * (1.0 - fb * fb)
-        P[24] += self.k_density * dt
-        P[32] += self.c_density * dt
-        P[40] += qb
-        P[48] += qb
-        self._p = P
+            sv, svw, sw = _wheel_input_covariance(
+                v_left, v_right, dt, self.l2, wheel_mps, wheel_frac, yaw_density, yaw_frac
+            )
+            qx = qy = qyaw = 0.0
+        s, self._p = _predict(
+            self.s,
+            self._p,
+            v_odo,
+            w_odo,
+            dt,
+            self.tau_b,
+            sv,
+            svw,
+            sw,
+            qx,
+            qy,
+            qyaw,
+            self.k_density,
+            self.c_density,
+            self.bias_var,
+        )
+        yaw = s[IYAW]
+        if yaw > _PI or yaw <= -_PI:
+            s[IYAW] = wrap_angle(yaw)
+        self.s = s
 
     # -- updates ------------------------------------------------------------------------
 
@@ -357,30 +268,16 @@ class PyCore:
     ) -> bool:
         """Fuse an antenna fix (east, north) whose white error has variance r_var (m²)
         per axis; h = position of the antenna L1 ahead of the axle + the wander."""
-        s = self.s
-        l1 = self.l1
-        cy = _cos(s[IYAW])
-        sy = _sin(s[IYAW])
-        y = np.array([zx - (s[IX] + l1 * cy + s[IBX]), zy - (s[IY] + l1 * sy + s[IBY])])
-        H = np.array(
-            [
-                [1.0, 0.0, -l1 * sy, 0.0, 0.0, 1.0, 0.0],
-                [0.0, 1.0, l1 * cy, 0.0, 0.0, 0.0, 1.0],
-            ]
-        )
+        h, H = _gen.gps_position(self.s, self.l1)
+        y = np.array([zx - h[0], zy - h[1]])
         frozen = () if heading_from_position else (IYAW, IK)
-        return self._update(y, H, np.array([[r_var, 0.0], [0.0, r_var]]), gate, frozen)
+        return self._update(y, np.array(H), np.array([[r_var, 0.0], [0.0, r_var]]), gate, frozen)
 
     def course_prediction(self, v_odo: float, w_odo: float) -> tuple[float, list[float]]:
-        """(h, H row) of the antenna's course over ground; see motion.course_measurement."""
-        s = self.s
-        a = s[IK] * w_odo * self.l1
-        b = s[IC] * v_odo
-        d = a * a + b * b
-        h = wrap_angle(s[IYAW] + math.atan2(a, b))
-        dk = (w_odo * self.l1 * b) / d if d > 0 else 0.0
-        dc = (-a * v_odo) / d if d > 0 else 0.0
-        return h, [0.0, 0.0, 1.0, dk, dc, 0.0, 0.0]
+        """(h, H row) of the antenna's course over ground (rad, CCW from east): the
+        direction of the antenna's velocity, yaw itself driving straight."""
+        h, row = _gen.course(self.s, self.l1, v_odo, w_odo)
+        return wrap_angle(h), row
 
     def update_course(
         self, course: float, r_var: float, v_odo: float, w_odo: float, gate: float = math.inf
@@ -391,14 +288,9 @@ class PyCore:
         return self._update(y, np.array([row]), np.array([[r_var]]), gate)
 
     def speed_prediction(self, v_odo: float, w_odo: float) -> tuple[float, list[float]]:
-        """(h, H row) of the antenna's speed over ground; see motion.speed_measurement."""
-        s = self.s
-        a = s[IK] * w_odo * self.l1
-        b = s[IC] * v_odo
-        h = math.hypot(a, b)
-        dk = (a * w_odo * self.l1) / h if h > 0 else 0.0
-        dc = (b * v_odo) / h if h > 0 else 0.0
-        return h, [0.0, 0.0, 0.0, dk, dc, 0.0, 0.0]
+        """(h, H row) of the antenna's speed over ground (m/s): GPS measures it from the
+        carrier's Doppler shift, free of the wander, so it observes the speed scale c."""
+        return _gen.speed(self.s, self.l1, v_odo, w_odo)
 
     def update_speed(
         self, speed: float, r_var: float, v_odo: float, w_odo: float, gate: float = math.inf
@@ -410,10 +302,9 @@ class PyCore:
 
     def update_yaw(self, yaw: float, r_var: float, gate: float = math.inf) -> bool:
         """Fuse a direct heading measurement (the A→B calibration's result)."""
-        y = np.array([wrap_angle(yaw - self.s[IYAW])])
-        row = np.zeros((1, N))
-        row[0, IYAW] = 1.0
-        return self._update(y, row, np.array([[r_var]]), gate)
+        h, row = _gen.heading(self.s)
+        y = np.array([wrap_angle(yaw - h)])
+        return self._update(y, np.array([row]), np.array([[r_var]]), gate)
 
 
 class _Filter:

@@ -13,6 +13,11 @@ Over a step of dt the mean speed error then has variance σ²·(1 s)/dt, and pro
 it through the motion's Jacobian G = ∂f/∂(v, ω) (∝ dt) gives a Q that grows linearly
 with dt, as a random walk must — unlike the document's Q, whose heading term (σ/L2)² is
 added per step whatever dt is.
+
+This is the pose's kinematics written readably, for tools and as the tests' reference. The
+filter's model (these kinematics with the learnt scales, the receiver's wander and the
+measurement functions) is derived symbolically once, in ``tools/derive_ekf.py``, which
+generates the code both filter cores run (``fusion._generated``, ``_ekf_generated.h``).
 """
 
 from __future__ import annotations
@@ -130,93 +135,3 @@ def document_process_noise(sigma_odo: float, wheel_base: float, dt: float) -> li
     q = sigma_odo * dt
     h = sigma_odo / wheel_base
     return [q * q, q * q, h * h]
-
-
-# -- the augmented model (msd700d.fusion.augmented), written readably ----------------------
-#
-# State s = [x, y, yaw, k, c, bx, by]: k scales the odometry yaw rate (ω = k·ω_odo; a
-# skid-steer's effective track is L2/k), c scales its speed (v = c·v_odo), (bx, by) is the
-# GPS receiver's slowly wandering error, a first-order Gauss–Markov process with time
-# constant τ: b ← e^(−dt/τ)·b.
-
-N_AUG = 7
-
-
-def predict_augmented(
-    s: list[float], v_odo: float, w_odo: float, dt: float, tau_b: float
-) -> list[float]:
-    """The augmented state after one odometry step."""
-    x, y, yaw, k, c, bx, by = s
-    x, y, yaw = predict_state(x, y, yaw, c * v_odo, k * w_odo, dt)
-    phi = math.exp(-dt / tau_b)
-    return [x, y, yaw, k, c, phi * bx, phi * by]
-
-
-def augmented_jacobians(
-    s: list[float], v_odo: float, w_odo: float, dt: float, tau_b: float
-) -> tuple[list[list[float]], list[list[float]]]:
-    """(F, G): ∂f/∂s (7×7) and ∂f/∂(v_odo, ω_odo) (7×2) of :func:`predict_augmented`."""
-    _x, _y, yaw, k, c, _bx, _by = s
-    v, w = c * v_odo, k * w_odo
-    f3 = state_jacobian(yaw, v, w, dt)
-    g3 = input_jacobian(yaw, v, w, dt)  # ∂/∂(v, ω); chain rule to k, c and the odometry
-    phi = math.exp(-dt / tau_b)
-    f = [[1.0 if i == j else 0.0 for j in range(N_AUG)] for i in range(N_AUG)]
-    for i in range(3):
-        f[i][2] = f3[i][2]
-        f[i][3] = g3[i][1] * w_odo
-        f[i][4] = g3[i][0] * v_odo
-    f[5][5] = f[6][6] = phi
-    g = [[0.0, 0.0] for _ in range(N_AUG)]
-    for i in range(3):
-        g[i][0] = g3[i][0] * c
-        g[i][1] = g3[i][1] * k
-    return f, g
-
-
-def gps_measurement(s: list[float], l1: float) -> tuple[list[float], list[list[float]]]:
-    """(h, H): the antenna position with the receiver's wander, and its Jacobian."""
-    x, y, yaw, _k, _c, bx, by = s
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    h = [x + l1 * cy + bx, y + l1 * sy + by]
-    hj = [
-        [1.0, 0.0, -l1 * sy, 0.0, 0.0, 1.0, 0.0],
-        [0.0, 1.0, l1 * cy, 0.0, 0.0, 0.0, 1.0],
-    ]
-    return h, hj
-
-
-def course_measurement(
-    s: list[float], l1: float, v_odo: float, w_odo: float
-) -> tuple[float, list[float]]:
-    """(h, H): the direction of the antenna's velocity (rad, CCW from east).
-
-    The antenna L1 ahead of the axle moves at (c·v, k·ω·L1) in the body frame, so its
-    course is yaw + atan2(k·ω·L1, c·v) — yaw itself when driving straight, yaw + π in
-    reverse.
-    """
-    _x, _y, yaw, k, c, _bx, _by = s
-    a = k * w_odo * l1
-    b = c * v_odo
-    d = a * a + b * b
-    h = wrap_angle(yaw + math.atan2(a, b))
-    dk = (w_odo * l1 * b) / d if d > 0 else 0.0
-    dc = (-a * v_odo) / d if d > 0 else 0.0
-    return h, [0.0, 0.0, 1.0, dk, dc, 0.0, 0.0]
-
-
-def speed_measurement(
-    s: list[float], l1: float, v_odo: float, w_odo: float
-) -> tuple[float, list[float]]:
-    """(h, H): the antenna's speed over ground (m/s), |(c·v, k·ω·L1)|.
-
-    GPS measures it from the carrier's Doppler shift, free of the slowly wandering
-    position error, so it observes the odometry's speed scale c directly.
-    """
-    _x, _y, _yaw, k, c, _bx, _by = s
-    a = k * w_odo * l1
-    b = c * v_odo
-    h = math.hypot(a, b)
-    dk = (a * w_odo * l1) / h if h > 0 else 0.0
-    dc = (b * v_odo) / h if h > 0 else 0.0
-    return h, [0.0, 0.0, 0.0, dk, dc, 0.0, 0.0]
