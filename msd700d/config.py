@@ -159,12 +159,38 @@ class FilterConfig:
         "1/s",
         _non_negative,
     )
+    wheel_asymmetry_sigma: float = _key(
+        0.01,
+        "1-sigma of the initial left/right wheel asymmetry a (the right wheel reads "
+        "1 + a/2, the left 1 - a/2 times its true speed, so the odometry's yaw rate is off "
+        "by a x speed / wheel_base_m: a 2 % asymmetry reads a straight at 0.7 m/s as a "
+        "2.5 deg/s turn). Learnt online from the course, chords and fixes; 0 = fixed at 0, "
+        "not learnt.",
+        "",
+        _non_negative,
+    )
+    wheel_asymmetry_density: float = _key(
+        1e-8,
+        "Random walk of the wheel asymmetry (tyre wear and pressure change it slowly).",
+        "1/s",
+        _non_negative,
+    )
+    wheel_asymmetry_max: float = _key(
+        0.06,
+        "Physical bound of |wheel asymmetry|: beyond it the odometry is broken, not "
+        "miscalibrated. An estimate on the bound is held there and reported (status "
+        "at_bound, a warning, counter bound_hit:wheel_asymmetry), as are the yaw-rate and "
+        "speed scales on theirs (0.2..1.5, 0.5..1.5).",
+        "",
+        _positive,
+    )
     learned_state_file: str = _key(
         "auto",
         "Where the daemon keeps what it learnt about the robot (the yaw-rate and speed "
-        "scales) across restarts, so the first turn after a restart does not relearn the "
-        'skid: a path; "auto" = learned.json in the systemd StateDirectory when run as '
-        'the service, else none; "" = off. Replay and sim never use it.',
+        "scales, the wheel asymmetry) across restarts, so the first turn after a restart "
+        'does not relearn the skid: a path; "auto" = learned.json in the systemd '
+        'StateDirectory when run as the service, else none; "" = off. Replay and sim '
+        "never use it.",
     )
     history_s: float = _key(
         2.0,

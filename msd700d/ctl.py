@@ -87,6 +87,22 @@ def _fmt_status(s: dict[str, Any]) -> str:
         lines.append(
             f"learnt    yaw-rate scale {est['yaw_rate_scale']:.3f} (effective track "
             f"{est['effective_track_m']:.3f} m), speed scale {est['speed_scale']:.3f}"
+            + (
+                f", wheel asymmetry {100 * est['wheel_asymmetry']:+.2f} % "
+                f"(± {100 * est['sigma_wheel_asymmetry']:.2f} %)"
+                if "wheel_asymmetry" in est
+                else ""
+            )
+        )
+        if est.get("at_bound"):
+            lines.append(
+                "          AT BOUND (held there, check the robot): " + ", ".join(est["at_bound"])
+            )
+    turning = est.get("odometry_turning_at_standstill")
+    if turning:
+        lines.append(
+            f"odometry  reports turning at standstill ({turning['windows']} s, last "
+            f"{turning['last_yaw_rate_deg_s']} °/s): a controller or encoder fault, not learnt"
         )
     learned = s.get("learned_state")
     if learned:

@@ -71,7 +71,13 @@ class Daemon:
         self.notifier = notifier or Notifier()
         self.pipeline = Pipeline(cfg)
         path = learned_state.resolve(cfg.filter.learned_state_file)
-        self.learned = None if path is None else learned_state.Keeper(path, cfg.robot.wheel_base_m)
+        self.learned = (
+            None
+            if path is None
+            else learned_state.Keeper(
+                path, cfg.robot.wheel_base_m, asym_max=cfg.filter.wheel_asymmetry_max
+            )
+        )
         self._learned_save: asyncio.Task[None] | None = None
         self.queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=QUEUE_SIZE)
         self.started = stamp()
@@ -192,6 +198,8 @@ class Daemon:
                 self.notifier.watchdog()
                 self.notifier.status(self.status_line())
                 self._keep_learned()
+                for message, fields in est.take_warnings():
+                    self.log.warning(message, **fields)
                 continue
             if cls is _Stop:
                 return

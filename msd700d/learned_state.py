@@ -12,11 +12,14 @@ renamed over the old one), 0644::
 
     {"msd700d_learned": 1, "wheel_base_m": 0.325, "yaw_rate_scale": 0.667,
      "yaw_rate_scale_sigma": 0.012, "speed_scale": 1.0, "speed_scale_sigma": 0.0,
+     "wheel_asymmetry": 0.0183, "wheel_asymmetry_sigma": 0.0011,
      "saved_utc": "2026-12-13T16:20:00Z"}
 
-A file for another wheel base (the robot's geometry changed), of an unknown version, or
-with values outside the filter's physical ranges is refused with the reason; the daemon
-logs it and starts from the config. No clock is read here: the caller passes the time.
+The left/right wheel asymmetry was added later: a file without it is still read (the
+asymmetry then starts from the config). A file for another wheel base (the robot's
+geometry changed), of an unknown version, or with values outside the filter's physical
+ranges is refused with the reason; the daemon logs it and starts from the config. No
+clock is read here: the caller passes the time.
 """
 
 from __future__ import annotations
@@ -29,10 +32,11 @@ from pathlib import Path
 from typing import Any
 
 from .durable import fsync_dir
-from .fusion.augmented import C_RANGE, K_RANGE
+from .fusion.augmented import ASYM_MAX, C_RANGE, K_RANGE
 
 VERSION = 1
 FIELDS = ("yaw_rate_scale", "yaw_rate_scale_sigma", "speed_scale", "speed_scale_sigma")
+OPTIONAL = ("wheel_asymmetry", "wheel_asymmetry_sigma")
 
 
 class LearnedStateError(ValueError):
@@ -52,8 +56,9 @@ def resolve(setting: str, environ: dict[str, str] | None = None) -> Path | None:
     return Path(setting)
 
 
-def check(data: Any, wheel_base_m: float) -> dict[str, float]:
-    """The learnt values of a parsed file, or LearnedStateError saying what is wrong."""
+def check(data: Any, wheel_base_m: float, asym_max: float = ASYM_MAX) -> dict[str, float]:
+    """The learnt values of a parsed file, or LearnedStateError saying what is wrong.
+    ``asym_max`` is the configured bound of the wheel asymmetry."""
     if not isinstance(data, dict) or data.get("msd700d_learned") != VERSION:
         raise LearnedStateError(f"not a version-{VERSION} msd700d learned-state file")
     wb = data.get("wheel_base_m")
@@ -63,12 +68,16 @@ def check(data: Any, wheel_base_m: float) -> dict[str, float]:
             "robot's geometry changed, so its learnt scales do not apply"
         )
     out: dict[str, float] = {}
-    for key in FIELDS:
+    optional = OPTIONAL if all(k in data for k in OPTIONAL) else ()
+    for key in FIELDS + optional:
         v = data.get(key)
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise LearnedStateError(f"{key} = {v!r}: expected a finite number")
         out[key] = float(v)
-    for key, (lo, hi) in (("yaw_rate_scale", K_RANGE), ("speed_scale", C_RANGE)):
+    ranges = [("yaw_rate_scale", K_RANGE), ("speed_scale", C_RANGE)]
+    if optional:
+        ranges.append(("wheel_asymmetry", (-asym_max, asym_max)))
+    for key, (lo, hi) in ranges:
         if not lo <= out[key] <= hi:
             raise LearnedStateError(f"{key} = {out[key]!r}: expected {lo}..{hi}")
         if out[f"{key}_sigma"] < 0:
@@ -76,7 +85,7 @@ def check(data: Any, wheel_base_m: float) -> dict[str, float]:
     return out
 
 
-def load(path: Path, wheel_base_m: float) -> dict[str, float] | None:
+def load(path: Path, wheel_base_m: float, asym_max: float = ASYM_MAX) -> dict[str, float] | None:
     """The learnt values in ``path``; None if there is no file yet. Raises
     LearnedStateError (unreadable, not JSON, or refused by :func:`check`)."""
     try:
@@ -89,13 +98,13 @@ def load(path: Path, wheel_base_m: float) -> dict[str, float] | None:
         data = json.loads(text)
     except json.JSONDecodeError as e:
         raise LearnedStateError(f"{path} is not JSON: {e}") from None
-    return check(data, wheel_base_m)
+    return check(data, wheel_base_m, asym_max)
 
 
 def save(path: Path, learned: dict[str, float], wheel_base_m: float, saved_utc: str) -> None:
     """Write ``learned`` atomically; OSError propagates (the caller logs and goes on)."""
     body = {"msd700d_learned": VERSION, "wheel_base_m": wheel_base_m}
-    body |= {k: round(float(learned[k]), 6) for k in FIELDS}
+    body |= {k: round(float(learned[k]), 6) for k in FIELDS + OPTIONAL if k in learned}
     body["saved_utc"] = saved_utc
     tmp = path.with_name(f".{path.name}.tmp")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
@@ -118,9 +127,12 @@ class Keeper:
     most every ``every_s`` seconds (the caller runs :meth:`save` off its event loop), and
     at exit. Errors are kept for ``status`` and never raised."""
 
-    def __init__(self, path: Path, wheel_base_m: float, every_s: float = 60.0) -> None:
+    def __init__(
+        self, path: Path, wheel_base_m: float, every_s: float = 60.0, asym_max: float = ASYM_MAX
+    ) -> None:
         self.path = path
         self.wheel_base_m = wheel_base_m
+        self.asym_max = asym_max
         self.every_s = every_s
         self.loaded: dict[str, float] | None = None
         self.saves = 0
@@ -131,7 +143,7 @@ class Keeper:
 
     def load(self) -> dict[str, float] | None:
         try:
-            self.loaded = load(self.path, self.wheel_base_m)
+            self.loaded = load(self.path, self.wheel_base_m, self.asym_max)
         except LearnedStateError as e:
             self.error = str(e)
             return None
@@ -144,7 +156,8 @@ class Keeper:
         if learned is None or self._busy or now - self._last_t < self.every_s:
             return False
         old = self._saved
-        if old is not None and max(abs(learned[k] - old[k]) for k in FIELDS) < 1e-3:
+        keys = [k for k in FIELDS + OPTIONAL if k in learned]
+        if old is not None and max(abs(learned[k] - old.get(k, math.inf)) for k in keys) < 1e-3:
             return False
         self._busy = True
         self._last_t = now

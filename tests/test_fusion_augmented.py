@@ -47,7 +47,7 @@ N = gen.N
 
 def _predict(s, v, w, dt):
     """The generated transition f with its yaw wrapped."""
-    out = gen.transition(s, v, w, dt, TAU)[0]
+    out = gen.transition(s, v, w, dt, TAU, L2)[0]
     out[2] = motion.wrap_angle(out[2])
     return out
 
@@ -70,6 +70,7 @@ def _fd(fun, s, eps=1e-6):
 
 
 aug_states = st.tuples(
+    st.floats(-0.06, 0.06),  # asym
     st.floats(-3.1, 3.1),  # yaw
     st.floats(0.4, 1.3),  # k
     st.floats(0.8, 1.2),  # c
@@ -82,9 +83,9 @@ aug_states = st.tuples(
 @settings(max_examples=300, deadline=None)
 @given(aug_states)
 def test_augmented_jacobians_match_finite_differences(p):
-    yaw, k, c, v, w, dt = p
-    s = [1.0, -2.0, yaw, k, c, 0.7, -0.4]
-    _s, f, g = gen.transition(s, v, w, dt, TAU)
+    asym, yaw, k, c, v, w, dt = p
+    s = [1.0, -2.0, yaw, k, c, 0.7, -0.4, asym]
+    _s, f, g = gen.transition(s, v, w, dt, TAU, L2)
     fd = _fd(lambda ss: _predict(ss, v, w, dt), s)
     for i in range(N):
         for j in range(N):
@@ -98,45 +99,48 @@ def test_augmented_jacobians_match_finite_differences(p):
 @settings(max_examples=200, deadline=None)
 @given(aug_states)
 def test_the_generated_motion_is_the_readable_arc_with_the_scales(p):
-    """The derivation's f moves the pose as ``motion.predict_state`` at (c·v, k·ω), keeps
-    the scales and decays the wander: an independent check of what sympy was told."""
-    yaw, k, c, v, w, dt = p
-    s = [1.0, -2.0, yaw, k, c, 0.7, -0.4]
+    """The derivation's f moves the pose as ``motion.predict_state`` at
+    (c·v, k·(ω − asym·v/L2)), keeps the scales and decays the wander: an independent check
+    of what sympy was told."""
+    asym, yaw, k, c, v, w, dt = p
+    s = [1.0, -2.0, yaw, k, c, 0.7, -0.4, asym]
     got = _predict(s, v, w, dt)
-    x, y, yw = motion.predict_state(1.0, -2.0, yaw, c * v, k * w, dt)
+    x, y, yw = motion.predict_state(1.0, -2.0, yaw, c * v, k * (w - asym * v / L2), dt)
     assert got[0] == pytest.approx(x, abs=1e-12) and got[1] == pytest.approx(y, abs=1e-12)
     assert motion.wrap_angle(got[2] - yw) == pytest.approx(0.0, abs=1e-12)
     assert got[3:5] == [k, c]
     assert got[5:7] == pytest.approx([0.7 * math.exp(-dt / TAU), -0.4 * math.exp(-dt / TAU)])
+    assert got[7] == asym
 
 
 @settings(max_examples=200, deadline=None)
 @given(aug_states)
 def test_measurement_jacobians_match_finite_differences(p):
-    yaw, k, c, v, w, _dt = p
-    s = [1.0, -2.0, yaw, k, c, 0.7, -0.4]
+    asym, yaw, k, c, v, w, _dt = p
+    s = [1.0, -2.0, yaw, k, c, 0.7, -0.4, asym]
     h, hj = gen.gps_position(s, L1)
     assert h == pytest.approx([1.0 + L1 * math.cos(yaw) + 0.7, -2.0 + L1 * math.sin(yaw) - 0.4])
     fd = _fd(lambda ss: gen.gps_position(ss, L1)[0] + [0.0], s)  # pad: no angle row
     for i in range(2):
         for j in range(N):
             assert hj[i][j] == pytest.approx(fd[i][j], abs=1e-6)
-    hs, srow = gen.speed(s, L1, v, w)
-    assert hs == pytest.approx(math.hypot(c * v, k * w * L1))
-    hc, _row = gen.course(s, L1, v, w)
+    hs, srow = gen.speed(s, L1, L2, v, w)
+    w_true = k * (w - asym * v / L2)
+    assert hs == pytest.approx(math.hypot(c * v, w_true * L1))
+    hc, _row = gen.course(s, L1, L2, v, w)
     if hs > 0:
-        assert motion.wrap_angle(hc - yaw - math.atan2(k * w * L1, c * v)) == pytest.approx(0.0)
+        assert motion.wrap_angle(hc - yaw - math.atan2(w_true * L1, c * v)) == pytest.approx(0.0)
     if abs(v) > 0.05:
         for j in range(N):
             hi, lo = list(s), list(s)
             hi[j] += 1e-6
             lo[j] -= 1e-6
-            d = (gen.speed(hi, L1, v, w)[0] - gen.speed(lo, L1, v, w)[0]) / 2e-6
+            d = (gen.speed(hi, L1, L2, v, w)[0] - gen.speed(lo, L1, L2, v, w)[0]) / 2e-6
             assert srow[j] == pytest.approx(d, abs=1e-5)
-        _hc, row = gen.course(s, L1, v, w)
+        _hc, row = gen.course(s, L1, L2, v, w)
 
         def course(ss):
-            return [gen.course(ss, L1, v, w)[0]]
+            return [gen.course(ss, L1, L2, v, w)[0]]
 
         for j in range(N):
             hi, lo = list(s), list(s)
@@ -148,7 +152,7 @@ def test_measurement_jacobians_match_finite_differences(p):
 
 def _reference_q(s, vl, vr, dt, n):
     v, w = motion.body_rates(vl, vr, L2)
-    _s, _f, g = gen.transition(s, v, w, dt, TAU)
+    _s, _f, g = gen.transition(s, v, w, dt, TAU, L2)
     sv, svw, sw = motion.wheel_input_covariance(
         vl, vr, L2, dt, n.wheel_sigma_mps, n.wheel_sigma_frac, n.yaw_rate_density, n.yaw_rate_frac
     )
@@ -156,15 +160,16 @@ def _reference_q(s, vl, vr, dt, n):
     return g @ np.array([[sv, svw], [svw, sw]]) @ g.T
 
 
-K_DENS, C_DENS, BIAS_VAR = 2e-4, 1e-5, 3.0
+K_DENS, C_DENS, BIAS_VAR, A_DENS = 2e-4, 1e-5, 3.0, 1e-6
 
 
 def _slow_q(dt):
-    q = np.zeros((7, 7))
+    q = np.zeros((N, N))
     phi = math.exp(-dt / TAU)
     q[3, 3] = K_DENS * dt
     q[4, 4] = C_DENS * dt
     q[5, 5] = q[6, 6] = BIAS_VAR * (1 - phi * phi)
+    q[7, 7] = A_DENS * dt
     return q
 
 
@@ -192,14 +197,14 @@ def _angle_residual(a, b):
 
 def test_core_matches_filterpy_over_thousands_of_steps(Ekf):
     rng = np.random.default_rng(5)
-    core = Ekf(L2, L1, NOISE, tau_b=TAU, k_density=K_DENS, c_density=C_DENS)
+    core = Ekf(L2, L1, NOISE, tau_b=TAU, k_density=K_DENS, c_density=C_DENS, asym_density=A_DENS)
     # The scale clamps are a guard outside the EKF's algebra; FilterPy has none.
-    core.k_range = core.c_range = (-math.inf, math.inf)
+    core.k_range = core.c_range = core.asym_range = (-math.inf, math.inf)
     core.bias_var = BIAS_VAR
-    s0 = [3.0, -2.0, 1.0, 0.9, 1.02, 0.5, -0.3]
-    var0 = [4.0, 4.0, 0.5, 0.04, 0.001, 2.0, 2.0]
+    s0 = [3.0, -2.0, 1.0, 0.9, 1.02, 0.5, -0.3, 0.01]
+    var0 = [4.0, 4.0, 0.5, 0.04, 0.001, 2.0, 2.0, 4e-4]
     core.reset(s0, var0)
-    ref = AugmentedReference(dim_x=7, dim_z=2)
+    ref = AugmentedReference(dim_x=N, dim_z=2)
     ref.x = np.array([s0]).T
     ref.P = np.diag(var0)
     vl = vr = 0.0
@@ -215,7 +220,7 @@ def test_core_matches_filterpy_over_thousands_of_steps(Ekf):
         wr = vr + rng.normal(0, 0.02)
         v, w = motion.body_rates(wl, wr, L2)
         s = list(ref.x[:, 0])
-        _s, f, _g = gen.transition(s, v, w, dt, TAU)
+        _s, f, _g = gen.transition(s, v, w, dt, TAU, L2)
         ref.F = np.array(f)
         ref.Q = _reference_q(s, wl, wr, dt, NOISE) + _slow_q(dt)
         ref.predict(u=(v, w, dt))
@@ -232,10 +237,10 @@ def test_core_matches_filterpy_over_thousands_of_steps(Ekf):
             r = 0.05**2
 
             def hc(x, v=v, w=w):
-                return np.array([[motion.wrap_angle(gen.course(list(x[:, 0]), L1, v, w)[0])]])
+                return np.array([[motion.wrap_angle(gen.course(list(x[:, 0]), L1, L2, v, w)[0])]])
 
             def hcj(x, v=v, w=w):
-                return np.array([gen.course(list(x[:, 0]), L1, v, w)[1]])
+                return np.array([gen.course(list(x[:, 0]), L1, L2, v, w)[1]])
 
             core.update_course(z, r, v, w)
             ref.update(np.array([[z]]), hcj, hc, R=np.array([[r]]), residual=_angle_residual)
@@ -246,14 +251,14 @@ def test_core_matches_filterpy_over_thousands_of_steps(Ekf):
             rs = 0.05**2
 
             def hs(x, v=v, w=w):
-                return np.array([[gen.speed(list(x[:, 0]), L1, v, w)[0]]])
+                return np.array([[gen.speed(list(x[:, 0]), L1, L2, v, w)[0]]])
 
             def hsj(x, v=v, w=w):
-                return np.array([gen.speed(list(x[:, 0]), L1, v, w)[1]])
+                return np.array([gen.speed(list(x[:, 0]), L1, L2, v, w)[1]])
 
             assert core.update_speed(zs, rs, v, w)
             ref.update(np.array([[zs]]), hsj, hs, R=np.array([[rs]]))
-        for i in (0, 1, 3, 4, 5, 6):
+        for i in (0, 1, 3, 4, 5, 6, 7):
             assert core.s[i] == pytest.approx(ref.x[i, 0], abs=1e-9), (k, i)
         assert motion.wrap_angle(core.yaw - ref.x[2, 0]) == pytest.approx(0.0, abs=1e-9)
         assert np.allclose(core.P, ref.P, rtol=1e-9, atol=1e-12), k
@@ -262,7 +267,7 @@ def test_core_matches_filterpy_over_thousands_of_steps(Ekf):
 
 def test_document_noise_option_still_matches_the_document_q(Ekf):
     core = Ekf(L2, 0.0, NOISE, document_noise=True, tau_b=TAU)
-    core.reset([0, 0, 0, 1, 1, 0, 0], [1, 1, 0.01, 0, 0, 0, 0])
+    core.reset([0, 0, 0, 1, 1, 0, 0, 0], [1, 1, 0.01, 0, 0, 0, 0, 0])
     core.predict(0.0, 0.0, 0.02, 0.0, 0.0)
     q = motion.document_process_noise(NOISE.document_sigma, L2, 0.02)
     assert core.P[0, 0] == pytest.approx(1 + q[0])
@@ -271,7 +276,7 @@ def test_document_noise_option_still_matches_the_document_q(Ekf):
 
 def test_gate_rejects_without_touching_the_state(Ekf):
     core = Ekf(L2, L1, NOISE, tau_b=TAU)
-    core.reset([0, 0, 0, 1, 1, 0, 0], [1, 1, 0.01, 0.01, 0.001, 1, 1])
+    core.reset([0, 0, 0, 1, 1, 0, 0, 0], [1, 1, 0.01, 0.01, 0.001, 1, 1, 1e-4])
     before = core.copy_state()
     assert not core.update_position(30.0, 0.0, 1.0, gate=13.8)
     assert core.nis > 13.8
@@ -282,24 +287,28 @@ def test_gate_rejects_without_touching_the_state(Ekf):
 
 def test_scales_are_clamped_to_physical_values(Ekf):
     core = Ekf(L2, 0.0, NOISE, tau_b=TAU)
-    core.reset([0, 0, 0, 1, 1, 0, 0], [1, 1, 1.0, 100.0, 100.0, 1, 1])
+    core.reset([0, 0, 0, 1, 1, 0, 0, 0], [1, 1, 1.0, 100.0, 100.0, 1, 1, 1.0])
     P = core.P
     P[2, 3] = P[3, 2] = 9.0  # k tightly tied to the heading
     core.P = P
+    P[2, 7] = P[7, 2] = 0.9  # and the asymmetry
+    core.P = P
     core.update_yaw(3.0, 1e-4)
     assert augmented.K_RANGE[0] <= core.s[3] <= augmented.K_RANGE[1]
+    assert core.s[7] == augmented.ASYM_MAX  # on its bound (the estimator reports that)
 
 
 def test_a_fix_can_leave_the_heading_alone(Ekf):
-    """With course aiding on, fixes are Schmidt updates for yaw and k: those keep their
-    value, and the Joseph form keeps the covariance a valid (PSD) one for that gain."""
+    """With course aiding on, fixes are Schmidt updates for yaw, k and the asymmetry: those
+    keep their value, and the Joseph form keeps the covariance a valid (PSD) one for that
+    gain."""
     core = Ekf(L2, L1, NOISE, tau_b=TAU)
-    core.reset([0, 0, 0.3, 1, 1, 0, 0], [1, 1, 0.05, 0.01, 0.001, 2, 2])
+    core.reset([0, 0, 0.3, 1, 1, 0, 0, 0], [1, 1, 0.05, 0.01, 0.001, 2, 2, 1e-4])
     for _ in range(100):
         core.predict(1.0, 0.1, 0.02, 0.98, 1.02)
-    yaw, k = core.yaw, core.s[3]
+    yaw, k, asym = core.yaw, core.s[3], core.s[7]
     assert core.update_position(core.x + 2.0, core.y - 1.0, 1.0, heading_from_position=False)
-    assert core.yaw == yaw and core.s[3] == k
+    assert core.yaw == yaw and core.s[3] == k and core.s[7] == asym
     assert np.linalg.eigvalsh(core.P).min() > -1e-12
     assert core.update_position(core.x + 2.0, core.y - 1.0, 1.0)
     assert core.yaw != yaw
@@ -345,7 +354,7 @@ def _drive(core, rng, steps):
             core.set_yaw(core.yaw + 0.5, 0.05)
         if k % 250 == 100:  # the history's rewind
             snap = core.copy_state()
-            out.append([core.snapshot_value(snap, i) for i in range(7)])
+            out.append([core.snapshot_value(snap, i) for i in range(N)])
             assert out[-1] == core.s
             core.predict(1.0, 0.5, 0.1, 0.9, 1.1)
             core.restore(snap)
@@ -356,12 +365,20 @@ def _drive(core, rng, steps):
 @pytest.mark.skipif(augmented.IMPLEMENTATION != "c", reason="the extension is not built")
 @pytest.mark.parametrize("document", [False, True])
 def test_compiled_and_python_cores_agree_step_by_step(document):
-    args = dict(document_noise=document, tau_b=TAU, k_density=K_DENS, c_density=C_DENS)
+    args = dict(
+        document_noise=document,
+        tau_b=TAU,
+        k_density=K_DENS,
+        c_density=C_DENS,
+        asym_density=A_DENS,
+    )
     runs = []
     for cls in (PyAugmentedEkf, augmented.CAugmentedEkf):
         core = cls(L2, L1, NOISE, **args)
         core.bias_var = BIAS_VAR
-        core.reset([3.0, -2.0, 2.9, 0.9, 1.02, 0.5, -0.3], [4, 4, 0.5, 0.04, 0.001, 2, 2])
+        core.reset(
+            [3.0, -2.0, 2.9, 0.9, 1.02, 0.5, -0.3, -0.01], [4, 4, 0.5, 0.04, 0.001, 2, 2, 4e-4]
+        )
         runs.append(_drive(core, np.random.default_rng(11), 3000))
     (py_out, py_s, py_p), (c_out, c_s, c_p) = runs
     assert len(py_out) == len(c_out) > 3000
@@ -384,11 +401,11 @@ def test_compiled_core_refuses_bad_arguments_clearly():
         core.predict(1.0, 0.0, "x", 0.0, 0.0)
     with pytest.raises(TypeError, match="unexpected keyword"):
         core.update_position(1.0, 2.0, 1.0, gat=3.0)
-    with pytest.raises(ValueError, match="expected 49"):
+    with pytest.raises(ValueError, match=f"expected {N * N}"):
         core.p_flat = [1.0] * 48
     with pytest.raises(TypeError, match="snapshot"):
         core.restore(b"short")
-    assert core.s == [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]  # nothing half-applied
+    assert core.s == [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0]  # nothing half-applied
 
 
 @pytest.mark.skipif(augmented.IMPLEMENTATION != "c", reason="the extension is not built")
@@ -426,7 +443,7 @@ def test_compiled_core_does_not_leak_references():
 )
 def test_a_step_of_no_time_or_no_number_changes_nothing(Ekf, step):
     core = Ekf(L2, L1, NOISE, tau_b=TAU)
-    core.reset([1.0, 2.0, 0.3, 1, 1, 0, 0], [1, 1, 0.01, 0.01, 0.001, 1, 1])
+    core.reset([1.0, 2.0, 0.3, 1, 1, 0, 0, 0], [1, 1, 0.01, 0.01, 0.001, 1, 1, 1e-4])
     before = core.copy_state()
     v, w, dt = step
     core.predict(v, w, dt, 0.95, 1.05)
@@ -435,7 +452,7 @@ def test_a_step_of_no_time_or_no_number_changes_nothing(Ekf, step):
 
 def test_a_singular_innovation_covariance_is_never_fused(Ekf):
     core = Ekf(L2, 0.0, NOISE, tau_b=TAU)
-    core.reset([0, 0, 0, 1, 1, 0, 0], [0, 0, 0, 0, 0, 0, 0])  # certain of everything
+    core.reset([0] * 3 + [1, 1] + [0] * (N - 5), [0] * N)  # certain of everything
     before = core.copy_state()
     assert not core.update_position(1.0, 1.0, 0.0)
     assert not core.update_yaw(0.5, 0.0)

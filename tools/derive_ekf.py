@@ -43,7 +43,7 @@ PY_NAME = "_generated.py"
 
 # -- the state ------------------------------------------------------------------------------
 
-STATES = ("x", "y", "yaw", "k", "c", "bx", "by")
+STATES = ("x", "y", "yaw", "k", "c", "bx", "by", "asym")
 N = len(STATES)
 INDEX = {name: i for i, name in enumerate(STATES)}
 
@@ -100,7 +100,7 @@ def sym(names: str) -> tuple[sp.Symbol, ...]:
 
 
 S = sp.Matrix(sym(" ".join(STATES)))
-x, y, yaw, k, c, bx, by = S
+x, y, yaw, k, c, bx, by, asym = S
 v_odo, w_odo, dt, tau_b, l1, l2 = sym("v_odo w_odo dt tau_b l1 l2")
 
 
@@ -108,8 +108,20 @@ def body_rates() -> tuple[sp.Expr, sp.Expr]:
     """(v, ω): the true speed and yaw rate from the odometry's (v_odo, ω_odo).
 
     c scales the speed (tyre wear, pressure); k the yaw rate: a skid-steer turns less than
-    its wheels say (its effective track is L2/k)."""
-    return c * v_odo, k * w_odo
+    its wheels say (its effective track is L2/k).
+
+    asym is the left/right wheel difference: the right wheel reads (1 + asym/2) and the
+    left (1 − asym/2) times its true speed (a softer or worn tyre, a track under other
+    tension). Then vR − vL = (vR_odo − vL_odo) − asym·v_odo to first order, i.e. the
+    odometry's yaw rate carries an error asym·v_odo/L2 proportional to the speed: on a
+    straight at 0.7 m/s a 2 % asymmetry reads as a 2.5 °/s turn. A yaw-rate error
+    proportional to speed is what a scale difference does and what the fixes, chords and
+    course see as a heading drift that grows with distance, not time; it is a state, learnt
+    with a small random walk. Its effect on the speed, −asym·ω_odo·L2/4, is second order
+    (≤ 0.3 % of the wheel speed at the 6 % bound and a 1 rad/s turn, inside the wheels'
+    noise and c's uncertainty) and left out. A constant yaw-rate offset (a turn reported at
+    standstill) is a broken sensor, not this: it is counted, not learnt (fusion.odometry_check)."""
+    return c * v_odo, k * (w_odo - asym * v_odo / l2)
 
 
 def transition() -> sp.Matrix:
@@ -132,6 +144,7 @@ def transition() -> sp.Matrix:
             c,
             decay * bx,
             decay * by,
+            asym,
         ]
     )
 
@@ -238,8 +251,8 @@ def predict_code() -> tuple[list, list[sp.Symbol], list[sp.Expr], list[sp.Expr]]
     F, f_defs = _sparse(f.jacobian(S), "f")
     G, g_defs = _sparse(f.jacobian([v_odo, w_odo]), "g")
     sv, svw, sw = sym("sv svw sw")
-    q_x, q_y, q_yaw, k_density, c_density, bias_var = sym(
-        "q_x q_y q_yaw k_density c_density bias_var"
+    q_x, q_y, q_yaw, k_density, c_density, bias_var, asym_density = sym(
+        "q_x q_y q_yaw k_density c_density bias_var asym_density"
     )
     q_syms = [sp.Symbol(f"q{i}", real=True) for i in range(N)]
 
@@ -253,7 +266,7 @@ def predict_code() -> tuple[list, list[sp.Symbol], list[sp.Expr], list[sp.Expr]]
     # decay being F's own entry (one exp a step).
     decay = F[INDEX["bx"], INDEX["bx"]]
     q_bias = bias_var * (1 - decay * decay)
-    q_diag = [q_x, q_y, q_yaw, k_density * dt, c_density * dt, q_bias, q_bias]
+    q_diag = [q_x, q_y, q_yaw, k_density * dt, c_density * dt, q_bias, q_bias, asym_density * dt]
     noise = Block("n")
     q_reduced = noise.cse(q_diag)
     assigns += noise.temps
@@ -266,7 +279,7 @@ def predict_code() -> tuple[list, list[sp.Symbol], list[sp.Expr], list[sp.Expr]]
         for j in range(N):
             e = sp.expand(FP[i, j])
             if isinstance(e, sp.Add):
-                s = sp.Symbol(f"a{i}_{j}", real=True)
+                s = sp.Symbol(f"fp{i}_{j}", real=True)
                 assigns.append((s, e))
                 A[i, j] = s
             else:
@@ -277,7 +290,8 @@ def predict_code() -> tuple[list, list[sp.Symbol], list[sp.Expr], list[sp.Expr]]
     cov = Block("u")
     p_out = cov.cse(upper)
     assigns += cov.temps
-    inputs = [v_odo, w_odo, dt, tau_b, sv, svw, sw, q_x, q_y, q_yaw, k_density, c_density, bias_var]
+    inputs = [v_odo, w_odo, dt, tau_b, l2, sv, svw, sw, q_x, q_y, q_yaw]
+    inputs += [k_density, c_density, bias_var, asym_density]
     return assigns, inputs, s_out, p_out
 
 
@@ -536,7 +550,7 @@ def generate_c() -> str:
         c_measurement(
             "ekf_course",
             "h = the antenna's course over ground (unwrapped), H its row.",
-            [l1, v_odo, w_odo],
+            [l1, l2, v_odo, w_odo],
             [course()],
         )
     )
@@ -544,7 +558,7 @@ def generate_c() -> str:
         c_measurement(
             "ekf_speed",
             "h = the antenna's speed over ground, H its row.",
-            [l1, v_odo, w_odo],
+            [l1, l2, v_odo, w_odo],
             [speed()],
         )
     )
@@ -680,10 +694,21 @@ def generate_py() -> str:
     parts.append(
         py_function(
             "transition",
-            ["s: list[float]", *[f"{p}: float" for p in (v_odo, w_odo, dt, tau_b)]],
+            ["s: list[float]", *[f"{p}: float" for p in (v_odo, w_odo, dt, tau_b, l2)]],
             "tuple[list[float], list[list[float]], list[list[float]]]",
             "(f(s), F = ∂f/∂s, G = ∂f/∂(v_odo, ω_odo)), unwrapped: the model the tests read.",
             tbody,
+        )
+    )
+    rassigns, rout = plain_code(list(body_rates()))
+    rbody = [*_py_assigns(rassigns), f"    return {PP.doprint(rout[0])}, {PP.doprint(rout[1])}"]
+    parts.append(
+        py_function(
+            "body_rates",
+            [f"{p}: float" for p in (k, c, asym, v_odo, w_odo, l2)],
+            "tuple[float, float]",
+            "(v, ω): the true speed and yaw rate the scales make of the odometry's.",
+            rbody,
         )
     )
     wargs, wexprs = wheel_input_covariance()
@@ -711,7 +736,7 @@ def generate_py() -> str:
         py_measurement(
             "course",
             "(h, H row): the antenna's course over ground (unwrapped).",
-            [l1, v_odo, w_odo],
+            [l1, l2, v_odo, w_odo],
             [course()],
         )
     )
@@ -719,7 +744,7 @@ def generate_py() -> str:
         py_measurement(
             "speed",
             "(h, H row): the antenna's speed over ground.",
-            [l1, v_odo, w_odo],
+            [l1, l2, v_odo, w_odo],
             [speed()],
         )
     )

@@ -26,9 +26,9 @@ typedef struct {
     PyObject_HEAD
     double s[N];
     double p[N * N];
-    double l2, l1, tau_b, k_density, c_density, bias_var;
+    double l2, l1, tau_b, k_density, c_density, bias_var, asym_density;
     double wheel_sigma_mps, wheel_sigma_frac, yaw_rate_density, yaw_rate_frac, document_sigma;
-    double k_lo, k_hi, c_lo, c_hi;
+    double k_lo, k_hi, c_lo, c_hi, asym_lo, asym_hi;
     double nis;
     double innov[2];
     int n_innov;
@@ -71,10 +71,8 @@ static void reset_defaults(Core *self)
         self->p[i * N + i] = 1.0;
     self->tau_b = 30.0;
     self->l2 = 0.325;
-    self->k_lo = -INFINITY;
-    self->k_hi = INFINITY;
-    self->c_lo = -INFINITY;
-    self->c_hi = INFINITY;
+    self->k_lo = self->c_lo = self->asym_lo = -INFINITY;
+    self->k_hi = self->c_hi = self->asym_hi = INFINITY;
 }
 
 static PyObject *Core_new(PyTypeObject *type, PyObject *args, PyObject *kw)
@@ -105,8 +103,9 @@ static void predict(Core *self, double v_odo, double w_odo, double dt, double v_
         ekf_wheel_input_covariance(v_left, v_right, dt, self->l2, self->wheel_sigma_mps,
                                    self->wheel_sigma_frac, self->yaw_rate_density,
                                    self->yaw_rate_frac, in);
-    ekf_predict(self->s, self->p, v_odo, w_odo, dt, self->tau_b, in[0], in[1], in[2], q[0],
-                q[1], q[2], self->k_density, self->c_density, self->bias_var, self->s, self->p);
+    ekf_predict(self->s, self->p, v_odo, w_odo, dt, self->tau_b, self->l2, in[0], in[1], in[2],
+                q[0], q[1], q[2], self->k_density, self->c_density, self->bias_var,
+                self->asym_density, self->s, self->p);
     double yaw = self->s[IYAW];
     if (yaw > PI || yaw <= -PI)
         self->s[IYAW] = wrap_angle(yaw);
@@ -183,8 +182,10 @@ static int update(Core *self, int m, const double *y, const double *H, const dou
         s[i] += acc;
     }
     s[IYAW] = wrap_angle(s[IYAW]);
+    /* The bounds are physical; the estimator reports a value that sits on one. */
     s[IK] = fmin(fmax(s[IK], self->k_lo), self->k_hi);
     s[IC] = fmin(fmax(s[IC], self->c_lo), self->c_hi);
+    s[IASYM] = fmin(fmax(s[IASYM], self->asym_lo), self->asym_hi);
 
     /* The Joseph form P ← (I − KH) P (I − KH)ᵀ + K R Kᵀ, grouped so that no N×N×N
      * product is formed (K and H have m ≤ 2 columns / rows): T = P − K (H P),
@@ -290,14 +291,15 @@ static PyObject *Core_update_position(Core *self, PyObject *const *args, Py_ssiz
     ekf_gps_position(self->s, self->l1, h, H);
     double y[2] = {a[0] - h[0], a[1] - h[1]};
     double R[4] = {a[2], 0.0, 0.0, a[2]};
-    static const char freeze_heading[N] = {0, 0, 1, 1, 0, 0, 0};
+    /* A Schmidt update leaves what turns the heading alone: yaw, k and the asymmetry. */
+    static const char freeze_heading[N] = {[IYAW] = 1, [IK] = 1, [IASYM] = 1};
     return PyBool_FromLong(update(self, 2, y, H, R, gate, hfp ? NULL : freeze_heading));
 }
 
 static void course_prediction(const Core *self, double v_odo, double w_odo, double *h,
                               double *row)
 {
-    ekf_course(self->s, self->l1, v_odo, w_odo, h, row);
+    ekf_course(self->s, self->l1, self->l2, v_odo, w_odo, h, row);
     *h = wrap_angle(*h);
 }
 
@@ -306,7 +308,7 @@ static void course_prediction(const Core *self, double v_odo, double w_odo, doub
 static void speed_prediction(const Core *self, double v_odo, double w_odo, double *h,
                              double *row)
 {
-    ekf_speed(self->s, self->l1, v_odo, w_odo, h, row);
+    ekf_speed(self->s, self->l1, self->l2, v_odo, w_odo, h, row);
 }
 
 /* The Python side of a 1-D measurement of the motion (course or speed over ground):
@@ -481,6 +483,8 @@ static int set_range(PyObject *value, double *lo, double *hi, const char *what)
 
 static PyObject *Core_get_k_range(Core *self, void *c) { (void)c; return get_range(self->k_lo, self->k_hi); }
 static int Core_set_k_range(Core *self, PyObject *v, void *c) { (void)c; return set_range(v, &self->k_lo, &self->k_hi, "k_range"); }
+static PyObject *Core_get_asym_range(Core *self, void *c) { (void)c; return get_range(self->asym_lo, self->asym_hi); }
+static int Core_set_asym_range(Core *self, PyObject *v, void *c) { (void)c; return set_range(v, &self->asym_lo, &self->asym_hi, "asym_range"); }
 static PyObject *Core_get_c_range(Core *self, void *c) { (void)c; return get_range(self->c_lo, self->c_hi); }
 static int Core_set_c_range(Core *self, PyObject *v, void *c) { (void)c; return set_range(v, &self->c_lo, &self->c_hi, "c_range"); }
 
@@ -488,8 +492,8 @@ static PyObject *Core_cov3(Core *self, PyObject *unused)
 {
     (void)unused;
     const double *p = self->p;
-    return Py_BuildValue("(ddddddddd)", p[0], p[1], p[2], p[7], p[8], p[9], p[14], p[15],
-                         p[16]);
+    return Py_BuildValue("(ddddddddd)", p[0], p[1], p[2], p[N], p[N + 1], p[N + 2], p[2 * N],
+                         p[2 * N + 1], p[2 * N + 2]);
 }
 
 /* A snapshot is the raw state and covariance as bytes: cheap to take per odometry
@@ -589,6 +593,7 @@ static PyMemberDef Core_members[] = {
     {"tau_b", T_DOUBLE, offsetof(Core, tau_b), 0, "wander time constant, s"},
     {"k_density", T_DOUBLE, offsetof(Core, k_density), 0, "yaw-rate scale random walk, 1/s"},
     {"c_density", T_DOUBLE, offsetof(Core, c_density), 0, "speed scale random walk, 1/s"},
+    {"asym_density", T_DOUBLE, offsetof(Core, asym_density), 0, "asymmetry random walk, 1/s"},
     {"bias_var", T_DOUBLE, offsetof(Core, bias_var), 0, "wander stationary variance, m²"},
     {"document_noise", T_BOOL, offsetof(Core, document_noise), 0, "the document's Q"},
     {"nis", T_DOUBLE, offsetof(Core, nis), READONLY, "the last update's NIS"},
@@ -603,6 +608,8 @@ static PyGetSetDef Core_getset[] = {
     {"yaw", (getter)Core_get_yaw, NULL, "yaw, rad CCW from east", NULL},
     {"innovation", (getter)Core_get_innovation, NULL, "the last update's innovation", NULL},
     {"k_range", (getter)Core_get_k_range, (setter)Core_set_k_range, "clamp of k", NULL},
+    {"asym_range", (getter)Core_get_asym_range, (setter)Core_set_asym_range, "clamp of asym",
+     NULL},
     {"c_range", (getter)Core_get_c_range, (setter)Core_set_c_range, "clamp of c", NULL},
     {NULL, NULL, NULL, NULL, NULL},
 };
@@ -612,7 +619,7 @@ static PyTypeObject CoreType = {
     .tp_name = "msd700d.fusion._ekf7.Core",
     .tp_basicsize = sizeof(Core),
     .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_BASETYPE,
-    .tp_doc = "The 7-state EKF core (see msd700d.fusion.augmented).",
+    .tp_doc = "The EKF core (see msd700d.fusion.augmented).",
     .tp_new = Core_new,
     .tp_methods = Core_methods,
     .tp_members = Core_members,
@@ -620,7 +627,7 @@ static PyTypeObject CoreType = {
 };
 
 static struct PyModuleDef module = {
-    PyModuleDef_HEAD_INIT, "_ekf7", "The estimator's 7-state EKF core, compiled.", -1,
+    PyModuleDef_HEAD_INIT, "_ekf7", "The estimator's EKF core, compiled.", -1,
     NULL, NULL, NULL, NULL, NULL,
 };
 

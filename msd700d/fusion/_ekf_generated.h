@@ -2,15 +2,15 @@
  * Regenerate with `python tools/derive_ekf.py` (tests/test_derivation.py fails while this
  * file differs from what the script writes), then rebuild the extension.
  *
- * State s = [x, y, yaw, k, c, bx, by], covariance p (7×7, row-major).
+ * State s = [x, y, yaw, k, c, bx, by, asym], covariance p (8×8, row-major).
  */
 #ifndef MSD700D_EKF_GENERATED_H
 #define MSD700D_EKF_GENERATED_H
 
 #include <math.h>
 
-#define EKF_N 7
-enum { IX, IY, IYAW, IK, IC, IBX, IBY };
+#define EKF_N 8
+enum { IX, IY, IYAW, IK, IC, IBX, IBY, IASYM };
 
 /* sin(u)/u, 1 at 0: the straight line is the arc with ω = 0, no division by ω. */
 static inline double ekf_sinc(double u)
@@ -37,7 +37,7 @@ static inline double ekf_inv_pos(double u)
 /* One odometry step: s_out = f(s), p_out = F p Fᵀ + G Σ Gᵀ + Q, Σ = [[sv, svw], [svw, sw]], Q's
  * diagonal q_x, q_y, q_yaw (the document's noise), the scales' random walks and the wander's
  * driving noise. s and p are read before anything is written: s_out and p_out may be them. */
-static inline void ekf_predict(const double *s, const double *p, double v_odo, double w_odo, double dt, double tau_b, double sv, double svw, double sw, double q_x, double q_y, double q_yaw, double k_density, double c_density, double bias_var, double *s_out, double *p_out)
+static inline void ekf_predict(const double *s, const double *p, double v_odo, double w_odo, double dt, double tau_b, double l2, double sv, double svw, double sw, double q_x, double q_y, double q_yaw, double k_density, double c_density, double bias_var, double asym_density, double *s_out, double *p_out)
 {
     const double x = s[0];
     const double y = s[1];
@@ -46,6 +46,7 @@ static inline void ekf_predict(const double *s, const double *p, double v_odo, d
     const double c = s[4];
     const double bx = s[5];
     const double by = s[6];
+    const double asym = s[7];
     const double p0_0 = p[0];
     const double p0_1 = p[1];
     const double p0_2 = p[2];
@@ -53,64 +54,89 @@ static inline void ekf_predict(const double *s, const double *p, double v_odo, d
     const double p0_4 = p[4];
     const double p0_5 = p[5];
     const double p0_6 = p[6];
-    const double p1_1 = p[8];
-    const double p1_2 = p[9];
-    const double p1_3 = p[10];
-    const double p1_4 = p[11];
-    const double p1_5 = p[12];
-    const double p1_6 = p[13];
-    const double p2_2 = p[16];
-    const double p2_3 = p[17];
-    const double p2_4 = p[18];
-    const double p2_5 = p[19];
-    const double p2_6 = p[20];
-    const double p3_3 = p[24];
-    const double p3_4 = p[25];
-    const double p3_5 = p[26];
-    const double p3_6 = p[27];
-    const double p4_4 = p[32];
-    const double p4_5 = p[33];
-    const double p4_6 = p[34];
-    const double p5_5 = p[40];
-    const double p5_6 = p[41];
-    const double p6_6 = p[48];
-    const double m0 = dt*w_odo;
-    const double m1 = m0*k;
-    const double m2 = (0.5)*m1;
-    const double m3 = ekf_sinc(m2);
+    const double p0_7 = p[7];
+    const double p1_1 = p[9];
+    const double p1_2 = p[10];
+    const double p1_3 = p[11];
+    const double p1_4 = p[12];
+    const double p1_5 = p[13];
+    const double p1_6 = p[14];
+    const double p1_7 = p[15];
+    const double p2_2 = p[18];
+    const double p2_3 = p[19];
+    const double p2_4 = p[20];
+    const double p2_5 = p[21];
+    const double p2_6 = p[22];
+    const double p2_7 = p[23];
+    const double p3_3 = p[27];
+    const double p3_4 = p[28];
+    const double p3_5 = p[29];
+    const double p3_6 = p[30];
+    const double p3_7 = p[31];
+    const double p4_4 = p[36];
+    const double p4_5 = p[37];
+    const double p4_6 = p[38];
+    const double p4_7 = p[39];
+    const double p5_5 = p[45];
+    const double p5_6 = p[46];
+    const double p5_7 = p[47];
+    const double p6_6 = p[54];
+    const double p6_7 = p[55];
+    const double p7_7 = p[63];
+    const double m0 = 1.0/(l2);
+    const double m1 = m0*v_odo;
+    const double m2 = m1*asym;
+    const double m3 = w_odo - m2;
     const double m4 = m3*dt;
-    const double m5 = m2 + yaw;
-    const double m6 = cos(m5);
-    const double m7 = m6*v_odo;
-    const double m8 = m4*m7;
-    const double m9 = m8*c;
-    const double m10 = sin(m5);
-    const double m11 = m10*m4;
-    const double m12 = m11*v_odo;
+    const double m5 = m4*k;
+    const double m6 = (0.5)*m5;
+    const double m7 = ekf_sinc(m6);
+    const double m8 = m7*dt;
+    const double m9 = m6 + yaw;
+    const double m10 = cos(m9);
+    const double m11 = m10*v_odo;
+    const double m12 = m11*m8;
     const double m13 = m12*c;
-    const double m14 = exp(-dt/tau_b);
-    const double m15 = m10*v_odo;
-    const double m16 = (dt*dt);
-    const double m17 = (0.5)*m16*c;
-    const double m18 = m17*w_odo;
-    const double m19 = m18*m3;
-    const double m20 = ekf_dsinc(m2);
-    const double m21 = m17*k;
+    const double m14 = sin(m9);
+    const double m15 = m14*m8*v_odo;
+    const double m16 = m15*c;
+    const double m17 = exp(-dt/tau_b);
+    const double m18 = m14*v_odo;
+    const double m19 = (dt*dt);
+    const double m20 = (0.5)*m19;
+    const double m21 = m20*c;
     const double m22 = m21*m3;
-    const double f0_2 = -m13;
-    const double f0_3 = -m15*m19 + (0.5)*m16*m20*m6*c*v_odo*w_odo;
-    const double f0_4 = m8;
-    const double f1_2 = m9;
-    const double f1_3 = m19*m7 + m15*m18*m20;
-    const double f1_4 = m12;
-    const double f2_3 = m0;
-    const double f5_5 = m14;
-    const double f6_6 = m14;
-    const double g0_0 = m4*m6*c;
-    const double g0_1 = -m15*m22 + (0.5)*m16*m20*m6*c*k*v_odo;
-    const double g1_0 = m11*c;
-    const double g1_1 = m22*m7 + m15*m20*m21;
-    const double g2_1 = dt*k;
+    const double m23 = m22*m7;
+    const double m24 = ekf_dsinc(m6);
+    const double m25 = m0*(v_odo*v_odo);
+    const double m26 = m21*k;
+    const double m27 = m26*m7;
+    const double m28 = m14*m27;
+    const double m29 = m10*c;
+    const double m30 = m20*m29*k;
+    const double m31 = m25*m30;
+    const double m32 = m24*m26;
+    const double m33 = m14*m32;
+    const double m34 = dt*k;
+    const double m35 = m2*m30;
+    const double f0_2 = -m16;
+    const double f0_3 = -m18*m23 + (0.5)*m10*m19*m24*m3*c*v_odo;
+    const double f0_4 = m12;
+    const double f0_7 = m25*m28 - m24*m31;
+    const double f1_2 = m13;
+    const double f1_3 = m11*m23 + m18*m22*m24;
+    const double f1_4 = m15;
+    const double f1_7 = -m25*m33 - m31*m7;
+    const double f2_3 = m4;
+    const double f2_7 = -m1*m34;
+    const double f5_5 = m17;
+    const double f6_6 = m17;
+    const double g0_0 = m2*m28 + m29*m8 - m24*m35;
+    const double g0_1 = -m18*m27 + (0.5)*m10*m19*m24*c*k*v_odo;
+    const double g1_0 = -m2*m33 - m35*m7 + m14*m7*c*dt;
+    const double g1_1 = m11*m27 + m18*m32;
+    const double g2_0 = -m0*m34*asym;
+    const double g2_1 = m34;
     const double n0 = bias_var*(1.0 - (f5_5*f5_5));
     const double q0 = q_x;
     const double q1 = q_y;
@@ -119,65 +145,81 @@ static inline void ekf_predict(const double *s, const double *p, double v_odo, d
     const double q4 = c_density*dt;
     const double q5 = n0;
     const double q6 = n0;
-    const double a0_0 = p0_0 + f0_2*p0_2 + f0_3*p0_3 + f0_4*p0_4;
-    const double a0_1 = p0_1 + f0_2*p1_2 + f0_3*p1_3 + f0_4*p1_4;
-    const double a0_2 = p0_2 + f0_2*p2_2 + f0_3*p2_3 + f0_4*p2_4;
-    const double a0_3 = p0_3 + f0_2*p2_3 + f0_3*p3_3 + f0_4*p3_4;
-    const double a0_4 = p0_4 + f0_2*p2_4 + f0_3*p3_4 + f0_4*p4_4;
-    const double a0_5 = p0_5 + f0_2*p2_5 + f0_3*p3_5 + f0_4*p4_5;
-    const double a0_6 = p0_6 + f0_2*p2_6 + f0_3*p3_6 + f0_4*p4_6;
-    const double a1_0 = p0_1 + f1_2*p0_2 + f1_3*p0_3 + f1_4*p0_4;
-    const double a1_1 = p1_1 + f1_2*p1_2 + f1_3*p1_3 + f1_4*p1_4;
-    const double a1_2 = p1_2 + f1_2*p2_2 + f1_3*p2_3 + f1_4*p2_4;
-    const double a1_3 = p1_3 + f1_2*p2_3 + f1_3*p3_3 + f1_4*p3_4;
-    const double a1_4 = p1_4 + f1_2*p2_4 + f1_3*p3_4 + f1_4*p4_4;
-    const double a1_5 = p1_5 + f1_2*p2_5 + f1_3*p3_5 + f1_4*p4_5;
-    const double a1_6 = p1_6 + f1_2*p2_6 + f1_3*p3_6 + f1_4*p4_6;
-    const double a2_0 = p0_2 + f2_3*p0_3;
-    const double a2_1 = p1_2 + f2_3*p1_3;
-    const double a2_2 = p2_2 + f2_3*p2_3;
-    const double a2_3 = p2_3 + f2_3*p3_3;
-    const double a2_4 = p2_4 + f2_3*p3_4;
-    const double a2_5 = p2_5 + f2_3*p3_5;
-    const double a2_6 = p2_6 + f2_3*p3_6;
+    const double q7 = asym_density*dt;
+    const double fp0_0 = p0_0 + f0_2*p0_2 + f0_3*p0_3 + f0_4*p0_4 + f0_7*p0_7;
+    const double fp0_1 = p0_1 + f0_2*p1_2 + f0_3*p1_3 + f0_4*p1_4 + f0_7*p1_7;
+    const double fp0_2 = p0_2 + f0_2*p2_2 + f0_3*p2_3 + f0_4*p2_4 + f0_7*p2_7;
+    const double fp0_3 = p0_3 + f0_2*p2_3 + f0_3*p3_3 + f0_4*p3_4 + f0_7*p3_7;
+    const double fp0_4 = p0_4 + f0_2*p2_4 + f0_3*p3_4 + f0_4*p4_4 + f0_7*p4_7;
+    const double fp0_5 = p0_5 + f0_2*p2_5 + f0_3*p3_5 + f0_4*p4_5 + f0_7*p5_7;
+    const double fp0_6 = p0_6 + f0_2*p2_6 + f0_3*p3_6 + f0_4*p4_6 + f0_7*p6_7;
+    const double fp0_7 = p0_7 + f0_2*p2_7 + f0_3*p3_7 + f0_4*p4_7 + f0_7*p7_7;
+    const double fp1_0 = p0_1 + f1_2*p0_2 + f1_3*p0_3 + f1_4*p0_4 + f1_7*p0_7;
+    const double fp1_1 = p1_1 + f1_2*p1_2 + f1_3*p1_3 + f1_4*p1_4 + f1_7*p1_7;
+    const double fp1_2 = p1_2 + f1_2*p2_2 + f1_3*p2_3 + f1_4*p2_4 + f1_7*p2_7;
+    const double fp1_3 = p1_3 + f1_2*p2_3 + f1_3*p3_3 + f1_4*p3_4 + f1_7*p3_7;
+    const double fp1_4 = p1_4 + f1_2*p2_4 + f1_3*p3_4 + f1_4*p4_4 + f1_7*p4_7;
+    const double fp1_5 = p1_5 + f1_2*p2_5 + f1_3*p3_5 + f1_4*p4_5 + f1_7*p5_7;
+    const double fp1_6 = p1_6 + f1_2*p2_6 + f1_3*p3_6 + f1_4*p4_6 + f1_7*p6_7;
+    const double fp1_7 = p1_7 + f1_2*p2_7 + f1_3*p3_7 + f1_4*p4_7 + f1_7*p7_7;
+    const double fp2_0 = p0_2 + f2_3*p0_3 + f2_7*p0_7;
+    const double fp2_1 = p1_2 + f2_3*p1_3 + f2_7*p1_7;
+    const double fp2_2 = p2_2 + f2_3*p2_3 + f2_7*p2_7;
+    const double fp2_3 = p2_3 + f2_3*p3_3 + f2_7*p3_7;
+    const double fp2_4 = p2_4 + f2_3*p3_4 + f2_7*p4_7;
+    const double fp2_5 = p2_5 + f2_3*p3_5 + f2_7*p5_7;
+    const double fp2_6 = p2_6 + f2_3*p3_6 + f2_7*p6_7;
+    const double fp2_7 = p2_7 + f2_3*p3_7 + f2_7*p7_7;
     const double u0 = g0_0*svw;
-    const double u1 = g1_0*svw;
-    const double u2 = g0_1*sw;
-    s_out[0] = m9 + x;
-    s_out[1] = m13 + y;
-    s_out[2] = m1 + yaw;
+    const double u1 = g0_0*sv;
+    const double u2 = g0_1*svw;
+    const double u3 = g0_1*sw;
+    const double u4 = g1_0*svw;
+    const double u5 = g2_0*svw;
+    s_out[0] = m13 + x;
+    s_out[1] = m16 + y;
+    s_out[2] = m5 + yaw;
     s_out[3] = k;
     s_out[4] = c;
-    s_out[5] = m14*bx;
-    s_out[6] = m14*by;
-    p_out[0] = a0_0 + q0 + a0_2*f0_2 + a0_3*f0_3 + a0_4*f0_4 + sv*(g0_0*g0_0) + sw*(g0_1*g0_1) + 2.0*u0*g0_1;
-    p_out[1] = p_out[7] = a0_1 + u0*g1_1 + u1*g0_1 + u2*g1_1 + a0_2*f1_2 + a0_3*f1_3 + a0_4*f1_4 + g0_0*g1_0*sv;
-    p_out[2] = p_out[14] = a0_2 + u0*g2_1 + u2*g2_1 + a0_3*f2_3;
-    p_out[3] = p_out[21] = a0_3;
-    p_out[4] = p_out[28] = a0_4;
-    p_out[5] = p_out[35] = a0_5*f5_5;
-    p_out[6] = p_out[42] = a0_6*f6_6;
-    p_out[8] = a1_1 + q1 + a1_2*f1_2 + a1_3*f1_3 + a1_4*f1_4 + sv*(g1_0*g1_0) + sw*(g1_1*g1_1) + 2.0*u1*g1_1;
-    p_out[9] = p_out[15] = a1_2 + u1*g2_1 + a1_3*f2_3 + g1_1*g2_1*sw;
-    p_out[10] = p_out[22] = a1_3;
-    p_out[11] = p_out[29] = a1_4;
-    p_out[12] = p_out[36] = a1_5*f5_5;
-    p_out[13] = p_out[43] = a1_6*f6_6;
-    p_out[16] = a2_2 + q2 + a2_3*f2_3 + sw*(g2_1*g2_1);
-    p_out[17] = p_out[23] = a2_3;
-    p_out[18] = p_out[30] = a2_4;
-    p_out[19] = p_out[37] = a2_5*f5_5;
-    p_out[20] = p_out[44] = a2_6*f6_6;
-    p_out[24] = p3_3 + q3;
-    p_out[25] = p_out[31] = p3_4;
-    p_out[26] = p_out[38] = f5_5*p3_5;
-    p_out[27] = p_out[45] = f6_6*p3_6;
-    p_out[32] = p4_4 + q4;
-    p_out[33] = p_out[39] = f5_5*p4_5;
-    p_out[34] = p_out[46] = f6_6*p4_6;
-    p_out[40] = q5 + p5_5*(f5_5*f5_5);
-    p_out[41] = p_out[47] = f5_5*f6_6*p5_6;
-    p_out[48] = q6 + p6_6*(f6_6*f6_6);
+    s_out[5] = m17*bx;
+    s_out[6] = m17*by;
+    s_out[7] = asym;
+    p_out[0] = fp0_0 + q0 + f0_2*fp0_2 + f0_3*fp0_3 + f0_4*fp0_4 + f0_7*fp0_7 + sv*(g0_0*g0_0) + sw*(g0_1*g0_1) + 2.0*u0*g0_1;
+    p_out[1] = p_out[8] = fp0_1 + u0*g1_1 + u1*g1_0 + u2*g1_0 + u3*g1_1 + f1_2*fp0_2 + f1_3*fp0_3 + f1_4*fp0_4 + f1_7*fp0_7;
+    p_out[2] = p_out[16] = fp0_2 + u0*g2_1 + u1*g2_0 + u2*g2_0 + u3*g2_1 + f2_3*fp0_3 + f2_7*fp0_7;
+    p_out[3] = p_out[24] = fp0_3;
+    p_out[4] = p_out[32] = fp0_4;
+    p_out[5] = p_out[40] = f5_5*fp0_5;
+    p_out[6] = p_out[48] = f6_6*fp0_6;
+    p_out[7] = p_out[56] = fp0_7;
+    p_out[9] = fp1_1 + q1 + f1_2*fp1_2 + f1_3*fp1_3 + f1_4*fp1_4 + f1_7*fp1_7 + sv*(g1_0*g1_0) + sw*(g1_1*g1_1) + 2.0*u4*g1_1;
+    p_out[10] = p_out[17] = fp1_2 + u4*g2_1 + u5*g1_1 + f2_3*fp1_3 + f2_7*fp1_7 + g1_0*g2_0*sv + g1_1*g2_1*sw;
+    p_out[11] = p_out[25] = fp1_3;
+    p_out[12] = p_out[33] = fp1_4;
+    p_out[13] = p_out[41] = f5_5*fp1_5;
+    p_out[14] = p_out[49] = f6_6*fp1_6;
+    p_out[15] = p_out[57] = fp1_7;
+    p_out[18] = fp2_2 + q2 + f2_3*fp2_3 + f2_7*fp2_7 + sv*(g2_0*g2_0) + sw*(g2_1*g2_1) + 2.0*u5*g2_1;
+    p_out[19] = p_out[26] = fp2_3;
+    p_out[20] = p_out[34] = fp2_4;
+    p_out[21] = p_out[42] = f5_5*fp2_5;
+    p_out[22] = p_out[50] = f6_6*fp2_6;
+    p_out[23] = p_out[58] = fp2_7;
+    p_out[27] = p3_3 + q3;
+    p_out[28] = p_out[35] = p3_4;
+    p_out[29] = p_out[43] = f5_5*p3_5;
+    p_out[30] = p_out[51] = f6_6*p3_6;
+    p_out[31] = p_out[59] = p3_7;
+    p_out[36] = p4_4 + q4;
+    p_out[37] = p_out[44] = f5_5*p4_5;
+    p_out[38] = p_out[52] = f6_6*p4_6;
+    p_out[39] = p_out[60] = p4_7;
+    p_out[45] = q5 + p5_5*(f5_5*f5_5);
+    p_out[46] = p_out[53] = f5_5*f6_6*p5_6;
+    p_out[47] = p_out[61] = f5_5*p5_7;
+    p_out[54] = q6 + p6_6*(f6_6*f6_6);
+    p_out[55] = p_out[62] = f6_6*p6_7;
+    p_out[63] = p7_7 + q7;
 }
 
 /* out = (var_v, cov_vw, var_w) of the odometry over a step of dt. */
@@ -223,49 +265,61 @@ static inline void ekf_gps_position(const double *s, double l1, double *h, doubl
     H[5] = 1.0;
     H[6] = 0.0;
     H[7] = 0.0;
-    H[8] = 1.0;
-    H[9] = m0;
-    H[10] = 0.0;
+    H[8] = 0.0;
+    H[9] = 1.0;
+    H[10] = m0;
     H[11] = 0.0;
     H[12] = 0.0;
-    H[13] = 1.0;
+    H[13] = 0.0;
+    H[14] = 1.0;
+    H[15] = 0.0;
 }
 
 /* h = the antenna's course over ground (unwrapped), H its row. */
-static inline void ekf_course(const double *s, double l1, double v_odo, double w_odo, double *h, double *H)
+static inline void ekf_course(const double *s, double l1, double l2, double v_odo, double w_odo, double *h, double *H)
 {
     const double yaw = s[2];
     const double k = s[3];
     const double c = s[4];
-    const double m0 = l1*w_odo;
-    const double m1 = m0*k;
-    const double m2 = c*v_odo;
-    const double m3 = ekf_inv_pos((c*c)*(v_odo*v_odo) + (k*k)*(l1*l1)*(w_odo*w_odo));
-    h[0] = yaw + atan2(m1, m2);
+    const double asym = s[7];
+    const double m0 = 1.0/(l2);
+    const double m1 = w_odo - m0*asym*v_odo;
+    const double m2 = m1*l1;
+    const double m3 = m2*k;
+    const double m4 = c*v_odo;
+    const double m5 = (v_odo*v_odo);
+    const double m6 = ekf_inv_pos(m5*(c*c) + (m1*m1)*(k*k)*(l1*l1));
+    h[0] = yaw + atan2(m3, m4);
     H[0] = 0.0;
     H[1] = 0.0;
     H[2] = 1.0;
-    H[3] = m0*m2*m3;
-    H[4] = -m1*m3*v_odo;
+    H[3] = m2*m4*m6;
+    H[4] = -m3*m6*v_odo;
     H[5] = 0.0;
     H[6] = 0.0;
+    H[7] = -m0*m5*m6*c*k*l1;
 }
 
 /* h = the antenna's speed over ground, H its row. */
-static inline void ekf_speed(const double *s, double l1, double v_odo, double w_odo, double *h, double *H)
+static inline void ekf_speed(const double *s, double l1, double l2, double v_odo, double w_odo, double *h, double *H)
 {
     const double k = s[3];
     const double c = s[4];
-    const double m0 = hypot(k*l1*w_odo, c*v_odo);
-    const double m1 = ekf_inv_pos(m0);
-    h[0] = m0;
+    const double asym = s[7];
+    const double m0 = v_odo/l2;
+    const double m1 = w_odo - m0*asym;
+    const double m2 = hypot(m1*k*l1, c*v_odo);
+    const double m3 = ekf_inv_pos(m2);
+    const double m4 = m3*(l1*l1);
+    h[0] = m2;
     H[0] = 0.0;
     H[1] = 0.0;
     H[2] = 0.0;
-    H[3] = m1*k*(l1*l1)*(w_odo*w_odo);
-    H[4] = m1*c*(v_odo*v_odo);
+    H[3] = m4*k*(m1*m1);
+    H[4] = m3*c*(v_odo*v_odo);
     H[5] = 0.0;
     H[6] = 0.0;
+    H[7] = -m0*m1*m4*(k*k);
 }
 
 /* h = the heading (unwrapped), H its row. */
@@ -280,6 +334,7 @@ static inline void ekf_heading(const double *s, double *h, double *H)
     H[4] = 0.0;
     H[5] = 0.0;
     H[6] = 0.0;
+    H[7] = 0.0;
 }
 
 #endif

@@ -4,15 +4,15 @@ Regenerate with ``python tools/derive_ekf.py`` (tests/test_derivation.py fails w
 file differs from what the script writes). The compiled core runs the same expressions
 from ``_ekf_generated.h``.
 
-State s = [x, y, yaw, k, c, bx, by]; covariance p (7×7, a flat row-major list).
+State s = [x, y, yaw, k, c, bx, by, asym]; covariance p (8×8, a flat row-major list).
 """
 
 # ruff: noqa: E501, E741, RUF005
 from math import atan2, cos, exp, hypot, sin
 
-N = 7
-STATES = ('x', 'y', 'yaw', 'k', 'c', 'bx', 'by')
-IX, IY, IYAW, IK, IC, IBX, IBY = range(N)
+N = 8
+STATES = ('x', 'y', 'yaw', 'k', 'c', 'bx', 'by', 'asym')
+IX, IY, IYAW, IK, IC, IBX, IBY, IASYM = range(N)
 
 
 def _sinc(u: float) -> float:
@@ -33,49 +33,66 @@ def _inv_pos(u: float) -> float:
     return 1.0 / u if u > 0.0 else 0.0
 
 
-def predict(s: list[float], p: list[float], v_odo: float, w_odo: float, dt: float, tau_b: float, sv: float, svw: float, sw: float, q_x: float, q_y: float, q_yaw: float, k_density: float, c_density: float, bias_var: float) -> tuple[list[float], list[float]]:
+def predict(s: list[float], p: list[float], v_odo: float, w_odo: float, dt: float, tau_b: float, l2: float, sv: float, svw: float, sw: float, q_x: float, q_y: float, q_yaw: float, k_density: float, c_density: float, bias_var: float, asym_density: float) -> tuple[list[float], list[float]]:
     """One odometry step: (f(s), F p Fᵀ + G Σ Gᵀ + Q) with Σ = [[sv, svw], [svw, sw]], Q's
     diagonal q_x, q_y, q_yaw (the document's noise), the scales' random walks and the wander's
     driving noise. The yaw is not wrapped."""
-    x, y, yaw, k, c, bx, by = s
-    (p0_0, p0_1, p0_2, p0_3, p0_4, p0_5, p0_6, _, p1_1, p1_2, p1_3, p1_4, p1_5, p1_6, _, _, p2_2, p2_3, p2_4, p2_5, p2_6, _, _, _, p3_3, p3_4, p3_5, p3_6, _, _, _, _, p4_4, p4_5, p4_6, _, _, _, _, _, p5_5, p5_6, _, _, _, _, _, _, p6_6,) = p
-    m0 = dt*w_odo
-    m1 = m0*k
-    m2 = (0.5)*m1
-    m3 = _sinc(m2)
+    x, y, yaw, k, c, bx, by, asym = s
+    (p0_0, p0_1, p0_2, p0_3, p0_4, p0_5, p0_6, p0_7, _, p1_1, p1_2, p1_3, p1_4, p1_5, p1_6, p1_7, _, _, p2_2, p2_3, p2_4, p2_5, p2_6, p2_7, _, _, _, p3_3, p3_4, p3_5, p3_6, p3_7, _, _, _, _, p4_4, p4_5, p4_6, p4_7, _, _, _, _, _, p5_5, p5_6, p5_7, _, _, _, _, _, _, p6_6, p6_7, _, _, _, _, _, _, _, p7_7,) = p
+    m0 = 1.0/(l2)
+    m1 = m0*v_odo
+    m2 = m1*asym
+    m3 = w_odo - m2
     m4 = m3*dt
-    m5 = m2 + yaw
-    m6 = cos(m5)
-    m7 = m6*v_odo
-    m8 = m4*m7
-    m9 = m8*c
-    m10 = sin(m5)
-    m11 = m10*m4
-    m12 = m11*v_odo
+    m5 = m4*k
+    m6 = (0.5)*m5
+    m7 = _sinc(m6)
+    m8 = m7*dt
+    m9 = m6 + yaw
+    m10 = cos(m9)
+    m11 = m10*v_odo
+    m12 = m11*m8
     m13 = m12*c
-    m14 = exp(-dt/tau_b)
-    m15 = m10*v_odo
-    m16 = (dt*dt)
-    m17 = (0.5)*m16*c
-    m18 = m17*w_odo
-    m19 = m18*m3
-    m20 = _dsinc(m2)
-    m21 = m17*k
+    m14 = sin(m9)
+    m15 = m14*m8*v_odo
+    m16 = m15*c
+    m17 = exp(-dt/tau_b)
+    m18 = m14*v_odo
+    m19 = (dt*dt)
+    m20 = (0.5)*m19
+    m21 = m20*c
     m22 = m21*m3
-    f0_2 = -m13
-    f0_3 = -m15*m19 + (0.5)*m16*m20*m6*c*v_odo*w_odo
-    f0_4 = m8
-    f1_2 = m9
-    f1_3 = m19*m7 + m15*m18*m20
-    f1_4 = m12
-    f2_3 = m0
-    f5_5 = m14
-    f6_6 = m14
-    g0_0 = m4*m6*c
-    g0_1 = -m15*m22 + (0.5)*m16*m20*m6*c*k*v_odo
-    g1_0 = m11*c
-    g1_1 = m22*m7 + m15*m20*m21
-    g2_1 = dt*k
+    m23 = m22*m7
+    m24 = _dsinc(m6)
+    m25 = m0*(v_odo*v_odo)
+    m26 = m21*k
+    m27 = m26*m7
+    m28 = m14*m27
+    m29 = m10*c
+    m30 = m20*m29*k
+    m31 = m25*m30
+    m32 = m24*m26
+    m33 = m14*m32
+    m34 = dt*k
+    m35 = m2*m30
+    f0_2 = -m16
+    f0_3 = -m18*m23 + (0.5)*m10*m19*m24*m3*c*v_odo
+    f0_4 = m12
+    f0_7 = m25*m28 - m24*m31
+    f1_2 = m13
+    f1_3 = m11*m23 + m18*m22*m24
+    f1_4 = m15
+    f1_7 = -m25*m33 - m31*m7
+    f2_3 = m4
+    f2_7 = -m1*m34
+    f5_5 = m17
+    f6_6 = m17
+    g0_0 = m2*m28 + m29*m8 - m24*m35
+    g0_1 = -m18*m27 + (0.5)*m10*m19*m24*c*k*v_odo
+    g1_0 = -m2*m33 - m35*m7 + m14*m7*c*dt
+    g1_1 = m11*m27 + m18*m32
+    g2_0 = -m0*m34*asym
+    g2_1 = m34
     n0 = bias_var*(1.0 - (f5_5*f5_5))
     q0 = q_x
     q1 = q_y
@@ -84,60 +101,85 @@ def predict(s: list[float], p: list[float], v_odo: float, w_odo: float, dt: floa
     q4 = c_density*dt
     q5 = n0
     q6 = n0
-    a0_0 = p0_0 + f0_2*p0_2 + f0_3*p0_3 + f0_4*p0_4
-    a0_1 = p0_1 + f0_2*p1_2 + f0_3*p1_3 + f0_4*p1_4
-    a0_2 = p0_2 + f0_2*p2_2 + f0_3*p2_3 + f0_4*p2_4
-    a0_3 = p0_3 + f0_2*p2_3 + f0_3*p3_3 + f0_4*p3_4
-    a0_4 = p0_4 + f0_2*p2_4 + f0_3*p3_4 + f0_4*p4_4
-    a0_5 = p0_5 + f0_2*p2_5 + f0_3*p3_5 + f0_4*p4_5
-    a0_6 = p0_6 + f0_2*p2_6 + f0_3*p3_6 + f0_4*p4_6
-    a1_0 = p0_1 + f1_2*p0_2 + f1_3*p0_3 + f1_4*p0_4
-    a1_1 = p1_1 + f1_2*p1_2 + f1_3*p1_3 + f1_4*p1_4
-    a1_2 = p1_2 + f1_2*p2_2 + f1_3*p2_3 + f1_4*p2_4
-    a1_3 = p1_3 + f1_2*p2_3 + f1_3*p3_3 + f1_4*p3_4
-    a1_4 = p1_4 + f1_2*p2_4 + f1_3*p3_4 + f1_4*p4_4
-    a1_5 = p1_5 + f1_2*p2_5 + f1_3*p3_5 + f1_4*p4_5
-    a1_6 = p1_6 + f1_2*p2_6 + f1_3*p3_6 + f1_4*p4_6
-    a2_0 = p0_2 + f2_3*p0_3
-    a2_1 = p1_2 + f2_3*p1_3
-    a2_2 = p2_2 + f2_3*p2_3
-    a2_3 = p2_3 + f2_3*p3_3
-    a2_4 = p2_4 + f2_3*p3_4
-    a2_5 = p2_5 + f2_3*p3_5
-    a2_6 = p2_6 + f2_3*p3_6
+    q7 = asym_density*dt
+    fp0_0 = p0_0 + f0_2*p0_2 + f0_3*p0_3 + f0_4*p0_4 + f0_7*p0_7
+    fp0_1 = p0_1 + f0_2*p1_2 + f0_3*p1_3 + f0_4*p1_4 + f0_7*p1_7
+    fp0_2 = p0_2 + f0_2*p2_2 + f0_3*p2_3 + f0_4*p2_4 + f0_7*p2_7
+    fp0_3 = p0_3 + f0_2*p2_3 + f0_3*p3_3 + f0_4*p3_4 + f0_7*p3_7
+    fp0_4 = p0_4 + f0_2*p2_4 + f0_3*p3_4 + f0_4*p4_4 + f0_7*p4_7
+    fp0_5 = p0_5 + f0_2*p2_5 + f0_3*p3_5 + f0_4*p4_5 + f0_7*p5_7
+    fp0_6 = p0_6 + f0_2*p2_6 + f0_3*p3_6 + f0_4*p4_6 + f0_7*p6_7
+    fp0_7 = p0_7 + f0_2*p2_7 + f0_3*p3_7 + f0_4*p4_7 + f0_7*p7_7
+    fp1_0 = p0_1 + f1_2*p0_2 + f1_3*p0_3 + f1_4*p0_4 + f1_7*p0_7
+    fp1_1 = p1_1 + f1_2*p1_2 + f1_3*p1_3 + f1_4*p1_4 + f1_7*p1_7
+    fp1_2 = p1_2 + f1_2*p2_2 + f1_3*p2_3 + f1_4*p2_4 + f1_7*p2_7
+    fp1_3 = p1_3 + f1_2*p2_3 + f1_3*p3_3 + f1_4*p3_4 + f1_7*p3_7
+    fp1_4 = p1_4 + f1_2*p2_4 + f1_3*p3_4 + f1_4*p4_4 + f1_7*p4_7
+    fp1_5 = p1_5 + f1_2*p2_5 + f1_3*p3_5 + f1_4*p4_5 + f1_7*p5_7
+    fp1_6 = p1_6 + f1_2*p2_6 + f1_3*p3_6 + f1_4*p4_6 + f1_7*p6_7
+    fp1_7 = p1_7 + f1_2*p2_7 + f1_3*p3_7 + f1_4*p4_7 + f1_7*p7_7
+    fp2_0 = p0_2 + f2_3*p0_3 + f2_7*p0_7
+    fp2_1 = p1_2 + f2_3*p1_3 + f2_7*p1_7
+    fp2_2 = p2_2 + f2_3*p2_3 + f2_7*p2_7
+    fp2_3 = p2_3 + f2_3*p3_3 + f2_7*p3_7
+    fp2_4 = p2_4 + f2_3*p3_4 + f2_7*p4_7
+    fp2_5 = p2_5 + f2_3*p3_5 + f2_7*p5_7
+    fp2_6 = p2_6 + f2_3*p3_6 + f2_7*p6_7
+    fp2_7 = p2_7 + f2_3*p3_7 + f2_7*p7_7
     u0 = g0_0*svw
-    u1 = g1_0*svw
-    u2 = g0_1*sw
-    return [m9 + x, m13 + y, m1 + yaw, k, c, m14*bx, m14*by], [a0_0 + q0 + a0_2*f0_2 + a0_3*f0_3 + a0_4*f0_4 + sv*(g0_0*g0_0) + sw*(g0_1*g0_1) + 2.0*u0*g0_1, a0_1 + u0*g1_1 + u1*g0_1 + u2*g1_1 + a0_2*f1_2 + a0_3*f1_3 + a0_4*f1_4 + g0_0*g1_0*sv, a0_2 + u0*g2_1 + u2*g2_1 + a0_3*f2_3, a0_3, a0_4, a0_5*f5_5, a0_6*f6_6, a0_1 + u0*g1_1 + u1*g0_1 + u2*g1_1 + a0_2*f1_2 + a0_3*f1_3 + a0_4*f1_4 + g0_0*g1_0*sv, a1_1 + q1 + a1_2*f1_2 + a1_3*f1_3 + a1_4*f1_4 + sv*(g1_0*g1_0) + sw*(g1_1*g1_1) + 2.0*u1*g1_1, a1_2 + u1*g2_1 + a1_3*f2_3 + g1_1*g2_1*sw, a1_3, a1_4, a1_5*f5_5, a1_6*f6_6, a0_2 + u0*g2_1 + u2*g2_1 + a0_3*f2_3, a1_2 + u1*g2_1 + a1_3*f2_3 + g1_1*g2_1*sw, a2_2 + q2 + a2_3*f2_3 + sw*(g2_1*g2_1), a2_3, a2_4, a2_5*f5_5, a2_6*f6_6, a0_3, a1_3, a2_3, p3_3 + q3, p3_4, f5_5*p3_5, f6_6*p3_6, a0_4, a1_4, a2_4, p3_4, p4_4 + q4, f5_5*p4_5, f6_6*p4_6, a0_5*f5_5, a1_5*f5_5, a2_5*f5_5, f5_5*p3_5, f5_5*p4_5, q5 + p5_5*(f5_5*f5_5), f5_5*f6_6*p5_6, a0_6*f6_6, a1_6*f6_6, a2_6*f6_6, f6_6*p3_6, f6_6*p4_6, f5_5*f6_6*p5_6, q6 + p6_6*(f6_6*f6_6)]
+    u1 = g0_0*sv
+    u2 = g0_1*svw
+    u3 = g0_1*sw
+    u4 = g1_0*svw
+    u5 = g2_0*svw
+    return [m13 + x, m16 + y, m5 + yaw, k, c, m17*bx, m17*by, asym], [fp0_0 + q0 + f0_2*fp0_2 + f0_3*fp0_3 + f0_4*fp0_4 + f0_7*fp0_7 + sv*(g0_0*g0_0) + sw*(g0_1*g0_1) + 2.0*u0*g0_1, fp0_1 + u0*g1_1 + u1*g1_0 + u2*g1_0 + u3*g1_1 + f1_2*fp0_2 + f1_3*fp0_3 + f1_4*fp0_4 + f1_7*fp0_7, fp0_2 + u0*g2_1 + u1*g2_0 + u2*g2_0 + u3*g2_1 + f2_3*fp0_3 + f2_7*fp0_7, fp0_3, fp0_4, f5_5*fp0_5, f6_6*fp0_6, fp0_7, fp0_1 + u0*g1_1 + u1*g1_0 + u2*g1_0 + u3*g1_1 + f1_2*fp0_2 + f1_3*fp0_3 + f1_4*fp0_4 + f1_7*fp0_7, fp1_1 + q1 + f1_2*fp1_2 + f1_3*fp1_3 + f1_4*fp1_4 + f1_7*fp1_7 + sv*(g1_0*g1_0) + sw*(g1_1*g1_1) + 2.0*u4*g1_1, fp1_2 + u4*g2_1 + u5*g1_1 + f2_3*fp1_3 + f2_7*fp1_7 + g1_0*g2_0*sv + g1_1*g2_1*sw, fp1_3, fp1_4, f5_5*fp1_5, f6_6*fp1_6, fp1_7, fp0_2 + u0*g2_1 + u1*g2_0 + u2*g2_0 + u3*g2_1 + f2_3*fp0_3 + f2_7*fp0_7, fp1_2 + u4*g2_1 + u5*g1_1 + f2_3*fp1_3 + f2_7*fp1_7 + g1_0*g2_0*sv + g1_1*g2_1*sw, fp2_2 + q2 + f2_3*fp2_3 + f2_7*fp2_7 + sv*(g2_0*g2_0) + sw*(g2_1*g2_1) + 2.0*u5*g2_1, fp2_3, fp2_4, f5_5*fp2_5, f6_6*fp2_6, fp2_7, fp0_3, fp1_3, fp2_3, p3_3 + q3, p3_4, f5_5*p3_5, f6_6*p3_6, p3_7, fp0_4, fp1_4, fp2_4, p3_4, p4_4 + q4, f5_5*p4_5, f6_6*p4_6, p4_7, f5_5*fp0_5, f5_5*fp1_5, f5_5*fp2_5, f5_5*p3_5, f5_5*p4_5, q5 + p5_5*(f5_5*f5_5), f5_5*f6_6*p5_6, f5_5*p5_7, f6_6*fp0_6, f6_6*fp1_6, f6_6*fp2_6, f6_6*p3_6, f6_6*p4_6, f5_5*f6_6*p5_6, q6 + p6_6*(f6_6*f6_6), f6_6*p6_7, fp0_7, fp1_7, fp2_7, p3_7, p4_7, f5_5*p5_7, f6_6*p6_7, p7_7 + q7]
 
 
-def transition(s: list[float], v_odo: float, w_odo: float, dt: float, tau_b: float) -> tuple[list[float], list[list[float]], list[list[float]]]:
+def transition(s: list[float], v_odo: float, w_odo: float, dt: float, tau_b: float, l2: float) -> tuple[list[float], list[list[float]], list[list[float]]]:
     """(f(s), F = ∂f/∂s, G = ∂f/∂(v_odo, ω_odo)), unwrapped: the model the tests read."""
-    x, y, yaw, k, c, bx, by = s
-    m0 = dt*w_odo
-    m1 = m0*k
-    m2 = (0.5)*m1
-    m3 = _sinc(m2)
+    x, y, yaw, k, c, bx, by, asym = s
+    m0 = 1.0/(l2)
+    m1 = m0*v_odo
+    m2 = m1*asym
+    m3 = w_odo - m2
     m4 = m3*dt
-    m5 = m2 + yaw
-    m6 = cos(m5)
-    m7 = m6*v_odo
-    m8 = m4*m7
-    m9 = m8*c
-    m10 = sin(m5)
-    m11 = m10*m4
-    m12 = m11*v_odo
+    m5 = m4*k
+    m6 = (0.5)*m5
+    m7 = _sinc(m6)
+    m8 = m7*dt
+    m9 = m6 + yaw
+    m10 = cos(m9)
+    m11 = m10*v_odo
+    m12 = m11*m8
     m13 = m12*c
-    m14 = exp(-dt/tau_b)
-    m15 = m10*v_odo
-    m16 = (dt*dt)
-    m17 = (0.5)*m16*c
-    m18 = m17*w_odo
-    m19 = m18*m3
-    m20 = _dsinc(m2)
-    m21 = m17*k
+    m14 = sin(m9)
+    m15 = m14*m8*v_odo
+    m16 = m15*c
+    m17 = exp(-dt/tau_b)
+    m18 = m14*v_odo
+    m19 = (dt*dt)
+    m20 = (0.5)*m19
+    m21 = m20*c
     m22 = m21*m3
-    return [m9 + x, m13 + y, m1 + yaw, k, c, m14*bx, m14*by], [[1.0, 0.0, -m13, -m15*m19 + (0.5)*m16*m20*m6*c*v_odo*w_odo, m8, 0.0, 0.0], [0.0, 1.0, m9, m19*m7 + m15*m18*m20, m12, 0.0, 0.0], [0.0, 0.0, 1.0, m0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, m14, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, m14]], [[m4*m6*c, -m15*m22 + (0.5)*m16*m20*m6*c*k*v_odo], [m11*c, m22*m7 + m15*m20*m21], [0.0, dt*k], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]
+    m23 = m22*m7
+    m24 = _dsinc(m6)
+    m25 = m0*(v_odo*v_odo)
+    m26 = m21*k
+    m27 = m26*m7
+    m28 = m14*m27
+    m29 = m10*c
+    m30 = m20*m29*k
+    m31 = m25*m30
+    m32 = m24*m26
+    m33 = m14*m32
+    m34 = dt*k
+    m35 = m2*m30
+    return [m13 + x, m16 + y, m5 + yaw, k, c, m17*bx, m17*by, asym], [[1.0, 0.0, -m16, -m18*m23 + (0.5)*m10*m19*m24*m3*c*v_odo, m12, 0.0, 0.0, m25*m28 - m24*m31], [0.0, 1.0, m13, m11*m23 + m18*m22*m24, m15, 0.0, 0.0, -m25*m33 - m31*m7], [0.0, 0.0, 1.0, m4, 0.0, 0.0, 0.0, -m1*m34], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, m17, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, m17, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]], [[m2*m28 + m29*m8 - m24*m35, -m18*m27 + (0.5)*m10*m19*m24*c*k*v_odo], [-m2*m33 - m35*m7 + m14*m7*c*dt, m11*m27 + m18*m32], [-m0*m34*asym, m34], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]
+
+
+def body_rates(k: float, c: float, asym: float, v_odo: float, w_odo: float, l2: float) -> tuple[float, float]:
+    """(v, ω): the true speed and yaw rate the scales make of the odometry's."""
+    return c*v_odo, k*(w_odo - asym*v_odo/l2)
 
 
 def wheel_input_covariance(v_left: float, v_right: float, dt: float, l2: float, sigma_floor: float, sigma_frac: float, yaw_rate_density: float, yaw_rate_frac: float) -> tuple[float, float, float]:
@@ -159,31 +201,37 @@ def document_noise(sigma: float, l2: float, dt: float) -> tuple[float, float, fl
 
 def gps_position(s: list[float], l1: float) -> tuple[list[float], list[list[float]]]:
     """(h, H): the antenna position with the wander, and its Jacobian."""
-    x, y, yaw, _, _, bx, by = s
+    x, y, yaw, _, _, bx, by, _ = s
     m0 = l1*cos(yaw)
     m1 = l1*sin(yaw)
-    return [m0 + bx + x, m1 + by + y], [[1.0, 0.0, -m1, 0.0, 0.0, 1.0, 0.0], [0.0, 1.0, m0, 0.0, 0.0, 0.0, 1.0]]
+    return [m0 + bx + x, m1 + by + y], [[1.0, 0.0, -m1, 0.0, 0.0, 1.0, 0.0, 0.0], [0.0, 1.0, m0, 0.0, 0.0, 0.0, 1.0, 0.0]]
 
 
-def course(s: list[float], l1: float, v_odo: float, w_odo: float) -> tuple[float, list[float]]:
+def course(s: list[float], l1: float, l2: float, v_odo: float, w_odo: float) -> tuple[float, list[float]]:
     """(h, H row): the antenna's course over ground (unwrapped)."""
-    _, _, yaw, k, c, _, _ = s
-    m0 = l1*w_odo
-    m1 = m0*k
-    m2 = c*v_odo
-    m3 = _inv_pos((c*c)*(v_odo*v_odo) + (k*k)*(l1*l1)*(w_odo*w_odo))
-    return yaw + atan2(m1, m2), [0.0, 0.0, 1.0, m0*m2*m3, -m1*m3*v_odo, 0.0, 0.0]
+    _, _, yaw, k, c, _, _, asym = s
+    m0 = 1.0/(l2)
+    m1 = w_odo - m0*asym*v_odo
+    m2 = m1*l1
+    m3 = m2*k
+    m4 = c*v_odo
+    m5 = (v_odo*v_odo)
+    m6 = _inv_pos(m5*(c*c) + (m1*m1)*(k*k)*(l1*l1))
+    return yaw + atan2(m3, m4), [0.0, 0.0, 1.0, m2*m4*m6, -m3*m6*v_odo, 0.0, 0.0, -m0*m5*m6*c*k*l1]
 
 
-def speed(s: list[float], l1: float, v_odo: float, w_odo: float) -> tuple[float, list[float]]:
+def speed(s: list[float], l1: float, l2: float, v_odo: float, w_odo: float) -> tuple[float, list[float]]:
     """(h, H row): the antenna's speed over ground."""
-    _, _, _, k, c, _, _ = s
-    m0 = hypot(k*l1*w_odo, c*v_odo)
-    m1 = _inv_pos(m0)
-    return m0, [0.0, 0.0, 0.0, m1*k*(l1*l1)*(w_odo*w_odo), m1*c*(v_odo*v_odo), 0.0, 0.0]
+    _, _, _, k, c, _, _, asym = s
+    m0 = v_odo/l2
+    m1 = w_odo - m0*asym
+    m2 = hypot(m1*k*l1, c*v_odo)
+    m3 = _inv_pos(m2)
+    m4 = m3*(l1*l1)
+    return m2, [0.0, 0.0, 0.0, m4*k*(m1*m1), m3*c*(v_odo*v_odo), 0.0, 0.0, -m0*m1*m4*(k*k)]
 
 
 def heading(s: list[float]) -> tuple[float, list[float]]:
     """(h, H row): the heading itself (unwrapped)."""
-    _, _, yaw, _, _, _, _ = s
-    return yaw, [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]
+    _, _, yaw, _, _, _, _, _ = s
+    return yaw, [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]

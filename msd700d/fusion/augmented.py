@@ -1,7 +1,7 @@
 """The estimator's filter: an EKF over the pose plus what the research document assumed
 away.
 
-State s = [x, y, yaw, k, c, bx, by] (see ``fusion.motion``, "the augmented model"):
+State s = [x, y, yaw, k, c, bx, by, asym] (derived in ``tools/derive_ekf.py``):
 
 - x, y, yaw: the axle centre, metres east/north of the datum, yaw CCW from east;
 - k: yaw-rate scale, ω = k·ω_odo. A skid-steer's effective track is wider than its
@@ -10,15 +10,20 @@ State s = [x, y, yaw, k, c, bx, by] (see ``fusion.motion``, "the augmented model
 - c: speed scale, v = c·v_odo (tyre wear, pressure, slip on the straight);
 - bx, by: the receiver's slowly wandering error, first-order Gauss–Markov with time
   constant τ and stationary variance set from the current fix sigma, so consecutive
-  fixes are not treated as independent.
+  fixes are not treated as independent;
+- asym: the left/right wheel difference, ω = k·(ω_odo − asym·v_odo/L2): the right wheel
+  reads (1 + asym/2), the left (1 − asym/2) times its true speed, so a straight drive
+  looks like a turn to the odometry; learnt from the course, chords and fixes with a
+  small random walk of its own.
 
-Prediction uses the arc motion with (c·v_odo, k·ω_odo). The model is written once, in
-``tools/derive_ekf.py``: sympy derives its Jacobians F = ∂f/∂s and G = ∂f/∂(v_odo,
-ω_odo), the covariance prediction and the measurement functions with their Jacobians, and
-prints them as ``_generated.py`` (used here) and ``_ekf_generated.h`` (compiled into the C
-core). The tests check the generated Jacobians against finite differences, the motion
-against ``motion.predict_state``, and drive ``filterpy.kalman.ExtendedKalmanFilter`` with
-the same model as an oracle for the filter's algebra.
+Prediction uses the arc motion with (c·v_odo, k·(ω_odo − asym·v_odo/L2)). The model is
+written once, in ``tools/derive_ekf.py``: sympy derives its Jacobians F = ∂f/∂s and
+G = ∂f/∂(v_odo, ω_odo), the covariance prediction and the measurement functions with
+their Jacobians, and prints them as ``_generated.py`` (used here) and ``_ekf_generated.h``
+(compiled into the C core). The tests check the generated Jacobians against finite
+differences, the motion against ``motion.predict_state``, and drive
+``filterpy.kalman.ExtendedKalmanFilter`` with the same model as an oracle for the filter's
+algebra.
 
 Two cores carry the same algebra behind one interface: the compiled ``_ekf7.Core``
 (``_ekf7.c``, ~0.3 µs a predict) and :class:`PyCore` below, plain floats on a flat
@@ -37,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _generated as _gen
-from ._generated import IBX, IBY, IC, IK, IX, IY, IYAW, N
+from ._generated import IASYM, IBX, IBY, IC, IK, IX, IY, IYAW, N
 from .motion import wrap_angle
 
 try:
@@ -45,7 +50,7 @@ try:
 except ImportError:  # pragma: no cover - built without a compiler
     _ekf7 = None
 
-__all__ = ["IBX", "IBY", "IC", "IK", "IX", "IY", "IYAW", "N"]
+__all__ = ["IASYM", "IBX", "IBY", "IC", "IK", "IX", "IY", "IYAW", "N"]
 
 _predict = _gen.predict
 _wheel_input_covariance = _gen.wheel_input_covariance
@@ -58,6 +63,9 @@ _PI = math.pi
 # taking the filter somewhere it cannot come back from.
 K_RANGE = (0.2, 1.5)
 C_RANGE = (0.5, 1.5)
+# The wheel asymmetry's default bound (``filter.wheel_asymmetry_max``): a tyre or track a
+# few percent off is wear; beyond 6 % the odometry is broken, not miscalibrated.
+ASYM_MAX = 0.06
 
 
 @dataclass(slots=True)
@@ -88,6 +96,8 @@ class PyCore:
         "_I",
         "_noise",
         "_p",
+        "asym_density",
+        "asym_range",
         "bias_var",
         "c_density",
         "c_range",
@@ -109,11 +119,13 @@ class PyCore:
         self.k_density = 0.0
         self.c_density = 0.0
         self.bias_var = 0.0
+        self.asym_density = 0.0
         self.document_noise = False
         self.k_range = (-math.inf, math.inf)
         self.c_range = (-math.inf, math.inf)
+        self.asym_range = (-math.inf, math.inf)
         self._noise = (0.0, 0.0, 0.0, 0.0, 0.0)
-        self.s = [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]
+        self.s = [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0]
         self._p = np.eye(N).ravel().tolist()
         self._I = np.eye(N)
         self.innovation: tuple[float, ...] = ()
@@ -158,7 +170,7 @@ class PyCore:
     def cov3(self) -> tuple[float, float, float, float, float, float, float, float, float]:
         """The 3×3 covariance of (x, y, yaw), row-major."""
         p = self._p
-        return (p[0], p[1], p[2], p[7], p[8], p[9], p[14], p[15], p[16])
+        return (p[0], p[1], p[2], p[N], p[N + 1], p[N + 2], p[2 * N], p[2 * N + 1], p[2 * N + 2])
 
     def copy_state(self) -> tuple[list[float], list[float]]:
         return list(self.s), list(self._p)
@@ -194,6 +206,7 @@ class PyCore:
             w_odo,
             dt,
             self.tau_b,
+            self.l2,
             sv,
             svw,
             sw,
@@ -203,6 +216,7 @@ class PyCore:
             self.k_density,
             self.c_density,
             self.bias_var,
+            self.asym_density,
         )
         yaw = s[IYAW]
         if yaw > _PI or yaw <= -_PI:
@@ -253,6 +267,7 @@ class PyCore:
         s[IYAW] = wrap_angle(s[IYAW])
         s[IK] = min(max(s[IK], self.k_range[0]), self.k_range[1])
         s[IC] = min(max(s[IC], self.c_range[0]), self.c_range[1])
+        s[IASYM] = min(max(s[IASYM], self.asym_range[0]), self.asym_range[1])
         IKH = self._I - K @ H
         P = IKH @ P @ IKH.T + K @ R @ K.T
         self._p = (0.5 * (P + P.T)).ravel().tolist()
@@ -270,13 +285,13 @@ class PyCore:
         per axis; h = position of the antenna L1 ahead of the axle + the wander."""
         h, H = _gen.gps_position(self.s, self.l1)
         y = np.array([zx - h[0], zy - h[1]])
-        frozen = () if heading_from_position else (IYAW, IK)
+        frozen = () if heading_from_position else (IYAW, IK, IASYM)
         return self._update(y, np.array(H), np.array([[r_var, 0.0], [0.0, r_var]]), gate, frozen)
 
     def course_prediction(self, v_odo: float, w_odo: float) -> tuple[float, list[float]]:
         """(h, H row) of the antenna's course over ground (rad, CCW from east): the
         direction of the antenna's velocity, yaw itself driving straight."""
-        h, row = _gen.course(self.s, self.l1, v_odo, w_odo)
+        h, row = _gen.course(self.s, self.l1, self.l2, v_odo, w_odo)
         return wrap_angle(h), row
 
     def update_course(
@@ -290,7 +305,7 @@ class PyCore:
     def speed_prediction(self, v_odo: float, w_odo: float) -> tuple[float, list[float]]:
         """(h, H row) of the antenna's speed over ground (m/s): GPS measures it from the
         carrier's Doppler shift, free of the wander, so it observes the speed scale c."""
-        return _gen.speed(self.s, self.l1, v_odo, w_odo)
+        return _gen.speed(self.s, self.l1, self.l2, v_odo, w_odo)
 
     def update_speed(
         self, speed: float, r_var: float, v_odo: float, w_odo: float, gate: float = math.inf
@@ -322,8 +337,10 @@ class _Filter:
     k_density: float
     c_density: float
     document_noise: bool
+    asym_density: float
     k_range: tuple[float, float]
     c_range: tuple[float, float]
+    asym_range: tuple[float, float]
     set_noise: Callable[..., None]
 
     def __init__(
@@ -336,6 +353,8 @@ class _Filter:
         tau_b: float = 30.0,
         k_density: float = 0.0,
         c_density: float = 0.0,
+        asym_density: float = 0.0,
+        asym_max: float = ASYM_MAX,
     ) -> None:
         super().__init__()
         self.l2 = wheel_base
@@ -347,6 +366,8 @@ class _Filter:
         self.c_density = c_density
         self.k_range = K_RANGE
         self.c_range = C_RANGE
+        self.asym_density = asym_density
+        self.asym_range = (-asym_max, asym_max)
 
     @property
     def noise(self) -> AugmentedNoise:
@@ -365,7 +386,7 @@ class _Filter:
 
     @property
     def P(self) -> np.ndarray:
-        """The 7×7 covariance (a copy: assign it back to change it)."""
+        """The N×N covariance (a copy: assign it back to change it)."""
         return np.array(self.p_flat).reshape(N, N)
 
     @P.setter
@@ -406,7 +427,7 @@ class _Filter:
 
 
 class PyAugmentedEkf(_Filter, PyCore):
-    """The 7-state EKF on the pure-Python core."""
+    """The EKF on the pure-Python core."""
 
     __slots__ = ("_noise_set",)
 
@@ -414,7 +435,7 @@ class PyAugmentedEkf(_Filter, PyCore):
 if _ekf7 is not None:
 
     class CAugmentedEkf(_Filter, _ekf7.Core):
-        """The 7-state EKF on the compiled core."""
+        """The EKF on the compiled core."""
 
         __slots__ = ("_noise_set",)
 

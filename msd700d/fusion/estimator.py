@@ -33,13 +33,28 @@ from typing import Any
 
 from ..config import Config, NoiseConfig
 from ..messages import Command, GpsEpoch, GpsFix, Heading, Message, Pose, WheelSpeeds
-from .augmented import IBX, IBY, IC, IK, IX, IY, IYAW, AugmentedEkf, AugmentedNoise
+from ._generated import body_rates
+from .augmented import (
+    C_RANGE,
+    IASYM,
+    IBX,
+    IBY,
+    IC,
+    IK,
+    IX,
+    IY,
+    IYAW,
+    K_RANGE,
+    AugmentedEkf,
+    AugmentedNoise,
+)
 from .autocal import AutoCalibration
 from .calibration import Calibration, CalibrationError, CalState
 from .chord import Chord, ChordTracker
 from .geodesy import Datum, LocalFrame
 from .history import Event, History
 from .motion import wrap_angle
+from .odometry_check import StandstillTurn
 
 _HALF_PI = 0.5 * math.pi
 
@@ -76,6 +91,8 @@ class Estimator:
             tau_b=cfg.gps.bias_tau_s,
             k_density=f.yaw_rate_scale_density if f.yaw_rate_scale_sigma > 0 else 0.0,
             c_density=f.speed_scale_density if f.speed_scale_sigma > 0 else 0.0,
+            asym_density=f.wheel_asymmetry_density if f.wheel_asymmetry_sigma > 0 else 0.0,
+            asym_max=f.wheel_asymmetry_max,
         )
         self.history = History(f.history_s)
         d = cfg.datum
@@ -88,6 +105,20 @@ class Estimator:
         # The scales' start (value, sigma): the config's, or an earlier run's (start_from).
         self._k0 = (cfg.filter.yaw_rate_scale, cfg.filter.yaw_rate_scale_sigma)
         self._c0 = (1.0, cfg.filter.speed_scale_sigma)
+        self._a0 = (0.0, cfg.filter.wheel_asymmetry_sigma)
+        # The learnt states' physical bounds: one sitting on its bound is reported.
+        self._bounded = [
+            (name, i, lo, hi)
+            for name, i, (lo, hi), sigma in (
+                ("yaw_rate_scale", IK, K_RANGE, f.yaw_rate_scale_sigma),
+                ("speed_scale", IC, C_RANGE, f.speed_scale_sigma),
+                ("wheel_asymmetry", IASYM, self.ekf.asym_range, f.wheel_asymmetry_sigma),
+            )
+            if sigma > 0
+        ]
+        self.at_bound: set[str] = set()
+        self.standstill = StandstillTurn()
+        self.warnings: list[tuple[str, dict[str, Any]]] = []  # for the daemon's log
         self._apply = self._apply_event
         self._chords_were_live = False
         self.stats: Counter[str] = Counter()
@@ -152,6 +183,8 @@ class Estimator:
             self.on_command(msg)
         elif isinstance(msg, Heading):
             self.on_heading(msg)
+        if self.initialised:
+            self._check_bounds(msg.t)
         return None
 
     # -- history events -------------------------------------------------------------------
@@ -198,9 +231,13 @@ class Estimator:
             self.history.append(self.ekf, m.t, "odo", (v, w, dt, vl, vr))
             if self._chords_live(m.t):
                 s = self.ekf.s
-                self.chords.on_odometry(m.t, s[IC] * v, s[IK] * w, dt)
+                self.chords.on_odometry(
+                    m.t, *body_rates(s[IK], s[IC], s[IASYM], v, w, self._l2), dt
+                )
             self.ekf.predict(v, w, dt, vl, vr)
             self.stats["odometry_integrated"] += 1
+            if self.standstill.on_wheels(vl, vr, dt, self._l2):
+                self._standstill_turn(m.t)
             if self.cal.state is not CalState.IDLE:
                 self.cal.on_motion(w * dt, abs(v) * dt)
         self._last_odo_t = m.t
@@ -388,9 +425,12 @@ class Estimator:
         # and a yaw correction fused now instead of then moves the position by
         # (speed × period × correction), ~3 cm for a 2° correction at 1 m/s.
         turn = 0.0  # predicted by the odometry alone, not by updates since then
+        snap = self.ekf.snapshot_value
         for e in self.history.events_after(t_meas):
             if e[1] == "odo":
-                turn += self.ekf.snapshot_value(e[3], IK) * e[2][1] * e[2][2]
+                ev, ew, edt = e[2][0], e[2][1], e[2][2]
+                k, a = snap(e[3], IK), snap(e[3], IASYM)
+                turn += body_rates(k, 1.0, a, ev, ew, self._l2)[1] * edt
         z = wrap_angle(heading_to_yaw(course_deg) + turn)
         t_now = self._last_odo_t if self._last_odo_t is not None else t
         ok = self._fuse_at(t_now, "crs", (z, sigma * sigma, v, w, h.gate_nis), "course")
@@ -487,6 +527,7 @@ class Estimator:
         P = self.ekf.P
         sk = math.sqrt(max(float(P[IK, IK]), 0.0))
         sc = math.sqrt(max(float(P[IC, IC]), 0.0))
+        sa = math.sqrt(max(float(P[IASYM, IASYM]), 0.0))
         if f.yaw_rate_scale_sigma > 0 and sk > 0.5 * f.yaw_rate_scale_sigma:
             return None
         return {
@@ -494,6 +535,8 @@ class Estimator:
             "yaw_rate_scale_sigma": sk,
             "speed_scale": s[IC],
             "speed_scale_sigma": sc,
+            "wheel_asymmetry": s[IASYM],
+            "wheel_asymmetry_sigma": sa,
         }
 
     def start_from(self, learned: dict[str, float]) -> None:
@@ -504,11 +547,11 @@ class Estimator:
         f = self.cfg.filter
 
         def start(
-            value: float, sigma: float, cfg_value: float, cfg_sigma: float
+            value: float, sigma: float, cfg_value: float, cfg_sigma: float, floor: float = 0.05
         ) -> tuple[float, float]:
             if cfg_sigma <= 0:
                 return cfg_value, 0.0
-            return value, min(cfg_sigma, max(2.0 * sigma, 0.05))
+            return value, min(cfg_sigma, max(2.0 * sigma, floor))
 
         self._k0 = start(
             learned["yaw_rate_scale"],
@@ -519,6 +562,15 @@ class Estimator:
         self._c0 = start(
             learned["speed_scale"], learned["speed_scale_sigma"], 1.0, f.speed_scale_sigma
         )
+        if "wheel_asymmetry" in learned:  # files from before it was learnt lack it
+            # Its floor is a fifth of the configured sigma, not 0.05: that is the bound.
+            self._a0 = start(
+                learned["wheel_asymmetry"],
+                learned["wheel_asymmetry_sigma"],
+                0.0,
+                f.wheel_asymmetry_sigma,
+                0.2 * f.wheel_asymmetry_sigma,
+            )
         self.stats["started_from_learned"] += 1
 
     def _initialise(self, zx: float, zy: float, var: float, bias_var: float) -> None:
@@ -526,9 +578,9 @@ class Estimator:
         yaw = heading_to_yaw(f.initial_heading_deg)
         l1 = self.cfg.robot.gps_offset_m
         ekf = self.ekf
-        (k0, sk0), (c0, sc0) = self._k0, self._c0
+        (k0, sk0), (c0, sc0), (a0, sa0) = self._k0, self._c0, self._a0
         ekf.reset(
-            [zx - l1 * math.cos(yaw), zy - l1 * math.sin(yaw), yaw, k0, c0, 0, 0],
+            [zx - l1 * math.cos(yaw), zy - l1 * math.sin(yaw), yaw, k0, c0, 0, 0, a0],
             [
                 var,
                 var,
@@ -537,8 +589,10 @@ class Estimator:
                 sc0**2,
                 bias_var,
                 bias_var,
+                sa0**2,
             ],
         )
+        self.at_bound.clear()
         # One fix pins position + wander, not each alone: they are anti-correlated.
         P = ekf.P
         P[IX, IBX] = P[IBX, IX] = -bias_var
@@ -546,6 +600,40 @@ class Estimator:
         ekf.P = P
         self.history.clear()
         self.initialised = True
+
+    # -- what the filter must not hide ---------------------------------------------------
+
+    def _check_bounds(self, t: float) -> None:
+        """Report a learnt state that sits on its physical bound (the core holds it there):
+        counted once per arrival (``bound_hit:<name>``), listed in status ``at_bound`` while
+        it stays, and a warning for the log."""
+        s = self.ekf.s
+        for name, i, lo, hi in self._bounded:
+            v = s[i]
+            on = v <= lo or v >= hi
+            if on and name not in self.at_bound:
+                self.at_bound.add(name)
+                self.stats[f"bound_hit:{name}"] += 1
+                self.warnings.append(
+                    (f"{name} reached its bound", {"t": t, "value": v, "bound": [lo, hi]})
+                )
+                del self.warnings[:-20]  # nobody drains them in a replay
+            elif not on and name in self.at_bound:
+                self.at_bound.discard(name)
+
+    def _standstill_turn(self, t: float) -> None:
+        """The odometry turns a standing robot: a broken sensor, counted, warned once."""
+        self.stats["odometry_turning_at_standstill"] += 1
+        if self.stats["odometry_turning_at_standstill"] == 1:
+            w = self.standstill.last_yaw_rate
+            self.warnings.append(
+                ("odometry reports turning at standstill", {"t": t, "yaw_rate_rad_s": w})
+            )
+
+    def take_warnings(self) -> list[tuple[str, dict[str, Any]]]:
+        """The warnings since the last call (message, fields), for the daemon to log."""
+        out, self.warnings = self.warnings, []
+        return out
 
     # -- commands -------------------------------------------------------------------------
 
@@ -657,6 +745,16 @@ class Estimator:
         st["auto"] = self.auto.status()
         return st
 
+    def _standstill_status(self) -> dict[str, Any] | None:
+        n = self.stats["odometry_turning_at_standstill"]
+        if not n:
+            return None
+        w = self.standstill.last_yaw_rate
+        return {
+            "windows": n,
+            "last_yaw_rate_deg_s": None if w is None else round(math.degrees(w), 2),
+        }
+
     def status(self) -> dict[str, Any]:
         e = self.ekf
         P = e.P
@@ -674,6 +772,10 @@ class Estimator:
             "yaw_rate_scale": round(s[IK], 4),
             "effective_track_m": round(self._l2 / s[IK], 4),
             "speed_scale": round(s[IC], 4),
+            "wheel_asymmetry": round(s[IASYM], 5),
+            "sigma_wheel_asymmetry": round(sd(IASYM), 5),
+            "at_bound": sorted(self.at_bound),
+            "odometry_turning_at_standstill": self._standstill_status(),
             "gps_wander_m": [round(s[IBX], 3), round(s[IBY], 3)],
             "calibration": self._cal_status(),
             "counters": dict(sorted(self.stats.items())),
