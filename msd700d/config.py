@@ -160,7 +160,7 @@ class FilterConfig:
         _non_negative,
     )
     wheel_asymmetry_sigma: float = _key(
-        0.01,
+        0.005,
         "1-sigma of the initial left/right wheel asymmetry a (the right wheel reads "
         "1 + a/2, the left 1 - a/2 times its true speed, so the odometry's yaw rate is off "
         "by a x speed / wheel_base_m: a 2 % asymmetry reads a straight at 0.7 m/s as a "

@@ -80,3 +80,21 @@ def test_status_text_shows_the_learnt_scales_and_where_they_are_kept():
     assert "kept in /var/lib/msd700d/learned.json (started from it, 2 saves)" in text
     st["learned_state"] |= {"loaded": None, "error": "is not JSON"}
     assert "(NOT used: is not JSON)" in _fmt_status(st)
+
+
+def test_status_text_shows_the_asymmetry_a_bound_and_a_turn_at_standstill():
+    est = {
+        "initialised": True,
+        "calibrated": True,
+        "yaw_rate_scale": 1.5,
+        "effective_track_m": 0.217,
+        "speed_scale": 1.0,
+        "wheel_asymmetry": -0.0183,
+        "sigma_wheel_asymmetry": 0.0011,
+        "at_bound": ["yaw_rate_scale"],
+        "odometry_turning_at_standstill": {"windows": 12, "last_yaw_rate_deg_s": 7.05},
+    }
+    text = _fmt_status({"version": "0.1.0", "uptime_s": 5.0, "estimator": est})
+    assert "wheel asymmetry -1.83 % (± 0.11 %)" in text
+    assert "AT BOUND (held there, check the robot): yaw_rate_scale" in text
+    assert "reports turning at standstill (12 s, last 7.05 °/s)" in text

@@ -35,6 +35,25 @@ def test_save_load_round_trip_is_atomic(tmp_path):
     assert body["msd700d_learned"] == 1 and body["saved_utc"] == "2026-12-13T16:00:00Z"
 
 
+def test_the_wheel_asymmetry_is_kept_and_an_older_file_still_loads(tmp_path):
+    path = tmp_path / "learned.json"
+    with_asym = GOOD | {"wheel_asymmetry": -0.0183, "wheel_asymmetry_sigma": 0.0011}
+    learned_state.save(path, with_asym, 0.325, "t")
+    assert learned_state.load(path, 0.325) == with_asym
+    learned_state.save(path, GOOD, 0.325, "t")  # a file from before the asymmetry
+    assert learned_state.load(path, 0.325) == GOOD
+    est = Pipeline(config.from_dict({})).estimator
+    est.start_from(GOOD)
+    assert est._a0 == (0.0, est.cfg.filter.wheel_asymmetry_sigma)  # from the config
+    est.start_from(with_asym)
+    assert est._a0[0] == -0.0183 and 0 < est._a0[1] <= est.cfg.filter.wheel_asymmetry_sigma
+    beyond = with_asym | {"wheel_asymmetry": 0.07}
+    path.write_text(json.dumps({"msd700d_learned": 1, "wheel_base_m": 0.325, **beyond}))
+    with pytest.raises(learned_state.LearnedStateError, match=r"wheel_asymmetry = 0\.07"):
+        learned_state.load(path, 0.325)
+    assert learned_state.load(path, 0.325, asym_max=0.1)["wheel_asymmetry"] == 0.07
+
+
 @pytest.mark.parametrize(
     ("body", "reason"),
     [
