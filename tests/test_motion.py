@@ -120,7 +120,7 @@ def test_wheel_noise_scales_with_dt():
 
     def growth(rate: int, document: bool) -> float:
         e = AugmentedEkf(L2, 0.0, noise, document_noise=document)
-        e.reset([0, 0, 0, 1, 1, 0, 0], [1, 1, 0.01, 0, 0, 0, 0])
+        e.reset([0, 0, 0, 1, 1, 0, 0, 0], [1, 1, 0.01, 0, 0, 0, 0, 0])
         for _ in range(rate):
             e.predict(0.5, 0.2, 1.0 / rate, 0.5 - 0.2 * L2 / 2, 0.5 + 0.2 * L2 / 2)
         return float(e.P[2, 2]) - 0.01

@@ -29,7 +29,7 @@ def _numbers(line: str) -> list[float]:
 def test_bench_prints_every_implementation_and_the_replay():
     out = _run("bench.py", "--steps", "300", "--hours", "0.01")
     rows = {line.split("  ")[0]: line for line in out.splitlines()}
-    for name in ("msd700d filter (7 states), python core", "document filter", "FilterPy"):
+    for name in ("msd700d filter (8 states), python core", "document filter", "FilterPy"):
         assert any(k.lower().startswith(name.lower()) for k in rows), out
     core = next(v for k, v in rows.items() if k.startswith("msd700d filter"))  # the daemon's
     predict, update = _numbers(core.split("core", 1)[1])[:2]

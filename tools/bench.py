@@ -4,8 +4,8 @@
     python tools/bench.py [--steps N] [--hours H]
 
 Prints µs per predict and per update for:
-- msd700d's filter as the daemon runs it (7 states: pose, yaw-rate and speed scales, GPS
-  wander; analytic Jacobians) on its compiled core, and on the pure-Python fallback core,
+- msd700d's filter as the daemon runs it (8 states: pose, yaw-rate and speed scales, GPS
+  wander, wheel asymmetry; generated Jacobians) on its compiled core, and on the pure-Python fallback core,
 - the research document's filter in numpy with numerical Jacobians (tools/document_ekf.py),
 - FilterPy's ExtendedKalmanFilter driven with the 3-state arc model,
 all on the same inputs, and the time to replay one hour of a simulated drive (50 Hz
@@ -60,9 +60,19 @@ def best_of(fn, repeat: int = 5) -> float:
 
 
 def bench_core(data, cls=AugmentedEkf) -> tuple[float, float]:
-    """The daemon's filter: 7 states (pose, yaw-rate and speed scales, GPS wander)."""
-    e = cls(L2, L1, AugmentedNoise(0.003, 0.005, 1e-5, 0.03, 0.1), k_density=1e-6, c_density=0.0)
-    e.reset([0.0, 0.0, 0.5, 1.0, 1.0, 0.0, 0.0], [4.0, 4.0, 0.1, 0.01, 1e-6, 1.0, 1.0])
+    """The daemon's filter: 8 states (pose, yaw-rate and speed scales, GPS wander, wheel
+    asymmetry)."""
+    e = cls(
+        L2,
+        L1,
+        AugmentedNoise(0.003, 0.005, 1e-5, 0.03, 0.1),
+        k_density=1e-6,
+        c_density=0.0,
+        asym_density=1e-8,
+    )
+    e.reset(
+        [0.0, 0.0, 0.5, 1.0, 1.0, 0.0, 0.0, 0.0], [4.0, 4.0, 0.1, 0.01, 1e-6, 1.0, 1.0, 2.5e-5]
+    )
     predict = e.predict
     update = e.update_position
     inv_l2 = 1.0 / L2
@@ -179,8 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     fp = bench_filterpy(small)
     print(f"{'implementation':44} {'predict µs':>11} {'update µs':>10} {'step µs':>9} {'×ours':>7}")
     rows = [
-        (f"msd700d filter (7 states), {augmented.IMPLEMENTATION} core", core),
-        ("msd700d filter (7 states), Python core", py_core),
+        (f"msd700d filter ({augmented.N} states), {augmented.IMPLEMENTATION} core", core),
+        (f"msd700d filter ({augmented.N} states), Python core", py_core),
         ("document filter (3 states), numpy, num. Jac.", doc),
     ]
     if fp is not None:
