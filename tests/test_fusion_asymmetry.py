@@ -4,13 +4,13 @@ learnt."""
 
 import pytest
 
-from msd700d import config, evaluation
+from msd700d import config
 from msd700d.fusion.augmented import IASYM
 from msd700d.fusion.estimator import Estimator
 from msd700d.fusion.odometry_check import StandstillTurn
 from msd700d.messages import GpsFix, WheelSpeeds
 from msd700d.pipeline import Pipeline
-from msd700d.sim import presets, simulate
+from msd700d.sim import evaluation, presets, simulate
 
 
 def _replay(run, **filter_keys):

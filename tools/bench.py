@@ -5,7 +5,8 @@
 
 Prints µs per predict and per update for:
 - msd700d's filter as the daemon runs it (8 states: pose, yaw-rate and speed scales, GPS
-  wander, wheel asymmetry; generated Jacobians) on its compiled core, and on the pure-Python fallback core,
+  wander, wheel asymmetry; generated Jacobians) on its compiled core, and on the
+  pure-Python fallback core,
 - the research document's filter in numpy with numerical Jacobians (tools/document_ekf.py),
 - FilterPy's ExtendedKalmanFilter driven with the 3-state arc model,
 all on the same inputs, and the time to replay one hour of a simulated drive (50 Hz
@@ -70,9 +71,7 @@ def bench_core(data, cls=AugmentedEkf) -> tuple[float, float]:
         c_density=0.0,
         asym_density=1e-8,
     )
-    e.reset(
-        [0.0, 0.0, 0.5, 1.0, 1.0, 0.0, 0.0, 0.0], [4.0, 4.0, 0.1, 0.01, 1e-6, 1.0, 1.0, 2.5e-5]
-    )
+    e.reset([0.0, 0.0, 0.5, 1.0, 1.0, 0.0, 0.0, 0.0], [4.0, 4.0, 0.1, 0.01, 1e-6, 1.0, 1.0, 2.5e-5])
     predict = e.predict
     update = e.update_position
     inv_l2 = 1.0 / L2
@@ -154,7 +153,7 @@ def bench_filterpy(data) -> tuple[float, float] | None:
 
 
 def bench_replay(hours: float) -> tuple[float, int, int]:
-    from msd700d.recording.replay import replay_file
+    from msd700d.commands.replay import replay_file
     from msd700d.sim import presets, simulate, write_log
 
     run = simulate(presets.nominal(seed=3, duration_s=hours * 3600.0))
