@@ -95,3 +95,17 @@ def test_a_fast_sample_restarts_the_standstill_window():
     assert not any(check.on_wheels(-0.02, 0.02, 0.02, 0.325) for _ in range(45))
     assert any(check.on_wheels(-0.02, 0.02, 0.02, 0.325) for _ in range(10))
     assert check.windows == 1 and check.last_yaw_rate == pytest.approx(0.04 / 0.325)
+
+
+def test_a_heading_replaced_takes_the_asymmetry_back_to_its_start(asymmetric):
+    """While a heading is wrong the fixes pull the asymmetry to explain it; a heading that
+    is replaced (by hand, or reset from the course or a chord) starts it over."""
+    _errors, est = _replay(asymmetric)
+    ekf = est.ekf
+    assert abs(ekf.s[IASYM]) > 0.01  # learnt
+    ekf.set_yaw(0.3, 0.01)
+    a0, var0 = ekf.asym_start
+    assert ekf.s[IASYM] == a0 == 0.0
+    P = ekf.P
+    assert P[IASYM, IASYM] == var0 == est.cfg.filter.wheel_asymmetry_sigma**2
+    assert not P[IASYM, :IASYM].any()

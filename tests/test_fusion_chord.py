@@ -166,7 +166,15 @@ def test_chord_brings_back_a_heading_set_wrong_by_hand():
     true_yaw = heading_to_yaw(30.0)
     results = {}
     for enabled in (True, False):
-        est = Estimator(_cfg(heading_aiding={"chord_enabled": enabled}, noise__before=TRUSTED))
+        # Wheels known to agree: with an unknown asymmetry the heading's sigma grows with
+        # every metre (0.5 % over 150 m is ±130°), and the second chord is fused instead
+        # of imposed; this is about the reset.
+        cfg = _cfg(
+            heading_aiding={"chord_enabled": enabled},
+            noise__before=TRUSTED,
+            filter={"wheel_asymmetry_sigma": 0.0},
+        )
+        est = Estimator(cfg)
         wrong = Command(2.0, {"cmd": "set_heading", "deg": 210.0})
         end_yaw = _drive_estimator(
             est, true_yaw, [(2.0, 0.0, 0.0), (150.0, 1.0, 0.0)], command=(2.0, wrong)
