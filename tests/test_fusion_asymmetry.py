@@ -109,3 +109,24 @@ def test_a_heading_replaced_takes_the_asymmetry_back_to_its_start(asymmetric):
     P = ekf.P
     assert P[IASYM, IASYM] == var0 == est.cfg.filter.wheel_asymmetry_sigma**2
     assert not P[IASYM, :IASYM].any()
+
+
+def test_a_direct_measurement_of_the_asymmetry_is_fused_like_any_other():
+    """What the A→B calibration implies (value, sigma) seeds the state: the result is the
+    Kalman update with H = e_asym, on either core."""
+    import numpy as np
+
+    from msd700d.fusion.augmented import AugmentedEkf, PyAugmentedEkf
+
+    for cls in {AugmentedEkf, PyAugmentedEkf}:
+        ekf = _estimator().ekf
+        core = cls(0.325, 0.0, ekf.noise)
+        core.reset([0.0, 0.0, 0.3, 1.0, 1.0, 0.0, 0.0, 0.0], [1, 1, 0.1, 0.01, 0.001, 1, 1, 1e-4])
+        P = core.P
+        P[2, 7] = P[7, 2] = 0.002  # heading and asymmetry correlated, as after a drive
+        core.P = P
+        core.update_state(IASYM, 0.02, 1e-4)
+        assert core.s[IASYM] == pytest.approx(0.01)  # equal variances: halfway
+        assert core.s[2] == pytest.approx(0.3 + 0.002 / 2e-4 * 0.02)
+        assert core.P[IASYM, IASYM] == pytest.approx(5e-5)
+        assert np.allclose(core.P, core.P.T) and np.linalg.eigvalsh(core.P).min() > 0

@@ -416,6 +416,19 @@ class _Filter:
         P[IBX, IBX] = P[IBY, IBY] = bias_var
         self.P = P
 
+    def update_state(self, i: int, z: float, r_var: float) -> None:
+        """Fuse a direct measurement z (variance r_var) of state entry ``i`` — e.g. the
+        wheel asymmetry the A→B calibration implies when the odometry's turn disagrees
+        with the fix track. Rare, so done here on the covariance matrix (Joseph form)."""
+        P = self.P
+        s = np.asarray(self.s, dtype=float)
+        k = P[:, i] / (P[i, i] + r_var)
+        s = s + k * (z - s[i])
+        ikh = np.eye(N)
+        ikh[:, i] -= k
+        self.s = s.tolist()
+        self.P = ikh @ P @ ikh.T + r_var * np.outer(k, k)
+
     def set_yaw(self, yaw: float, var_yaw: float) -> None:
         """Replace the heading (by hand, or a reset of a heading found wrong): its
         correlations are dropped, and the wheel asymmetry goes back to its start
