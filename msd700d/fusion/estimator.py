@@ -47,6 +47,7 @@ from .augmented import (
     K_RANGE,
     AugmentedEkf,
     AugmentedNoise,
+    N,
 )
 from .autocal import AutoCalibration
 from .calibration import Calibration, CalibrationError, CalState
@@ -130,6 +131,7 @@ class Estimator:
         self.last_pose: Pose | None = None
         self._last_odo_t: float | None = None
         self._gst: tuple[float, float] | None = None  # (t, per-axis sigma m)
+        self._regime_q: int | None = None  # the last used fix's regime (4, 5 or 1)
         self._rejects = 0
         self._reject_since: float | None = None
         self._course_rejects = 0
@@ -204,6 +206,9 @@ class Estimator:
             return ekf.update_yaw(d[0], d[1], d[2])
         if kind == "spd":
             return ekf.update_speed(d[0], d[1], d[2], d[3], d[4])
+        if kind == "wdr":
+            ekf.restart_wander(d)
+            return True
         return None  # pragma: no cover
 
     # -- odometry -------------------------------------------------------------------------
@@ -279,7 +284,21 @@ class Estimator:
             sigma, src = self.gps_sigma, "config"
         if not math.isfinite(sigma):
             sigma, src = self.gps_sigma, "config"
-        return max(sigma, g.sigma_floor_m), src
+        return max(sigma, self._regime(m)[0]), src
+
+    def _wander_var(self) -> float:
+        p = self.ekf.p_flat
+        return max(p[IBX * N + IBX], p[IBY * N + IBY])
+
+    def _regime(self, m: GpsFix) -> tuple[float, float, float]:
+        """(sigma floor, wander share, wander tau) of the fix's receiver regime: RTK fixed
+        (GGA quality 4), RTK float (5), or any other fix."""
+        g = self.cfg.gps
+        if m.quality == 4:
+            return g.rtk_fixed_sigma_floor_m, g.rtk_fixed_bias_fraction, g.rtk_fixed_bias_tau_s
+        if m.quality == 5:
+            return g.rtk_float_sigma_floor_m, g.rtk_float_bias_fraction, g.rtk_float_bias_tau_s
+        return g.sigma_floor_m, g.bias_fraction, g.bias_tau_s
 
     def on_fix(self, m: GpsFix) -> None:
         problem = self._fix_problem(m)
@@ -297,16 +316,29 @@ class Estimator:
         sigma, src = self.fix_sigma(m)
         self.stats[f"fix_sigma_from_{src}"] += 1
         g = self.cfg.gps
+        floor, fraction, tau = self._regime(m)
         var = sigma * sigma
-        bias_var = g.bias_fraction * var
-        r_white = max((1.0 - g.bias_fraction) * var, g.sigma_floor_m**2)
+        bias_var = fraction * var
+        r_white = max((1.0 - fraction) * var, floor**2)
         ekf = self.ekf
         ekf.bias_var = bias_var
+        ekf.tau_b = self.chords.tau_s = tau
         t_meas = m.t - g.delay_s
+        regime = m.quality if m.quality in (4, 5) else 1
         if not self.initialised:
             self._initialise(zx, zy, var, bias_var)
             accepted = True
         else:
+            changed = self._regime_q is not None and regime != self._regime_q
+            # RTK fixed <-> float <-> none, or an RTK wander more than 2 sigma more
+            # uncertain than this receiver's (the first fix came before its GST, with an
+            # HDOP sigma of metres): the wander starts over, or it would hold a stale
+            # offset for minutes (its tau) against centimetre fixes.
+            if changed or (regime != 1 and self._wander_var() > 4.0 * bias_var):
+                self.stats["gps_regime_changes" if changed else "gps_wander_restarts"] += 1
+                if self.history.insert(ekf, t_meas, "wdr", bias_var, self._apply) is None:
+                    ekf.restart_wander(bias_var)
+                self.chords.clear()  # a chord across the change would mix two errors
             hfp = self._heading_from_position(m.t)
             accepted = self.history.insert(
                 ekf, t_meas, "pos", (zx, zy, r_white, g.gate_nis, hfp), self._apply
@@ -314,6 +346,7 @@ class Estimator:
             if accepted is None:  # older than the history: fuse it now
                 self.stats["fixes_late"] += 1
                 accepted = ekf.update_position(zx, zy, r_white, g.gate_nis, hfp)
+        self._regime_q = regime
         if accepted:
             self.stats["fixes_used"] += 1
             self._rejects = 0
