@@ -97,20 +97,6 @@ def test_a_fast_sample_restarts_the_standstill_window():
     assert check.windows == 1 and check.last_yaw_rate == pytest.approx(0.04 / 0.325)
 
 
-def test_a_heading_replaced_takes_the_asymmetry_back_to_its_start(asymmetric):
-    """While a heading is wrong the fixes pull the asymmetry to explain it; a heading that
-    is replaced (by hand, or reset from the course or a chord) starts it over."""
-    _errors, est = _replay(asymmetric)
-    ekf = est.ekf
-    assert abs(ekf.s[IASYM]) > 0.01  # learnt
-    ekf.set_yaw(0.3, 0.01)
-    a0, var0 = ekf.asym_start
-    assert ekf.s[IASYM] == a0 == 0.0
-    P = ekf.P
-    assert P[IASYM, IASYM] == var0 == est.cfg.filter.wheel_asymmetry_sigma**2
-    assert not P[IASYM, :IASYM].any()
-
-
 def test_a_direct_measurement_of_the_asymmetry_is_fused_like_any_other():
     """What the A→B calibration implies (value, sigma) seeds the state: the result is the
     Kalman update with H = e_asym, on either core."""

@@ -341,7 +341,6 @@ class _Filter:
     k_range: tuple[float, float]
     c_range: tuple[float, float]
     asym_range: tuple[float, float]
-    asym_start: tuple[float, float]
     set_noise: Callable[..., None]
 
     def __init__(
@@ -369,7 +368,6 @@ class _Filter:
         self.c_range = C_RANGE
         self.asym_density = asym_density
         self.asym_range = (-asym_max, asym_max)
-        self.asym_start = (0.0, 0.0)  # the estimator sets its start (value, variance)
 
     @property
     def noise(self) -> AugmentedNoise:
@@ -446,27 +444,24 @@ class _Filter:
 
     def set_yaw(self, yaw: float, var_yaw: float) -> None:
         """Replace the heading (by hand, or a reset of a heading found wrong): its
-        correlations are dropped, and the wheel asymmetry goes back to its start
-        (``asym_start``, value and variance): while the heading was wrong, the fixes
-        will have pulled the asymmetry to explain it, and a wrong asymmetry turns the new
-        heading away again at every metre driven."""
+        correlations are dropped. The wheel asymmetry keeps what it learnt: a heading
+        found wrong is often one an asymmetry not yet learnt turned away (resetting it
+        too changed nothing measurable on the simulator, and would relearn it after each
+        reset)."""
         s = self.s
         s[IYAW] = wrap_angle(yaw)
-        a0, var_a0 = self.asym_start
-        s[IASYM] = a0
         self.s = s
         P = self.P
-        for i, var in ((IYAW, var_yaw), (IASYM, var_a0)):
-            P[i, :] = 0.0
-            P[:, i] = 0.0
-            P[i, i] = var
+        P[IYAW, :] = 0.0
+        P[:, IYAW] = 0.0
+        P[IYAW, IYAW] = var_yaw
         self.P = P
 
 
 class PyAugmentedEkf(_Filter, PyCore):
     """The EKF on the pure-Python core."""
 
-    __slots__ = ("_noise_set", "asym_start")
+    __slots__ = ("_noise_set",)
 
 
 if _ekf7 is not None:
@@ -474,7 +469,7 @@ if _ekf7 is not None:
     class CAugmentedEkf(_Filter, _ekf7.Core):
         """The EKF on the compiled core."""
 
-        __slots__ = ("_noise_set", "asym_start")
+        __slots__ = ("_noise_set",)
 
     AugmentedEkf: type[PyAugmentedEkf] | type[CAugmentedEkf] = CAugmentedEkf
     IMPLEMENTATION = "c"

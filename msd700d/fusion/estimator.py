@@ -612,7 +612,6 @@ class Estimator:
         l1 = self.cfg.robot.gps_offset_m
         ekf = self.ekf
         (k0, sk0), (c0, sc0), (a0, sa0) = self._k0, self._c0, self._a0
-        ekf.asym_start = (a0, sa0**2)
         ekf.reset(
             [zx - l1 * math.cos(yaw), zy - l1 * math.sin(yaw), yaw, k0, c0, 0, 0, a0],
             [
