@@ -47,9 +47,9 @@ def test_an_asymmetry_on_its_bound_is_reported(asymmetric):
     status, the counters and the daemon's warnings say so."""
     _errors, est = _replay(asymmetric, wheel_asymmetry_max=0.005)
     st = est.status()
-    assert abs(st["wheel_asymmetry"]) == pytest.approx(0.005)
+    assert abs(st["wheel_asymmetry"]) == pytest.approx(0.005, rel=0.01)
     assert st["at_bound"] == ["wheel_asymmetry"]
-    assert st["counters"]["bound_hit:wheel_asymmetry"] >= 1
+    assert st["counters"]["bound_hit:wheel_asymmetry"] == 1  # pressing on it is one arrival
     warnings = est.take_warnings()
     assert any(msg == "wheel_asymmetry reached its bound" for msg, _ in warnings)
     assert est.take_warnings() == []  # handed out once

@@ -643,7 +643,11 @@ class Estimator:
         s = self.ekf.s
         for name, i, lo, hi in self._bounded:
             v = s[i]
-            on = v <= lo or v >= hi
+            # Within 1 % of the range of a bound is on it; it has left beyond 5 %: an
+            # estimate pressing on its bound moves by a hair between clamps, and that is
+            # one arrival, not one per fix.
+            margin = (hi - lo) * (0.01 if name not in self.at_bound else 0.05)
+            on = v <= lo + margin or v >= hi - margin
             if on and name not in self.at_bound:
                 self.at_bound.add(name)
                 self.stats[f"bound_hit:{name}"] += 1
