@@ -36,6 +36,7 @@ import os
 import sys
 import time
 import tomllib
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -219,6 +220,14 @@ def _fmt(v: float | None, w: int = 6, p: int = 2) -> str:
     return f"{'—':>{w}}" if v is None or not math.isfinite(v) else f"{v:{w}.{p}f}"
 
 
+def _groups(results: list[Result], names: list[str]) -> Iterator[tuple[str, list[Result]]]:
+    """Each preset with its runs, in the order of ``names`` (presets without runs left out)."""
+    for name in names:
+        rs = [r for r in results if r.preset == name]
+        if rs:
+            yield name, rs
+
+
 def _doc(rs: list[Result], f) -> list[float]:
     return [f(r.doc) for r in rs if r.doc is not None]
 
@@ -230,10 +239,7 @@ def table(results: list[Result], names: list[str]) -> str:
         f"{'hdg°':>6} | {'fused/GPS':>9} {'oracle/GPS':>10} | {'extra':<22}"
     )
     lines = [head, "-" * len(head)]
-    for name in names:
-        rs = [r for r in results if r.preset == name]
-        if not rs:
-            continue
+    for name, rs in _groups(results, names):
         f_rmse = _mean([r.fused.rmse for r in rs])
         g_rmse = _mean([r.gps.rmse for r in rs])
         extra = ""
@@ -280,10 +286,7 @@ def robustness_table(results: list[Result], names: list[str]) -> str:
         f"{'NISfix':>7} | {'cal ≤2σ':>8} {'|err|°':>6} {'σ°':>5}"
     )
     lines = [head, "-" * len(head)]
-    for name in names:
-        rs = [r for r in results if r.preset == name]
-        if not rs:
-            continue
+    for name, rs in _groups(results, names):
         f_rmse = _mean([r.fused.rmse for r in rs])
         o_rmse = _mean([r.oracle.rmse for r in rs])
         hdg = [r.fused.heading_rmse_deg for r in rs if r.fused.heading_rmse_deg is not None]
@@ -297,7 +300,7 @@ def robustness_table(results: list[Result], names: list[str]) -> str:
                 f" r{refused}" if refused else ""
             )
         lines.append(
-            f"{name:<15} | {f_rmse:6.2f} {o_rmse:6.2f} {_fmt(f_rmse / o_rmse)} | "
+            f"{name:<15} | {f_rmse:6.3f} {o_rmse:6.3f} {_fmt(f_rmse / o_rmse)} | "
             f"{_fmt(_mean(hdg) if hdg else None)} {_fmt(max(hdg) if hdg else None)} | "
             f"{sum(r.worse_than_gps for r in rs):>2}/{len(rs):<2} "
             f"{_fmt(max(w30) if w30 else None, 7)} | "
@@ -328,10 +331,10 @@ def per_seed(results: list[Result]) -> str:
         k = r.consistency
         cal = r.calibration
         lines.append(
-            f"{r.preset:<15} {r.seed:>5} {r.fused.rmse:6.2f} "
-            f"{_fmt(r.fused.heading_rmse_deg)} {r.gps.rmse:6.2f} "
+            f"{r.preset:<15} {r.seed:>5} {r.fused.rmse:6.3f} "
+            f"{_fmt(r.fused.heading_rmse_deg)} {r.gps.rmse:6.3f} "
             f"{_fmt(r.doc.rmse if r.doc else None)} "
-            f"{_fmt(r.doc.heading_rmse_deg if r.doc else None, 8)} {r.oracle.rmse:6.2f} "
+            f"{_fmt(r.doc.heading_rmse_deg if r.doc else None, 8)} {r.oracle.rmse:6.3f} "
             f"{_fmt(r.fused.rmse / r.oracle.rmse)} {'yes' if r.worse_than_gps else '':>4} "
             f"{_fmt(r.worst_window, 5)} "
             f"{_fmt(k.nees_pos if k else None)} {_fmt(k.nees_heading if k else None)} "
@@ -358,9 +361,12 @@ def parse_seeds(items: list[str]) -> list[int]:
 
 
 def parse_presets(items: list[str]) -> list[str]:
-    names = [n for item in items for n in item.split(",") if n]
-    if names == ["all"]:
-        return list(presets.PRESETS)
+    groups = {
+        "all": list(presets.PRESETS),
+        "base": list(presets.BASE_PRESETS),
+        "worlds": list(presets.WORLD_PRESETS),
+    }
+    names = [g for item in items for n in item.split(",") if n for g in groups.get(n, [n])]
     unknown = [n for n in names if n not in presets.PRESETS]
     if unknown:
         raise SystemExit(
@@ -392,7 +398,8 @@ def main(argv: list[str] | None = None) -> int:
         "--presets",
         nargs="+",
         default=list(presets.BASE_PRESETS),
-        help="names, space- or comma-separated, or 'all' (default: the ten base presets)",
+        help="names, space- or comma-separated; groups: 'base' (the default: the ten the "
+        "defaults were chosen on), 'worlds' (the rest), 'all'",
     )
     ap.add_argument("--per-seed", action="store_true", help="also print one row per run")
     ap.add_argument("--jobs", type=int, default=0, help="worker processes (0: one per CPU)")
