@@ -53,9 +53,11 @@ from .autocal import AutoCalibration
 from .calibration import Calibration, CalibrationError, CalState
 from .chord import Chord, ChordTracker
 from .geodesy import Datum, LocalFrame
+from .heading_watch import HeadingWatch, WatchParams
 from .history import Event, History
 from .motion import wrap_angle
 from .odometry_check import StandstillTurn
+from .yaw_gsf import GsfParams, MotionYaw
 
 _HALF_PI = 0.5 * math.pi
 
@@ -134,7 +136,6 @@ class Estimator:
         self._regime_q: int | None = None  # the last used fix's regime (4, 5 or 1)
         self._rejects = 0
         self._reject_since: float | None = None
-        self._course_rejects = 0
         self._last_course_t: float | None = None
         h = cfg.heading_aiding
         self.chords = ChordTracker(
@@ -144,7 +145,35 @@ class Estimator:
             h.chord_max_yaw_rate_rad_s,
             cfg.gps.bias_tau_s,
         )
-        self._chord_rejects = 0
+        hw = cfg.heading_watch
+        self.watch = HeadingWatch(
+            WatchParams(
+                window=hw.window,
+                one_sided_z=hw.one_sided_z,
+                gate=h.gate_nis,
+                hold_s=hw.trust_hold_s,
+                gsf_confident=math.radians(hw.gsf_confident_sigma_deg),
+                gsf_handover=hw.gsf_handover_ratio,
+                gsf_disagree_s=hw.gsf_disagree_s,
+                lateral_window=hw.lateral_window,
+                lateral_t=hw.lateral_t,
+                lateral_min_m=hw.lateral_min_m,
+            ),
+            {"course": h.reject_limit, "chord": h.chord_reject_limit},
+        )
+        gsf = GsfParams(
+            n_models=hw.gsf_models,
+            yaw_noise_frac=hw.gsf_yaw_noise_frac,
+            yaw_noise_per_m=math.radians(hw.gsf_yaw_noise_deg_per_sqrt_m),
+            lever_arm=r.gps_offset_m,
+        )
+        self.motion_yaw = (
+            MotionYaw(gsf, hw.gsf_min_interval_s, cfg.gps.bias_tau_s) if hw.gsf_enabled else None
+        )
+        self.heading_events: list[str] = []  # the latest few, for status and the log
+        self.heading_events_total = 0
+        self.implied_asymmetry: tuple[float, float | None] | None = None
+        self.odometry_turn_distrusted = False
 
     def _new_calibration(self) -> None:
         c = self.cfg.calibration
@@ -154,6 +183,9 @@ class Estimator:
             gps_offset_m=self.cfg.robot.gps_offset_m,
             gps_sigma_m=self.cfg.noise.after.gps_sigma_m,
             odo_dyaw_frac=c.dyaw_sigma_frac,
+            wheel_base_m=self.cfg.robot.wheel_base_m,
+            asymmetry_sigma=c.asymmetry_sigma,
+            max_sigma_deg=c.max_sigma_deg,
         )
         self.auto = AutoCalibration(
             self.cal,
@@ -324,6 +356,7 @@ class Estimator:
         ekf.bias_var = bias_var
         ekf.tau_b = self.chords.tau_s = tau
         t_meas = m.t - g.delay_s
+        live = self._chords_live(m.t)
         regime = m.quality if m.quality in (4, 5) else 1
         if not self.initialised:
             self._initialise(zx, zy, var, bias_var)
@@ -354,13 +387,11 @@ class Estimator:
             self.last_fix_t = m.t
             self.last_fix = m
             self.cal.on_fix(zx, zy)
-            chord = (
-                self.chords.on_fix(t_meas, zx, zy, r_white, bias_var)
-                if self._chords_live(m.t)
-                else None
-            )
+            chord = self.chords.on_fix(t_meas, zx, zy, r_white, bias_var) if live else None
             if chord is not None:
                 self._chord(m.t, chord)
+            self._watch_lateral(t_meas)
+            self._motion_yaw(live, t_meas, zx, zy, r_white, bias_var)
             return
         self.stats["fixes_rejected"] += 1
         self.stats["fixes_rejected:innovation"] += 1
@@ -382,6 +413,7 @@ class Estimator:
             self._reject_since = None
             self.last_fix_t = m.t
             self.last_fix = m
+        self._motion_yaw(live, t_meas, zx, zy, r_white, bias_var)
 
     def _heading_from_position(self, t: float) -> bool:
         """Whether a fix may correct the heading (through its correlation with position).
@@ -470,26 +502,23 @@ class Estimator:
         if ok is None:
             return
         if ok:
-            self._course_rejects = 0
             self._last_course_t = t
-            return
-        self._course_rejects += 1
-        if self._course_rejects >= h.reject_limit:
+        reason = self._watch("course", ok)
+        if reason is not None:
             hp, _row = self.ekf.course_prediction(v, w)
             # Course and heading disagree for good: take the course (the heading may have
             # been set wrong by hand, or a spin with an unlearnt yaw-rate scale).
-            self.ekf.set_yaw(self.ekf.yaw + wrap_angle(z - hp), sigma * sigma)
-            self.history.clear()
-            self.stats["heading_resets"] += 1
-            self._course_rejects = 0
+            yaw = self.ekf.yaw + wrap_angle(z - hp)
+            self._reset_heading(t_now, "course", reason, yaw, sigma * sigma)
 
     def _chords_live(self, t: float) -> bool:
-        """Whether the chord tracker follows the drive: only while a chord could be used
-        (no course fused for ``course_recent_s``), so a receiver with a course pays
-        nothing for it. It starts afresh each time it comes on."""
+        """Whether the chord tracker follows the drive: only while a chord or the yaw
+        estimator could be used (no course fused for ``course_recent_s``), so a receiver
+        with a course pays nothing for it. It starts afresh each time it comes on."""
         h = self.cfg.heading_aiding
         last = self._last_course_t
-        live = h.enabled and h.chord_enabled and (last is None or t - last > h.course_recent_s)
+        used = h.chord_enabled or self.motion_yaw is not None
+        live = h.enabled and used and (last is None or t - last > h.course_recent_s)
         if live and not self._chords_were_live:
             self.chords.clear()
         self._chords_were_live = live
@@ -514,16 +543,109 @@ class Estimator:
         ok = self._fuse_at(t_now, "yaw", (z, var, h.gate_nis), "chord")
         if ok is None:  # pragma: no cover - t_now is the latest event
             return
-        if ok:
-            self._chord_rejects = 0
+        reason = self._watch("chord", ok)
+        if reason is not None:
+            self._reset_heading(t_now, "chord", reason, z, var)
+
+    # -- heading from motion, heading trust -------------------------------------------------
+
+    def _watch(self, source: str, ok: bool) -> str | None:
+        """Show the heading watch the innovation just fused (or refused) from ``source``;
+        returns its reason to reset the heading, if any."""
+        innov = self.ekf.innovation
+        reason = self.watch.on_innovation(source, innov[0] if innov else 0.0, self.ekf.nis, ok)
+        self._check_calibrated()
+        return reason
+
+    def _reset_heading(self, t: float, source: str, reason: str, yaw: float, var: float) -> None:
+        """Replace a heading that is wrong (as PX4's EKF2 resets its yaw): to ``yaw`` with
+        the variance of the measurement it comes from; counted and kept in the events."""
+        old = self.ekf.yaw
+        self.ekf.set_yaw(yaw, var)
+        self.history.clear()
+        self.watch.reset_done(t, source, reason)
+        self.stats["heading_resets"] += 1
+        self.stats[f"heading_resets:{source}"] += 1
+        self._heading_event(
+            f"t={t:.1f} heading reset from {source} ({reason}): "
+            f"{yaw_to_heading(old):.1f}° → {yaw_to_heading(yaw):.1f}° "
+            f"± {math.degrees(math.sqrt(var)):.1f}°"
+        )
+        wrong = reason in ("one-sided", "rejected") and source != "gsf"
+        if wrong:
+            self.stats["heading_resets:wrong"] += 1
+        if wrong and self.stats["heading_resets:wrong"] >= self.cfg.heading_watch.distrust_after:
+            self._distrust_odometry(t, f"the {source} reset a known heading")
+        self._check_calibrated()
+
+    def _distrust_odometry(self, t: float, why: str) -> None:
+        """The odometry's turns drift (a wheel asymmetry the filter has not learnt, a skid
+        it has not caught up with): they are not trusted as the after-calibration noise
+        set would, so the before set stays in use."""
+        if not self.odometry_turn_distrusted:
+            self._heading_event(f"t={t:.1f} odometry turns distrusted: {why}")
+            self.stats["odometry_turn_distrusted"] += 1
+        self.odometry_turn_distrusted = True
+        self.ekf.noise = self._noise_before
+
+    def _watch_lateral(self, t: float) -> None:
+        """Show the heading watch the fix just fused, across the track, while driving
+        on the after-calibration noise set (the fixes keep the before set's honest)."""
+        if not self.calibrated or self.odometry_turn_distrusted:
             return
-        self._chord_rejects += 1
-        if self._chord_rejects >= h.chord_reject_limit:
-            # Chord and heading disagree for good (a heading set wrong by hand).
-            self.ekf.set_yaw(z, var)
-            self.history.clear()
-            self.stats["heading_resets"] += 1
-            self._chord_rejects = 0
+        odo = self.history.event_before(t, "odo")
+        innov = self.ekf.innovation
+        if odo is None or abs(odo[2][0]) < self.cfg.heading_aiding.min_speed_mps or len(innov) != 2:
+            return
+        yaw = self.ekf.yaw
+        if self.watch.on_lateral(-math.sin(yaw) * innov[0] + math.cos(yaw) * innov[1]):
+            self._distrust_odometry(t, "the fixes drift to one side of the track")
+
+    def _heading_event(self, text: str) -> None:
+        self.heading_events.append(text)
+        del self.heading_events[:-10]
+        self.heading_events_total += 1
+
+    def _motion_yaw(
+        self, live: bool, t: float, zx: float, zy: float, white_var: float, bias_var: float
+    ) -> None:
+        """Feed the Gaussian-sum yaw estimator a fix while no course is fused (it shares
+        the chord tracker's dead reckoning); reset the heading to it when it is sure and
+        the filter is not, or when the two disagree for good."""
+        my = self.motion_yaw
+        if my is None:
+            return
+        if not live:
+            my.stop()
+            return
+        ekf = self.ekf
+        p = ekf.p_flat
+        k = ekf.s[IK]
+        my.tau_s = self.chords.tau_s  # the wander's, of this fix's regime
+        yaw = my.on_fix(t, self.chords, zx, zy, white_var, bias_var, p[IK * (N + 1)] / (k * k))
+        if yaw is None:
+            return
+        self.stats["gsf_updates"] += 1
+        if self.odometry_turn_distrusted:
+            return  # its hypotheses turn with the odometry: no better than the filter's
+        gvar = my.bank.var
+        t_now = self._last_odo_t if self._last_odo_t is not None else t
+        reason = self.watch.on_gsf(t_now, ekf.yaw, p[IYAW * (N + 1)], yaw, gvar)
+        if reason is not None:
+            self._reset_heading(t_now, "gsf", reason, yaw, gvar)
+        else:
+            self._check_calibrated()
+
+    def _check_calibrated(self) -> None:
+        """Calibrated once the heading sigma is below ``calibration.calibrated_sigma_deg``,
+        whichever measurement brought it there."""
+        if self.calibrated or not self.initialised:
+            return
+        p = self.ekf.p_flat
+        if p[IYAW * (N + 1)] >= math.radians(self.cfg.calibration.calibrated_sigma_deg) ** 2:
+            return
+        self.stats["calibrated_by_sigma"] += 1
+        self._mark_calibrated()
 
     # -- compass ---------------------------------------------------------------------------
 
@@ -545,7 +667,9 @@ class Estimator:
         gate = self.cfg.heading_aiding.gate_nis
         # Through the history, so a late fix fused before it does not drop its effect.
         t = max(m.t, self._last_odo_t) if self._last_odo_t is not None else m.t
-        self._fuse_at(t, "yaw", (z, var, gate), "compass")
+        ok = self._fuse_at(t, "yaw", (z, var, gate), "compass")
+        if ok is not None:
+            self._watch("compass", ok)
 
     # -- what outlives a restart --------------------------------------------------------
 
@@ -689,6 +813,7 @@ class Estimator:
                     raise CalibrationError("no fix yet: the position is unknown")
                 self.ekf.set_yaw(heading_to_yaw(deg), sigma * sigma)
                 self.history.clear()
+                self.watch.clear()
                 self._mark_calibrated()
                 return {"ok": True, "heading": round(yaw_to_heading(self.ekf.yaw), 3)}
             if cmd == "reset":
@@ -723,22 +848,30 @@ class Estimator:
         result = cal.finish()
         # Fused, not imposed: if GPS course aiding already knows the heading better, the
         # calibration refines it; if the heading was a guess, this replaces it.
+        if result.implied_asymmetry is not None:
+            # The odometry's turn disagreed with the fix track: kept to seed the filter's
+            # wheel asymmetry (value, sigma; fraction of the speed).
+            self.implied_asymmetry = (result.implied_asymmetry, result.implied_asymmetry_sigma)
+            self.stats["calibration_odometry_disagrees"] += 1
         yaw = result.yaw + cal.dyaw_since_b
         ekf = self.ekf
         if not ekf.update_yaw(yaw, result.sigma_yaw**2):  # pragma: no cover - gate is inf
             ekf.set_yaw(yaw, result.sigma_yaw**2)
         self.history.clear()
+        self.watch.clear()
         self._mark_calibrated()
 
     def _mark_calibrated(self) -> None:
         if not self.calibrated:
             self.calibrated = True
-            self.ekf.noise = self._noise_after
+            if not self.odometry_turn_distrusted:
+                self.ekf.noise = self._noise_after
 
     def reset(self) -> None:
         """Forget the state: wait for a fix, heading uncalibrated (the datum is kept)."""
         self.initialised = False
         self.calibrated = False
+        self.odometry_turn_distrusted = False
         self.ekf.noise = self._noise_before
         self.auto.stop()
         self._new_calibration()
@@ -748,8 +881,9 @@ class Estimator:
         self.last_pose = None
         self._rejects = 0
         self._reject_since = None
-        self._course_rejects = 0
-        self._chord_rejects = 0
+        self.watch.clear()
+        if self.motion_yaw is not None:
+            self.motion_yaw.stop()
         self.chords.clear()
 
     # -- output ---------------------------------------------------------------------------
@@ -792,6 +926,20 @@ class Estimator:
             "last_yaw_rate_deg_s": None if w is None else round(math.degrees(w), 2),
         }
 
+    def _heading_status(self) -> dict[str, Any]:
+        my = self.motion_yaw
+        w = self.watch.status(self._last_odo_t if self._last_odo_t is not None else self.last_fix_t)
+        return {
+            "heading_trust": w.pop("heading_trust"),
+            "heading_watch": {
+                **w,
+                "resets": self.stats["heading_resets"],
+                "odometry_turn_distrusted": self.odometry_turn_distrusted,
+                "yaw_estimator": None if my is None else my.bank.status(),
+                "events": list(self.heading_events[-5:]),
+            },
+        }
+
     def status(self) -> dict[str, Any]:
         e = self.ekf
         P = e.P
@@ -815,5 +963,6 @@ class Estimator:
             "odometry_turning_at_standstill": self._standstill_status(),
             "gps_wander_m": [round(s[IBX], 3), round(s[IBY], 3)],
             "calibration": self._cal_status(),
+            **self._heading_status(),
             "counters": dict(sorted(self.stats.items())),
         }
