@@ -116,3 +116,18 @@ def test_a_direct_measurement_of_the_asymmetry_is_fused_like_any_other():
         assert core.s[2] == pytest.approx(0.3 + 0.002 / 2e-4 * 0.02)
         assert core.P[IASYM, IASYM] == pytest.approx(5e-5)
         assert np.allclose(core.P, core.P.T) and np.linalg.eigvalsh(core.P).min() > 0
+
+
+def test_the_calibrations_implied_asymmetry_seeds_the_state():
+    est = _estimator()
+    est._seed_asymmetry(0.02, None)  # no sigma: nothing to fuse
+    assert est.ekf.s[IASYM] == 0.0
+    sigma0 = est.cfg.filter.wheel_asymmetry_sigma
+    est._seed_asymmetry(0.02, sigma0)  # as sure as the prior: halfway
+    assert est.ekf.s[IASYM] == pytest.approx(0.01)
+    assert est.ekf.P[IASYM, IASYM] == pytest.approx(sigma0**2 / 2)
+    est._seed_asymmetry(0.5, 1e-4)  # beyond the bound: held on it, and reported
+    assert est.ekf.s[IASYM] == est.ekf.asym_range[1]
+    est._check_bounds(1.0)
+    assert est.at_bound == {"wheel_asymmetry"}
+    assert est.stats["asymmetry_from_calibration"] == 2

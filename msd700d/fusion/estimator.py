@@ -853,6 +853,7 @@ class Estimator:
             # wheel asymmetry (value, sigma; fraction of the speed).
             self.implied_asymmetry = (result.implied_asymmetry, result.implied_asymmetry_sigma)
             self.stats["calibration_odometry_disagrees"] += 1
+            self._seed_asymmetry(result.implied_asymmetry, result.implied_asymmetry_sigma)
         yaw = result.yaw + cal.dyaw_since_b
         ekf = self.ekf
         if not ekf.update_yaw(yaw, result.sigma_yaw**2):  # pragma: no cover - gate is inf
@@ -860,6 +861,20 @@ class Estimator:
         self.history.clear()
         self.watch.clear()
         self._mark_calibrated()
+
+    def _seed_asymmetry(self, value: float, sigma: float | None) -> None:
+        """Fuse the asymmetry the calibration's disagreement implies as a measurement of
+        the state (it is learnt: the course and the fixes go on refining it); held in its
+        bound like any update."""
+        if sigma is None or not sigma > 0 or self.cfg.filter.wheel_asymmetry_sigma <= 0:
+            return
+        ekf = self.ekf
+        ekf.update_state(IASYM, value, sigma * sigma)
+        lo, hi = ekf.asym_range
+        s = ekf.s
+        s[IASYM] = min(max(s[IASYM], lo), hi)
+        ekf.s = s
+        self.stats["asymmetry_from_calibration"] += 1
 
     def _mark_calibrated(self) -> None:
         if not self.calibrated:
