@@ -125,14 +125,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--config", "-c", help="TOML config file (default: built-in defaults)")
     r.set_defaults(func=_cmd_run)
 
-    try:
-        from .sim import add_sim_arguments
-    except ImportError:  # pragma: no cover - until the simulator lands
-        add_sim_arguments = None
-    if add_sim_arguments is not None:
-        s = sub.add_parser("sim", help="run the daemon against a simulated robot on ptys")
-        add_sim_arguments(s)
-        s.set_defaults(func=_cmd_sim)
+    from .sim import add_sim_arguments
+
+    s = sub.add_parser("sim", help="run the daemon against a simulated robot on ptys")
+    add_sim_arguments(s)
+    s.set_defaults(func=_cmd_sim)
 
     rp = sub.add_parser("replay", help="replay a raw log through the estimator")
     rp.add_argument("log", help="raw log file (# msd700d-log 1)")

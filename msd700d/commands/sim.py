@@ -138,7 +138,7 @@ def _scenario(args: argparse.Namespace) -> Any:
     if args.duration is None:
         args.duration = 240.0 if args.scenario == "outages" else 150.0
     sc = presets.preset(args.scenario, seed=args.seed, duration_s=args.duration)
-    parts = {"robot": sc.robot, "odo": sc.odo, "gps": sc.gps}
+    parts: dict[str, Any] = {"robot": sc.robot, "odo": sc.odo, "gps": sc.gps}
     for arg, (part, name) in _OVERRIDES.items():
         value = getattr(args, arg)
         if value is not None:
@@ -290,7 +290,7 @@ async def _run_on_bench(
             def all_in(st: dict[str, Any]) -> bool:
                 sent = st["outputs"].get("udp", {}).get("sent", 0)
                 taken = st["ports"]["odo"]["frames"] >= n_odo and st["queue_depth"] == 0
-                return taken and len(poses) >= sent
+                return bool(taken and len(poses) >= sent)
 
             try:
                 status = await ctl.wait_status(all_in, timeout=10.0, interval=0.05)
@@ -337,7 +337,7 @@ async def _run_on_bench(
         for p in poses
     ]
     rows = [
-        evaluation.pose_errors("fused (msd700d)", run, fused, t_from),  # type: ignore[arg-type]
+        evaluation.pose_errors("fused (msd700d)", run, fused, t_from),
         evaluation.gps_errors(run, t_from),
         evaluation.odometry_only(run, t_from),
     ]

@@ -26,7 +26,6 @@ a cap on the total size, and it never raises on I/O errors (it stops and says so
 from __future__ import annotations
 
 import contextlib
-import io
 import math
 import os
 import re
@@ -36,6 +35,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import BinaryIO
 
 from msd700d.messages import STREAMS, Frame, Stream
 from msd700d.service.durable import fsync_dir
@@ -492,7 +492,7 @@ class LogWriter:
 @dataclass
 class _OpenLog:
     path: Path
-    file: io.BufferedWriter
+    file: BinaryIO
     size: int = 0
 
     def finish(self) -> None:

@@ -94,7 +94,7 @@ def load(path: Path, wheel_base_m: float) -> dict[str, float] | None:
 
 def save(path: Path, learned: dict[str, float], wheel_base_m: float, saved_utc: str) -> None:
     """Write ``learned`` atomically; OSError propagates (the caller logs and goes on)."""
-    body = {"msd700d_learned": VERSION, "wheel_base_m": wheel_base_m}
+    body: dict[str, float | int | str] = {"msd700d_learned": VERSION, "wheel_base_m": wheel_base_m}
     body |= {k: round(float(learned[k]), 6) for k in FIELDS}
     body["saved_utc"] = saved_utc
     tmp = path.with_name(f".{path.name}.tmp")

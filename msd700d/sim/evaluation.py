@@ -151,7 +151,8 @@ def oracle_errors(run: SimRun, t_from: float) -> Errors:
 def odometry_only(run: SimRun, t_from: float, wheel_base: float = 0.325) -> Errors:
     """Dead reckoning from the true pose at ``t_from``, wheel odometry alone."""
     dec = OdomDecoder(max_dt=0.5, max_wheel_speed=10.0)
-    x = y = yaw = None
+    x: float | None = None
+    y = yaw = 0.0
     ts, xs, ys, yaws = [], [], [], []
     for fr in run.frames:
         if fr.stream != "odo" or fr.t < t_from:

@@ -68,7 +68,7 @@ class PoseReceiver:
 
     def drain(self) -> list[tuple[float, bytes]]:
         """Everything received so far, each with its arrival time (monotonic)."""
-        out = []
+        out: list[tuple[float, bytes]] = []
         while True:
             try:
                 data = self.sock.recv(65536)

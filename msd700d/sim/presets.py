@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Literal
 
 import numpy as np
 
@@ -195,8 +196,8 @@ def broken_encoder(seed: int = 0, duration_s: float = 300.0) -> Scenario:
     calibration: it reads zero (even seeds) or saturates at 2 m/s (odd seeds)."""
     sc = nominal(seed, duration_s)
     rng = _draws(seed, 0xB0E7)
-    side = "left" if rng.random() < 0.5 else "right"
-    mode = "zero" if seed % 2 == 0 else "saturate"
+    side: Literal["left", "right"] = "left" if rng.random() < 0.5 else "right"
+    mode: Literal["zero", "saturate"] = "zero" if seed % 2 == 0 else "saturate"
     length = float(rng.uniform(30.0, 60.0))
     start = _AFTER_CALIBRATION_S + float(rng.uniform(10.0, max(duration_s - 160.0, 10.0)))
     fault = EncoderFault(round(start, 3), round(start + length, 3), side, mode, 2.0)

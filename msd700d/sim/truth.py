@@ -67,7 +67,8 @@ class WheelProfile:
         nxt = np.minimum(i + 1, len(self.t) - 1)
         span = self.t[nxt] - self.t[i]
         slope = np.divide(v[nxt] - v[i], span, out=np.zeros_like(span), where=span > 0)
-        return d[i] + v[i] * dt + 0.5 * slope * dt * dt
+        out: np.ndarray = d[i] + v[i] * dt + 0.5 * slope * dt * dt
+        return out
 
     def distances(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distance travelled by the (left, right) wheel from time 0 to ``t``."""

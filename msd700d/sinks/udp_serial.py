@@ -27,7 +27,7 @@ def resolve(dests: list[str]) -> list[tuple[int, tuple[str, int]]]:
         host = host.strip("[]")
         info = socket.getaddrinfo(host, int(port), type=socket.SOCK_DGRAM)
         family, _, _, _, addr = info[0]
-        out.append((family, (addr[0], addr[1])))
+        out.append((int(family), (str(addr[0]), int(addr[1]))))
     return out
 
 
