@@ -552,7 +552,7 @@ class OutputConfig:
         _non_negative,
     )
     nmea_udp: list[str] = _key(
-        [], 'Fused NMEA (GGA, RMC, HDT, GST) to these "host:port".', "", _host_port
+        [], 'Fused NMEA (GGA, GBS, PSRFEPE, RMC, HDT, GST) to these "host:port".', "", _host_port
     )
     nmea_serial: str = _key("", "Fused NMEA to this serial device; empty = off.")
     nmea_baud: int = _key(115200, "Baud rate of nmea_serial.", "", _positive)

@@ -14,9 +14,16 @@ from collections import Counter
 from datetime import UTC, datetime
 
 from .config import Config
+from .fusion.height import HeightFilter, HeightParams
 from .messages import GpsFix, Pose
-from .protocol.nmea_fused import fused_sentences
+from .protocol.nmea_fused import fused_sentences, fused_time
 from .protocol.pose_json import encode_pose
+
+_VERTICAL_FACTOR = 1.5
+
+
+def _now() -> datetime:
+    return datetime.now(UTC)
 
 
 def resolve(dests: list[str]) -> list[tuple[int, tuple[str, int]]]:
@@ -77,6 +84,12 @@ class PoseOutput:
         self._fix_timeout = cfg.gps.timeout_s
         self._next_json = -math.inf
         self._next_nmea = -math.inf
+        self._gps = cfg.gps
+        self._gps_sigma = cfg.noise.after.gps_sigma_m
+        self.height = HeightFilter(HeightParams(slow_fraction=cfg.gps.bias_fraction))
+        self._height_fix: GpsFix | None = None
+        self._dated = False  # the receiver has sent a date
+        self._undated_since: float | None = None
         self.counts: Counter[str] = Counter()
 
     @property
@@ -94,21 +107,36 @@ class PoseOutput:
 
     def _send_nmea(self, pose: Pose, last_fix: GpsFix | None, v: float) -> None:
         # Speed and course over ground from the odometry: differencing fused positions
-        # would spike at every GPS correction. Course needs a heading and some motion.
+        # would spike at every GPS correction. Once calibrated the course is the fused
+        # heading (reversed when reversing), also at a standstill and spinning in place:
+        # the heading is known, and a consumer should not see the track come and go.
         speed = abs(v)
         course = None
-        if pose.calibrated and speed > 0.05:
-            course = pose.heading if v > 0 else (pose.heading + 180.0) % 360.0
+        if pose.calibrated:
+            course = pose.heading if v > -0.05 else (pose.heading + 180.0) % 360.0
         if last_fix is not None and last_fix.utc is not None:
+            if last_fix.date is not None:
+                self._dated = True
+            elif not self._dated:
+                # A receiver that sends a date sends it after the epoch's first sentence:
+                # wait for it (up to gps.timeout_s) rather than start with the system's
+                # date, which on a robot without a clock battery may be any day.
+                if self._undated_since is None:
+                    self._undated_since = pose.t
+                if pose.t - self._undated_since < self._fix_timeout:
+                    self.counts["nmea:waiting_for_date"] += 1
+                    return
             # The receiver's clock, advanced by the fix's age: consistent with its epochs.
-            utc = last_fix.utc + (pose.t - last_fix.t)
-            date = last_fix.date
+            utc, date = fused_time(last_fix.utc, last_fix.date, pose.t - last_fix.t, _now())
         else:
-            now = datetime.now(UTC)
+            now = _now()
             utc = now.hour * 3600 + now.minute * 60 + now.second + now.microsecond / 1e6
             date = (now.year, now.month, now.day)
+        height = self._height(pose.t, last_fix)
         try:
-            sentences = fused_sentences(pose, utc, date, speed, course, last_fix, self._fix_timeout)
+            sentences = fused_sentences(
+                pose, utc, date, speed, course, last_fix, self._fix_timeout, height=height
+            )
         except ValueError:
             self.counts["nmea:unencodable"] += 1
             return
@@ -120,6 +148,21 @@ class PoseOutput:
                 self.serial_queue.put_nowait(data)
             except asyncio.QueueFull:
                 self.counts["nmea_serial:dropped"] += 1
+
+    def _height(self, t: float, fix: GpsFix | None) -> tuple[float, float] | None:
+        """The smoothed height at ``t``, fed each new fix once (the estimator's last one)."""
+        if fix is not None and fix is not self._height_fix and fix.alt is not None:
+            self._height_fix = fix
+            sigma = fix.sigma_alt
+            if not sigma:
+                # The receiver sent none: 1.5x the horizontal sigma the estimator would
+                # take from HDOP (autonomous GNSS geometry is weaker vertically).
+                g = self._gps
+                h = g.uere_m * fix.hdop if fix.hdop else self._gps_sigma
+                sigma = _VERTICAL_FACTOR * max(h, g.sigma_floor_m)
+            if not self.height.update(fix.t, fix.alt, sigma):
+                self.counts["height:rejected"] += 1
+        return self.height.at(t) if self.height.ready else None
 
     def stats(self) -> dict[str, dict[str, int]]:
         out: dict[str, dict[str, int]] = {}

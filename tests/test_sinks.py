@@ -93,7 +93,9 @@ def test_fused_nmea_parses_and_says_dead_reckoning_when_stale():
         geoid_sep=25.0,
     )
     fresh = fused_sentences(_pose(100.0), 3601.0, (2026, 12, 13), 0.5, 70.0, fix, 3.0)
-    gga, rmc, hdt, gst = (pynmea2.parse(s.decode(), check=True) for s in fresh)
+    kinds = [x[1:6] for x in fresh]
+    assert kinds == [b"GPGGA", b"GPGBS", b"PSRFE", b"GPRMC", b"GPHDT", b"GPGST"]
+    gga, gbs, epe, rmc, hdt, gst = (pynmea2.parse(s.decode(), check=True) for s in fresh)
     assert gga.gps_qual == 2 and gga.num_sats == "09"
     assert float(gga.altitude) == pytest.approx(743.0) and float(gga.geo_sep) == 25.0
     assert gga.latitude == pytest.approx(-6.89, abs=1e-7)
@@ -101,11 +103,14 @@ def test_fused_nmea_parses_and_says_dead_reckoning_when_stale():
     assert float(hdt.heading) == pytest.approx((90 - math.degrees(0.3)) % 360, abs=0.01)
     assert float(gst.std_dev_longitude) == pytest.approx(2.0, abs=1e-3)  # σ east
     assert float(gst.std_dev_latitude) == pytest.approx(1.0, abs=1e-3)  # σ north
+    # gpsd's epy/epx (GBS) and eph (PSRFEPE): the same covariance.
+    assert (float(gbs.data[1]), float(gbs.data[2])) == pytest.approx((1.0, 2.0), abs=1e-3)
+    assert float(epe.data[4]) == pytest.approx(math.sqrt(5.0), abs=1e-3)
     stale = fused_sentences(_pose(100.0, fix_age=10.0), 3601.0, (2026, 12, 13), 0.5, 70.0, fix, 3.0)
     assert pynmea2.parse(stale[0].decode()).gps_qual == 6
     uncal = dataclasses.replace(_pose(100.0), calibrated=False)
     kinds = [x[3:6] for x in fused_sentences(uncal, 3601.0, None, 0.0, None, fix, 3.0)]
-    assert kinds == [b"GGA", b"RMC", b"GST"]  # no HDT while the heading is a guess
+    assert kinds == [b"GGA", b"GBS", b"RFE", b"RMC", b"GST"]  # no HDT: heading a guess
 
 
 def test_rmc_speed_and_course_come_from_odometry():
@@ -116,7 +121,7 @@ def test_rmc_speed_and_course_come_from_odometry():
     cfg = config.from_dict({"output": {"nmea_udp": [_addr(s)], "nmea_rate_hz": 1.0}})
     out = PoseOutput(cfg)
     out.publish(_pose(100.0, yaw=0.0), None, speed=-0.8)  # reversing while facing east
-    rmc = pynmea2.parse(s.recv(4096).decode().split("\r\n")[1])
+    rmc = pynmea2.parse(s.recv(4096).decode().split("\r\n")[3])
     assert float(rmc.spd_over_grnd) == pytest.approx(0.8 * 3600 / 1852, abs=1e-3)
     assert float(rmc.true_course) == pytest.approx(270.0)
     out.close()
@@ -169,3 +174,20 @@ def test_logs_syslog_priority_under_journald(monkeypatch):
     logs.get("t").warning("careful")
     line = buf.getvalue().strip()
     assert line.startswith("<4>{") and json.loads(line[3:])["event"] == "careful"
+
+
+def test_nmea_waits_for_the_receivers_date_then_carries_it_and_a_steady_track():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(2.0)
+    cfg = config.from_dict({"output": {"nmea_udp": [_addr(s)], "nmea_rate_hz": 10.0}})
+    out = PoseOutput(cfg)
+    undated = GpsFix(t=99.9, lat=-6.89, lon=107.61, alt=700.0, utc=3600.0)
+    out.publish(_pose(100.0), undated, speed=0.0)  # the epoch's RMC (the date) is due
+    assert out.stats()["other"] == {"nmea:waiting_for_date": 1}
+    dated = dataclasses.replace(undated, t=100.1, date=(2026, 12, 13))
+    out.publish(_pose(100.2), dated, speed=0.0)  # standing still, calibrated
+    rmc = s.recv(4096).split(b"\r\n")[3].split(b",")
+    assert rmc[9] == b"131226" and float(rmc[8]) == pytest.approx(72.81, abs=0.01)
+    out.close()
+    s.close()

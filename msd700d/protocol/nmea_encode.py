@@ -26,9 +26,11 @@ __all__ = [
     "format_lat",
     "format_lon",
     "format_time",
+    "gbs",
     "gga",
     "gst",
     "hdt",
+    "psrfepe",
     "rmc",
     "sentence",
     "vtg",
@@ -48,7 +50,10 @@ def sentence(talker: str, kind: str, fields: list[str]) -> bytes:
     """``$<talker><kind>,<fields…>*hh`` as ASCII bytes."""
     if len(talker) != 2 or not talker.isalnum():
         raise ValueError(f"talker must be two letters/digits, got {talker!r}")
-    body = ",".join([talker + kind, *fields]).encode("ascii")
+    return _sealed(",".join([talker + kind, *fields]).encode("ascii"))
+
+
+def _sealed(body: bytes) -> bytes:
     if _FORBIDDEN.search(body) is not None:
         raise ValueError(f"field text not allowed in NMEA: {body!r}")
     return b"$%s*%02X" % (body, checksum(body))
@@ -230,6 +235,55 @@ def gst(
         _num(sigma_alt, ".3f", "sigma_alt"),
     ]
     return sentence(talker, "GST", fields)
+
+
+def gbs(
+    utc_s: float,
+    err_lat: float | None,
+    err_lon: float | None,
+    err_alt: float | None,
+    *,
+    talker: str = "GP",
+    time_decimals: int = 2,
+) -> bytes:
+    """GBS (fault detection): expected 1-sigma error in latitude, longitude and altitude,
+    metres, for the fix of ``utc_s``; the satellite fields are left empty."""
+    fields = [
+        format_time(utc_s, time_decimals),
+        _num(err_lat, ".3f", "err_lat"),
+        _num(err_lon, ".3f", "err_lon"),
+        _num(err_alt, ".3f", "err_alt"),
+        "",
+        "",
+        "",
+        "",
+    ]
+    return sentence(talker, "GBS", fields)
+
+
+def psrfepe(
+    utc_s: float,
+    hdop: float | None,
+    ehpe: float | None,
+    evpe: float | None,
+    ehve: float | None,
+    ehe_deg: float | None,
+    *,
+    time_decimals: int = 2,
+) -> bytes:
+    """SiRF's proprietary ``$PSRFEPE``: estimated horizontal and vertical position error
+    (m), horizontal velocity error (m/s), heading error (degrees); status always ``A``.
+    gpsd takes its ``eph``/``epv`` from it (there is no standard sentence for them)."""
+    fields = [
+        format_time(utc_s, time_decimals),
+        "A",
+        _num(hdop, ".2f", "hdop"),
+        _num(ehpe, ".3f", "ehpe"),
+        _num(evpe, ".3f", "evpe"),
+        _num(ehve, ".3f", "ehve"),
+        _num(ehe_deg, ".2f", "ehe_deg"),
+    ]
+    return _sealed(",".join(["PSRFEPE", *fields]).encode("ascii"))
 
 
 def vtg(
