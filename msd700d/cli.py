@@ -1,4 +1,4 @@
-"""``msd700d`` command line: run, sim, replay, decode, check-config, default-config."""
+"""``msd700d`` command line: run, sim, replay, export, decode, check-config, default-config."""
 
 from __future__ import annotations
 
@@ -137,6 +137,14 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--truth", metavar="CSV", help="with --plot: ground truth t,x,y,yaw CSV")
     rp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")
     rp.set_defaults(func=_cmd_replay)
+
+    from .commands import export
+
+    ex = sub.add_parser(
+        "export", help="a raw log as an MCAP recording for Foxglove/Lichtblick/PlotJuggler"
+    )
+    export.add_arguments(ex)
+    ex.set_defaults(func=export.cmd_export)
 
     d = sub.add_parser("decode", help="decode an NMEA capture or raw log, one row per epoch")
     d.add_argument("file")

@@ -89,12 +89,20 @@ class Pipeline:
         self.decoders = Decoders(cfg)
         self.estimator = Estimator(cfg)
 
-    def feed(self, frame: Frame, fixes: list[GpsFix] | None = None) -> list[Pose]:
+    def feed(
+        self,
+        frame: Frame,
+        fixes: list[GpsFix] | None = None,
+        seen: list[Message] | None = None,
+    ) -> list[Pose]:
         """The poses one frame yields; the GPS fixes it carried go to ``fixes`` if given
-        (replay keeps them for its plot)."""
+        (replay keeps them for its plot), every decoded message to ``seen`` (export)."""
         poses = []
         handle = self.estimator.handle
-        for msg in self.decoders.decode(frame):
+        msgs = self.decoders.decode(frame)
+        if seen is not None:
+            seen.extend(msgs)
+        for msg in msgs:
             pose = handle(msg)
             if pose is not None:
                 poses.append(pose)

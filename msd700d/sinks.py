@@ -14,12 +14,10 @@ from collections import Counter
 from datetime import UTC, datetime
 
 from .config import Config
-from .fusion.height import HeightFilter, HeightParams
+from .fusion.height import FixHeight
 from .messages import GpsFix, Pose
 from .protocol.nmea_fused import fused_sentences, fused_time
 from .protocol.pose_json import encode_pose
-
-_VERTICAL_FACTOR = 1.5
 
 
 def _now() -> datetime:
@@ -84,10 +82,7 @@ class PoseOutput:
         self._fix_timeout = cfg.gps.timeout_s
         self._next_json = -math.inf
         self._next_nmea = -math.inf
-        self._gps = cfg.gps
-        self._gps_sigma = cfg.noise.after.gps_sigma_m
-        self.height = HeightFilter(HeightParams(slow_fraction=cfg.gps.bias_fraction))
-        self._height_fix: GpsFix | None = None
+        self.height = FixHeight(cfg)
         self._dated = False  # the receiver has sent a date
         self._undated_since: float | None = None
         self.counts: Counter[str] = Counter()
@@ -132,7 +127,7 @@ class PoseOutput:
             now = _now()
             utc = now.hour * 3600 + now.minute * 60 + now.second + now.microsecond / 1e6
             date = (now.year, now.month, now.day)
-        height = self._height(pose.t, last_fix)
+        height = self.height.at(pose.t, last_fix)
         try:
             sentences = fused_sentences(
                 pose, utc, date, speed, course, last_fix, self._fix_timeout, height=height
@@ -149,27 +144,14 @@ class PoseOutput:
             except asyncio.QueueFull:
                 self.counts["nmea_serial:dropped"] += 1
 
-    def _height(self, t: float, fix: GpsFix | None) -> tuple[float, float] | None:
-        """The smoothed height at ``t``, fed each new fix once (the estimator's last one)."""
-        if fix is not None and fix is not self._height_fix and fix.alt is not None:
-            self._height_fix = fix
-            sigma = fix.sigma_alt
-            if not sigma:
-                # The receiver sent none: 1.5x the horizontal sigma the estimator would
-                # take from HDOP (autonomous GNSS geometry is weaker vertically).
-                g = self._gps
-                h = g.uere_m * fix.hdop if fix.hdop else self._gps_sigma
-                sigma = _VERTICAL_FACTOR * max(h, g.sigma_floor_m)
-            if not self.height.update(fix.t, fix.alt, sigma):
-                self.counts["height:rejected"] += 1
-        return self.height.at(t) if self.height.ready else None
-
     def stats(self) -> dict[str, dict[str, int]]:
         out: dict[str, dict[str, int]] = {}
         if self.json is not None:
             out["udp"] = dict(self.json.counts)
         if self.nmea is not None:
             out["nmea_udp"] = dict(self.nmea.counts)
+        if self.height.filter.rejected:
+            self.counts["height:rejected"] = self.height.filter.rejected
         if self.counts:
             out["other"] = dict(self.counts)
         return out

@@ -23,6 +23,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..config import Config
+from ..messages import GpsFix
+
 
 @dataclass(frozen=True, slots=True)
 class HeightParams:
@@ -98,3 +101,31 @@ class HeightFilter:
         self._slow = slow
         self._t = t
         self._misses = 0
+
+
+# A fix's vertical sigma is this times its horizontal one where the receiver sends no
+# GST σ alt (autonomous GNSS geometry is weaker vertically).
+VERTICAL_FACTOR = 1.5
+
+
+class FixHeight:
+    """The smoothed height of a run, fed the estimator's last used fix as it changes."""
+
+    def __init__(self, cfg: Config) -> None:
+        g = cfg.gps
+        self._uere = g.uere_m
+        self._floor = g.sigma_floor_m
+        self._default = cfg.noise.after.gps_sigma_m
+        self.filter = HeightFilter(HeightParams(slow_fraction=g.bias_fraction))
+        self._fix: GpsFix | None = None
+
+    def at(self, t: float, fix: GpsFix | None) -> tuple[float, float] | None:
+        """(height m, 1-sigma m) at ``t``, or None before the first fix with a height."""
+        if fix is not None and fix is not self._fix and fix.alt is not None:
+            self._fix = fix
+            sigma = fix.sigma_alt
+            if not sigma:
+                h = self._uere * fix.hdop if fix.hdop else self._default
+                sigma = VERTICAL_FACTOR * max(h, self._floor)
+            self.filter.update(fix.t, fix.alt, sigma)
+        return self.filter.at(t) if self.filter.ready else None

@@ -9,16 +9,20 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import IO, Any
 
 from ..config import Config
-from ..messages import Frame, GpsFix, Pose
+from ..messages import Frame, GpsFix, Message, Pose
 from ..pipeline import Pipeline
 from ..protocol.pose_json import encode_pose
 from ..protocol.tally import Tally
 from .rawlog import LogStats, parse_lines
+
+# Called once per frame with the pipeline, the frame, the messages decoded from it and
+# the poses they gave (``msd700d export`` builds its channels from them).
+Observer = Callable[[Pipeline, Frame, list[Message], list[Pose]], None]
 
 
 @dataclass
@@ -33,7 +37,9 @@ class ReplayResult:
     pipeline: Pipeline | None = None
 
 
-def _lines_with_progress(f: IO[bytes], total: int, err: IO[str]) -> Iterator[bytes]:
+def _lines_with_progress(
+    f: IO[bytes], total: int, err: IO[str], label: str = "replay"
+) -> Iterator[bytes]:
     done = 0
     step = max(total // 100, 1)
     mark = step
@@ -43,7 +49,7 @@ def _lines_with_progress(f: IO[bytes], total: int, err: IO[str]) -> Iterator[byt
             mark += step
             pct = min(100, done * 100 // max(total, 1))
             bar = "#" * (pct // 4)
-            err.write(f"\rreplay [{bar:<25}] {pct:3d}%")
+            err.write(f"\r{label} [{bar:<25}] {pct:3d}%")
             err.flush()
         yield line
     err.write("\r" + " " * 40 + "\r")
@@ -55,6 +61,7 @@ def replay_frames(
     out: IO[bytes] | None = None,
     keep: bool = False,
     pacer: Any = None,
+    observer: Observer | None = None,
 ) -> ReplayResult:
     """Run frames through a fresh pipeline; write pose lines to ``out``, keep them if asked."""
     pipe = Pipeline(cfg)
@@ -69,12 +76,16 @@ def replay_frames(
         if pacer is not None:
             pacer.wait_until(frame.t)
         last_t = frame.t
-        for pose in feed(frame, fixes):
+        seen: list[Message] | None = [] if observer is not None else None
+        poses = feed(frame, fixes, seen)
+        for pose in poses:
             res.n_poses += 1
             if write is not None:
                 write(encode_pose(pose) + b"\n")
             if keep:
                 res.poses.append(pose)
+        if observer is not None:
+            observer(pipe, frame, seen, poses)  # type: ignore[arg-type]
     pipe.finish(last_t)
     frame_local = pipe.estimator.frame
     if fixes and frame_local is not None:
@@ -94,13 +105,15 @@ def replay_file(
     progress: bool = False,
     pacer: Any = None,
     err: IO[str] = sys.stderr,
+    observer: Observer | None = None,
+    label: str = "replay",
 ) -> ReplayResult:
     stats = LogStats()
     with open(path, "rb") as f:
         lines: Iterator[bytes] | IO[bytes] = f
         if progress:
-            lines = _lines_with_progress(f, os.fstat(f.fileno()).st_size, err)
-        res = replay_frames(parse_lines(lines, stats), cfg, out, keep, pacer)
+            lines = _lines_with_progress(f, os.fstat(f.fileno()).st_size, err, label)
+        res = replay_frames(parse_lines(lines, stats), cfg, out, keep, pacer, observer)
     res.log = stats
     return res
 

@@ -1,0 +1,1 @@
+"""The command-line commands of msd700d, one module each."""
