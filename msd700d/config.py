@@ -67,6 +67,24 @@ def _host_port(v: Any) -> str | None:
     return None
 
 
+def _foxglove(v: Any) -> str | None:
+    if v == "":
+        return None
+    bad = _host_port([v])
+    if bad is not None:
+        return '"" (off) or a "host:port" string'
+    import importlib.util
+
+    # The name "foxglove" on PyPI is also an unrelated tool: look for the SDK's core.
+    try:
+        found = importlib.util.find_spec("foxglove._foxglove_py") is not None
+    except (ImportError, ValueError):
+        found = False
+    if not found:
+        return "\"\" here: the Foxglove SDK is not installed (pip install 'msd700d[foxglove]')"
+    return None
+
+
 # -- sections -------------------------------------------------------------------------------
 
 
@@ -557,6 +575,15 @@ class OutputConfig:
     nmea_serial: str = _key("", "Fused NMEA to this serial device; empty = off.")
     nmea_baud: int = _key(115200, "Baud rate of nmea_serial.", "", _positive)
     nmea_rate_hz: float = _key(10.0, "Fused NMEA rate.", "Hz", _positive)
+    foxglove: str = _key(
+        "",
+        'Serve the live view (Foxglove WebSocket protocol) on this "host:port", e.g. '
+        '"127.0.0.1:8765"; empty = off. Anyone who reaches the port sees the robot\'s '
+        "position, unauthenticated: keep 127.0.0.1 (tunnel over ssh) unless the network "
+        "is trusted. Needs the foxglove extra.",
+        "",
+        _foxglove,
+    )
 
 
 @dataclass(frozen=True)

@@ -82,6 +82,8 @@ class Daemon:
             asyncio.Queue(maxsize=32) if cfg.output.nmea_serial else None
         )
         self.output = PoseOutput(cfg, self._serial_out)
+        self.view: Any = None  # the live Foxglove view, started in run()
+        self._view_error: str | None = None
         dec = self.pipeline.decoders
         gps_port = SerialPort(
             cfg.gps.device,
@@ -200,11 +202,15 @@ class Daemon:
                     reply = est.on_command(item.command)
                     if not item.reply.done():
                         item.reply.set_result(reply)
+                    if self.view is not None:
+                        self.view.feed(item.command, None, est)
                     continue
                 pose = handle(item)
                 if pose is not None:
                     # A pose comes only from an odometry sample: its speed feeds RMC.
                     publish(pose, est.last_fix, 0.5 * (item.v_left + item.v_right))
+                if self.view is not None:
+                    self.view.feed(item, pose, est)
             except Exception:
                 # A bug must not take the robot's position away: count, log once per kind.
                 key = f"internal_error:{type(item).__name__}"
@@ -339,7 +345,9 @@ class Daemon:
                 "fix_age": None if pose.fix_age is None else round(pose.fix_age, 3),
             },
             "queue_depth": self.queue.qsize(),
-            "outputs": self.output.stats(),
+            "outputs": self.output.stats()
+            | ({"foxglove": self.view.stats()} if self.view is not None else {})
+            | ({"foxglove": {"error": self._view_error}} if self._view_error else {}),
             "control": dict(self.control.counts) | {"clients": self.control.clients},
             "recording": None
             if rec is None
@@ -386,6 +394,9 @@ class Daemon:
             for name, src in self.sources.items()
         ]
         helpers = [asyncio.create_task(self.tick_loop(), name="tick")]
+        self._start_view()
+        if self.view is not None:
+            helpers.append(asyncio.create_task(self.view.drain(), name="foxglove"))
         if self._serial_out is not None:
             helpers.append(asyncio.create_task(self.serial_out_loop(), name="nmea-serial"))
         self.notifier.ready(self.status_line())
@@ -423,9 +434,27 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.close()
         self.output.close()
+        if self.view is not None:
+            self.view.close()
         self.log.info("stopped", shutdown_s=round(time.monotonic() - t0, 3))
         self.notifier.close()
         return 1 if failed else 0
+
+    def _start_view(self) -> None:
+        address = self.cfg.output.foxglove
+        if not address:
+            return
+        from .foxglove.server import LiveView
+
+        try:
+            # The viewer shows UTC: the monotonic receive times mapped by one offset.
+            self.view = LiveView(self.cfg, time.time() - stamp())
+        except Exception as e:
+            # No viewer must not mean no position: run on, say why in the log and status.
+            self._view_error = f"{type(e).__name__}: {e}"
+            self.log.error("live view not started", address=address, error=self._view_error)
+            return
+        self.log.info("live view", address=address, port=self.view.port)
 
     async def _put_stop(self) -> None:
         try:

@@ -100,6 +100,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "speed_scale": _NUM,
             "fix_age_s": _NUM,
             "counters": {"type": "object"},
+            "viewer": {"type": "object"},
         },
     ),
     "msd700d.RawFrame": _obj("msd700d.RawFrame", {"timestamp": _TIME, "text": _STR}),
@@ -143,12 +144,14 @@ def _yaw_quat(yaw: float) -> dict[str, float]:
     return {"x": 0.0, "y": 0.0, "z": math.sin(0.5 * yaw), "w": math.cos(0.5 * yaw)}
 
 
-def fused_fix(pose: Pose, height: tuple[float, float] | None) -> dict[str, Any]:
+def fused_fix(
+    pose: Pose, height: tuple[float, float] | None, offset: float = 0.0
+) -> dict[str, Any]:
     """LocationFix of a pose; covariance in ENU (m²), the height's variance last."""
     c = pose.cov
     alt, var_up = (height[0], height[1] ** 2) if height is not None else (0.0, 0.0)
     return {
-        "timestamp": stamp(pose.t),
+        "timestamp": stamp(pose.t + offset),
         "frame_id": "enu",
         "latitude": pose.lat,
         "longitude": pose.lon,
@@ -158,13 +161,13 @@ def fused_fix(pose: Pose, height: tuple[float, float] | None) -> dict[str, Any]:
     }
 
 
-def raw_fix(fix: GpsFix) -> dict[str, Any]:
+def raw_fix(fix: GpsFix, offset: float = 0.0) -> dict[str, Any]:
     known = fix.sigma_lat is not None and fix.sigma_lon is not None
     var_e = fix.sigma_lon**2 if known else 0.0  # type: ignore[operator]
     var_n = fix.sigma_lat**2 if known else 0.0  # type: ignore[operator]
     var_u = fix.sigma_alt**2 if fix.sigma_alt is not None else 0.0
     return {
-        "timestamp": stamp(fix.t),
+        "timestamp": stamp(fix.t + offset),
         "frame_id": "enu",
         "latitude": fix.lat,
         "longitude": fix.lon,
@@ -174,9 +177,9 @@ def raw_fix(fix: GpsFix) -> dict[str, Any]:
     }
 
 
-def pose_in_frame(pose: Pose) -> dict[str, Any]:
+def pose_in_frame(pose: Pose, offset: float = 0.0) -> dict[str, Any]:
     return {
-        "timestamp": stamp(pose.t),
+        "timestamp": stamp(pose.t + offset),
         "frame_id": "enu",
         "pose": {
             "position": {"x": pose.x, "y": pose.y, "z": 0.0},
@@ -185,9 +188,9 @@ def pose_in_frame(pose: Pose) -> dict[str, Any]:
     }
 
 
-def frame_transform(pose: Pose) -> dict[str, Any]:
+def frame_transform(pose: Pose, offset: float = 0.0) -> dict[str, Any]:
     return {
-        "timestamp": stamp(pose.t),
+        "timestamp": stamp(pose.t + offset),
         "parent_frame_id": "enu",
         "child_frame_id": "base_link",
         "translation": {"x": pose.x, "y": pose.y, "z": 0.0},
@@ -195,16 +198,18 @@ def frame_transform(pose: Pose) -> dict[str, Any]:
     }
 
 
-def wheels(m: WheelSpeeds) -> dict[str, Any]:
+def wheels(m: WheelSpeeds, offset: float = 0.0) -> dict[str, Any]:
     return {
-        "timestamp": stamp(m.t),
+        "timestamp": stamp(m.t + offset),
         "v_left": m.v_left,
         "v_right": m.v_right,
         "v": 0.5 * (m.v_left + m.v_right),
     }
 
 
-def status(t: float, est: dict[str, Any], fix_age: float | None) -> dict[str, Any]:
+def status(
+    t: float, est: dict[str, Any], fix_age: float | None, extra: dict[str, Any] | None = None
+) -> dict[str, Any]:
     out: dict[str, Any] = {
         "timestamp": stamp(t),
         "calibrated": bool(est.get("calibrated", False)),
@@ -216,6 +221,8 @@ def status(t: float, est: dict[str, Any], fix_age: float | None) -> dict[str, An
     if fix_age is not None:
         out["fix_age_s"] = fix_age
     out["counters"] = est.get("counters", {})
+    if extra:
+        out.update(extra)
     return out
 
 
@@ -240,16 +247,17 @@ Out = tuple[str, float, dict[str, Any]]  # topic, time, message
 
 
 class RunMessages:
-    """What one run looks like on the channels, frame by frame.
+    """What one run looks like on the channels, message by message.
 
-    ``on_frame`` gets each frame with the messages the decoders made of it and the poses
-    the estimator made of those, plus a way to read the estimator's status (called at
-    most once per ``status_period_s``) and the current smoothed height.
+    ``on_messages`` gets decoded messages and the poses the estimator made of them, a way
+    to read the estimator's status (called at most once per ``status_period_s``) and
+    the smoothed height. Times are the messages' own plus ``offset`` (0 for a log's
+    clock; the live view maps the daemon's monotonic clock to UTC).
     """
 
-    def __init__(self, status_period_s: float = 1.0, raw: bool = True) -> None:
+    def __init__(self, status_period_s: float = 1.0, offset: float = 0.0) -> None:
         self.status_period_s = status_period_s
-        self.raw = raw
+        self.offset = offset
         self._next_status = -math.inf
         self._calibrated: bool | None = None
         self._cal_state = ""
@@ -262,35 +270,51 @@ class RunMessages:
         read_status: Callable[[], dict[str, Any]],
         height: Callable[[float], tuple[float, float] | None],
     ) -> list[Out]:
+        """A raw log's frame: its text, then what it decoded to."""
         out: list[Out] = []
-        if self.raw and frame.stream in ("gps", "odo"):
+        if frame.stream in ("gps", "odo"):
             topic, msg = raw_frame(frame)
             out.append((topic, frame.t, msg))
+        out.extend(self.on_messages(messages, poses, read_status, height))
+        return out
+
+    def on_messages(
+        self,
+        messages: list[Message],
+        poses: list[Pose],
+        read_status: Callable[[], dict[str, Any]],
+        height: Callable[[float], tuple[float, float] | None],
+        extra_status: Callable[[], dict[str, Any]] | None = None,
+    ) -> list[Out]:
+        off = self.offset
+        out: list[Out] = []
         for m in messages:
             kind = type(m)
             if kind is WheelSpeeds:
-                out.append(("/odom/wheels", m.t, wheels(m)))  # type: ignore[arg-type]
+                out.append(("/odom/wheels", m.t, wheels(m, off)))  # type: ignore[arg-type]
             elif kind is GpsFix:
-                out.append(("/fix/raw", m.t, raw_fix(m)))  # type: ignore[arg-type]
+                out.append(("/fix/raw", m.t, raw_fix(m, off)))  # type: ignore[arg-type]
             elif kind is Command:
                 body = " ".join(f"{k}={v}" for k, v in m.body.items())  # type: ignore[attr-defined]
-                out.append(("/log", m.t, log(m.t, f"control: {body}")))
+                out.append(("/log", m.t, log(m.t + off, f"control: {body}")))
         for p in poses:
-            out.append(("/fix/fused", p.t, fused_fix(p, height(p.t))))
-            out.append(("/pose", p.t, pose_in_frame(p)))
-            out.append(("/tf", p.t, frame_transform(p)))
+            out.append(("/fix/fused", p.t, fused_fix(p, height(p.t), off)))
+            out.append(("/pose", p.t, pose_in_frame(p, off)))
+            out.append(("/tf", p.t, frame_transform(p, off)))
         if poses:
             last = poses[-1]
+            t = last.t + off
             if self._calibrated is not None and last.calibrated != self._calibrated:
                 what = "heading calibrated" if last.calibrated else "heading no longer calibrated"
-                out.append(("/log", last.t, log(last.t, f"{what}: {last.heading:.2f}°")))
+                out.append(("/log", last.t, log(t, f"{what}: {last.heading:.2f}°")))
             self._calibrated = last.calibrated
             if last.t >= self._next_status:
                 self._next_status = last.t + self.status_period_s
                 est = read_status()
-                out.append(("/status", last.t, status(last.t, est, last.fix_age)))
+                extra = extra_status() if extra_status is not None else None
+                out.append(("/status", last.t, status(t, est, last.fix_age, extra)))
                 state = est.get("calibration", {}).get("state", "")
                 if state != self._cal_state:
-                    out.append(("/log", last.t, log(last.t, f"calibration: {state}")))
+                    out.append(("/log", last.t, log(t, f"calibration: {state}")))
                     self._cal_state = state
         return out

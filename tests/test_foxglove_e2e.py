@@ -1,0 +1,124 @@
+"""The live view as the Foxglove app sees it: the real daemon, a WebSocket client.
+
+The client speaks the SDK's subprotocol (``foxglove.sdk.v1``, the same protocol as the
+older ``foxglove.websocket.v1``), receives serverInfo and advertise, subscribes to
+every channel and counts messages per channel against the odometry. A second client
+that subscribes and then never reads must not cost the robot a single pose.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import struct
+from collections import Counter
+
+import pytest
+
+from msd700d.hil import Bench, DaemonProcess, Harness, play
+from msd700d.sim import presets, simulate
+
+pytest.importorskip("foxglove._foxglove_py", reason="the foxglove extra is not installed")
+websockets = pytest.importorskip("websockets")
+
+pytestmark = pytest.mark.e2e
+SUBPROTOCOL = "foxglove.sdk.v1"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def _connect(port: int, timeout: float = 10.0):
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout
+    while True:
+        try:
+            return await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL])
+        except OSError:
+            if loop.time() > deadline:
+                raise
+            await asyncio.sleep(0.05)
+
+
+async def _handshake(ws) -> dict[int, str]:
+    info = json.loads(await asyncio.wait_for(ws.recv(), 5))
+    assert info["op"] == "serverInfo" and info["name"] == "msd700d"
+    adv = json.loads(await asyncio.wait_for(ws.recv(), 5))
+    assert adv["op"] == "advertise"
+    channels = {c["id"]: c for c in adv["channels"]}
+    assert {c["schemaName"] for c in channels.values()} >= {
+        "foxglove.LocationFix",
+        "foxglove.PoseInFrame",
+        "foxglove.FrameTransform",
+        "foxglove.Log",
+    }
+    assert {c["encoding"] for c in channels.values()} == {"json"}
+    subs = [{"id": cid, "channelId": cid} for cid in channels]
+    await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+    return {cid: c["topic"] for cid, c in channels.items()}
+
+
+async def test_live_view_streams_every_channel_at_odometry_rate(tmp_path):
+    run = simulate(presets.nominal(seed=5, duration_s=30))
+    port = _free_port()
+    bench = Bench(
+        tmp_path, {"datum": run.datum_section(), "output": {"foxglove": f"127.0.0.1:{port}"}}
+    )
+    daemon = DaemonProcess(bench.config_path)
+    counts: Counter[str] = Counter()
+    last: dict[str, dict] = {}
+    try:
+        await daemon.wait_notify("READY=1", timeout=15)
+        harness = Harness(bench, daemon)
+        ws = await _connect(port)
+        topics = await _handshake(ws)
+        stalled = await _connect(port)  # subscribes, then never reads again
+        await _handshake(stalled)
+
+        async def receive():
+            async for m in ws:
+                if isinstance(m, bytes) and m[0] == 1:  # messageData
+                    (sub_id,) = struct.unpack_from("<I", m, 1)
+                    topic = topics[sub_id]
+                    counts[topic] += 1
+                    last[topic] = json.loads(m[13:])
+
+        rx = asyncio.create_task(receive())
+        ctl = await daemon.serving(bench.socket_path)
+        await play(run.frames, bench, speed=5.0, control=ctl, lossless=True)
+        await ctl.close()
+        n_odo = len(run.stream("odo"))
+        st = await harness.wait_status(
+            lambda s: s["ports"]["odo"]["frames"] >= n_odo and s["queue_depth"] == 0
+        )
+        before = st["estimator"]["counters"].get("odometry_before_first_fix", 0)
+        n_poses = n_odo - before
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + 10
+        while counts["/pose"] < n_poses and loop.time() < deadline:
+            await asyncio.sleep(0.05)
+        poses = await harness.wait_poses(n_poses)
+        rx.cancel()
+        await ws.close()
+        await stalled.close()
+    finally:
+        daemon.close()
+        bench.close()
+
+    # The stalled viewer cost no pose; the reading one saw every one of them.
+    assert len(poses) == n_poses
+    view = st["outputs"]["foxglove"]
+    assert view.get("dropped", 0) == 0
+    assert counts["/fix/fused"] == counts["/pose"] == counts["/tf"] == n_poses
+    assert counts["/odom/wheels"] == n_odo
+    assert 25 <= counts["/fix/raw"] <= len(run.stream("gps"))
+    assert abs(counts["/status"] - 30 / 5) <= 2  # once a second of the daemon's clock
+    assert counts["/log"] >= 1
+    fix = last["/fix/fused"]
+    assert fix["position_covariance_type"] == 3 and fix["position_covariance"][0] > 0
+    # UTC stamps (the app aligns the channels by them), not the monotonic clock.
+    assert fix["timestamp"]["sec"] > 1_600_000_000
