@@ -7,13 +7,13 @@ import json
 import math
 
 import pytest
+from msd700d.commands.cli import main
 
 from msd700d import config
-from msd700d.cli import main
-from msd700d.foxglove import messages as fm
+from msd700d.commands.replay import replay_file
 from msd700d.protocol.pose_json import decode_pose
-from msd700d.recording.replay import replay_file
 from msd700d.sim import presets, simulate, write_log
+from msd700d.sinks import foxglove_messages as fm
 
 reader = pytest.importorskip("mcap.reader")
 

@@ -16,8 +16,8 @@ from collections import Counter
 
 import pytest
 
-from msd700d.hil import Bench, DaemonProcess, Harness, play
 from msd700d.sim import presets, simulate
+from msd700d.sim.hil import Bench, DaemonProcess, Harness, play
 
 pytest.importorskip("foxglove._foxglove_py", reason="the foxglove extra is not installed")
 websockets = pytest.importorskip("websockets")

@@ -6,8 +6,8 @@ import math
 import pytest
 
 from msd700d import config
-from msd700d.foxglove import messages as fm
 from msd700d.messages import Command, GpsFix, Pose, WheelSpeeds
+from msd700d.sinks import foxglove_messages as fm
 
 
 def _pose(t, calibrated=False):

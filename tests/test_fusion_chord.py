@@ -6,14 +6,15 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import make_cfg as _cfg
 
 from msd700d import config
+from msd700d.commands.replay import replay_frames
 from msd700d.fusion import motion
 from msd700d.fusion.chord import ChordTracker
 from msd700d.fusion.estimator import Estimator, heading_to_yaw, yaw_to_heading
 from msd700d.fusion.geodesy import Datum, LocalFrame
 from msd700d.messages import Command, GpsEpoch, GpsFix, WheelSpeeds
-from msd700d.recording.replay import replay_frames
 from msd700d.sim import Segment, presets, simulate
 
 LAT0, LON0 = -6.8915, 107.6107
@@ -31,16 +32,6 @@ TRUSTED = {
     "yaw_rate_density": 1e-5,
     "yaw_rate_frac": 0.03,
 }
-
-
-def _cfg(**sections):
-    data = {"datum": {"lat": LAT0, "lon": LON0, "alt": 0.0}}
-    for sec, kv in sections.items():
-        node = data
-        for part in sec.split("__"):
-            node = node.setdefault(part, {})
-        node.update(kv)
-    return config.from_dict(data)
 
 
 def _err_deg(a, b):

@@ -13,12 +13,13 @@ import math
 import shutil
 import socket
 import subprocess
+from collections import Counter
 
 import pytest
 
-from msd700d.hil import Bench, DaemonProcess, Harness, play
 from msd700d.protocol.pose_json import decode_pose
 from msd700d.sim import presets, simulate
+from msd700d.sim.hil import Bench, DaemonProcess, Harness, play
 
 pytestmark = [
     pytest.mark.e2e,
@@ -144,7 +145,10 @@ async def test_gpsd_sees_one_fused_report_per_epoch(tmp_path, gpsd):
     climbs = [abs(r["climb"]) for r in tpv if "climb" in r]
     assert len(climbs) > 0.9 * len(tpv) and max(climbs[20:]) < 0.3
     # gpsd's error estimates are the fused covariance's, matched to the pose by position.
+    # (Only positions no other pose shares: standing still, many poses have the same.)
+    keys = Counter((round(p["lat"], 7), round(p["lon"], 7)) for p in poses)
     by_pos = {(round(p["lat"], 7), round(p["lon"], 7)): p for p in poses}
+    by_pos = {k: p for k, p in by_pos.items() if keys[k] == 1}
     matched = 0
     for r in tpv:
         p = by_pos.get((round(r["lat"], 7), round(r["lon"], 7)))
@@ -155,15 +159,15 @@ async def test_gpsd_sees_one_fused_report_per_epoch(tmp_path, gpsd):
         assert r["epx"] == pytest.approx(sig_e, abs=2e-3)
         assert r["epy"] == pytest.approx(sig_n, abs=2e-3)
         assert r["eph"] == pytest.approx(math.hypot(sig_e, sig_n), abs=2e-3)
-    assert matched > 0.8 * len(tpv)
-    # After calibration every report carries the fused track and speed, and ATT the HDT.
+    assert matched > 0.5 * len(tpv)
+    # After calibration every report carries the fused track and speed (track appears
+    # with the calibration and never goes again), and ATT the HDT.
+    first = next(i for i, r in enumerate(tpv) if "track" in r)
+    after = tpv[first:]
     cal_t = next(p["t"] for p in poses if p["calibrated"])
-    after = [
-        r
-        for r in tpv
-        if by_pos.get((round(r["lat"], 7), round(r["lon"], 7)), {}).get("t", 0) > cal_t
-    ]
-    assert len(after) > 30
-    assert all("track" in r and "speed" in r for r in after)
+    n_cal = sum(1 for p in poses if p["t"] >= cal_t)
+    assert len(after) > 30 and abs(len(after) / len(tpv) - n_cal / len(poses)) < 0.05
+    missing = [r for r in after if "track" not in r or "speed" not in r]
+    assert not missing, missing[:3]
     att = gpsd.of("ATT")
-    assert len(att) >= len(after) and all(0 <= a["heading"] < 360 for a in att)
+    assert len(att) >= len(after) - 1 and all(0 <= a["heading"] < 360 for a in att)

@@ -1,1 +1,1 @@
-"""The command-line commands of msd700d, one module each."""
+"""The command-line programs: msd700d's subcommands and msd700ctl."""

@@ -2,7 +2,7 @@
 
 The log runs through exactly ``msd700d replay`` (the same pipeline, so the fused
 messages are replay's poses one for one); the channels are those of the live Foxglove
-view (``msd700d/foxglove/messages.py``) plus the raw frames as text. Messages are
+view (``msd700d/sinks/foxglove_messages.py``) plus the raw frames as text. Messages are
 JSON-encoded with the ``foxglove.*`` JSON schemas, log times from the log, in order.
 Needs the optional ``mcap`` package (``pip install 'msd700d[mcap]'``).
 """
@@ -14,10 +14,10 @@ import sys
 from typing import IO, Any
 
 from ..config import Config
-from ..foxglove import messages as fm
 from ..messages import Frame, Message, Pose
 from ..pipeline import Pipeline
-from ..recording.replay import ReplayResult, replay_file
+from ..sinks import foxglove_messages as fm
+from .replay import ReplayResult, replay_file
 
 PROFILE = ""  # no ROS: plain JSON messages
 
