@@ -5,11 +5,12 @@ from __future__ import annotations
 import io
 import json
 import math
+import sys
 
 import pytest
-from msd700d.commands.cli import main
 
 from msd700d import config
+from msd700d.commands.cli import main
 from msd700d.commands.replay import replay_file
 from msd700d.protocol.pose_json import decode_pose
 from msd700d.sim import presets, simulate, write_log
@@ -100,3 +101,11 @@ def test_export_of_a_missing_log_says_why(tmp_path, capsys):
     missing = tmp_path / "missing.log"
     assert main(["export", str(missing), "--mcap", str(tmp_path / "x.mcap"), "-q"]) == 2
     assert "cannot export" in capsys.readouterr().err
+
+
+def test_export_without_the_mcap_package_says_how_to_get_it(sim_log, tmp_path, capsys, monkeypatch):
+    _, log, cfg_path = sim_log
+    monkeypatch.setitem(sys.modules, "mcap.writer", None)
+    out = tmp_path / "x.mcap"
+    assert main(["export", str(log), "-c", str(cfg_path), "--mcap", str(out), "-q"]) == 2
+    assert "msd700d[mcap]" in capsys.readouterr().err and not out.exists()

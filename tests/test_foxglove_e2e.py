@@ -17,7 +17,7 @@ from collections import Counter
 import pytest
 
 from msd700d.sim import presets, simulate
-from msd700d.sim.hil import Bench, DaemonProcess, Harness, play
+from msd700d.sim.hil import Bench, DaemonProcess, Harness
 
 pytest.importorskip("foxglove._foxglove_py", reason="the foxglove extra is not installed")
 websockets = pytest.importorskip("websockets")
@@ -88,13 +88,8 @@ async def test_live_view_streams_every_channel_at_odometry_rate(tmp_path):
                     last[topic] = json.loads(m[13:])
 
         rx = asyncio.create_task(receive())
-        ctl = await daemon.serving(bench.socket_path)
-        await play(run.frames, bench, speed=5.0, control=ctl, lossless=True)
-        await ctl.close()
+        st = await harness.drive(run.frames)
         n_odo = len(run.stream("odo"))
-        st = await harness.wait_status(
-            lambda s: s["ports"]["odo"]["frames"] >= n_odo and s["queue_depth"] == 0
-        )
         before = st["estimator"]["counters"].get("odometry_before_first_fix", 0)
         n_poses = n_odo - before
         loop = asyncio.get_running_loop()

@@ -19,7 +19,7 @@ import pytest
 
 from msd700d.protocol.pose_json import decode_pose
 from msd700d.sim import presets, simulate
-from msd700d.sim.hil import Bench, DaemonProcess, Harness, play
+from msd700d.sim.hil import Bench, DaemonProcess, Harness
 
 pytestmark = [
     pytest.mark.e2e,
@@ -115,13 +115,7 @@ async def test_gpsd_sees_one_fused_report_per_epoch(tmp_path, gpsd):
         rx = asyncio.create_task(gpsd.collect(reader, stop))
         await daemon.wait_notify("READY=1", timeout=15)
         harness = Harness(bench, daemon)
-        ctl = await daemon.serving(bench.socket_path)
-        await play(run.frames, bench, speed=5.0, control=ctl, lossless=True)
-        await ctl.close()
-        n_odo = len(run.stream("odo"))
-        st = await harness.wait_status(
-            lambda s: s["ports"]["odo"]["frames"] >= n_odo and s["queue_depth"] == 0
-        )
+        st = await harness.drive(run.frames)
         sent = st["outputs"]["nmea_udp"]["sent"]
         loop = asyncio.get_running_loop()
         deadline = loop.time() + 10.0

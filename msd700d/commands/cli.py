@@ -21,6 +21,15 @@ def _load_config(path: str | None, err: IO[str]) -> config_mod.Config | None:
         return None
 
 
+def log_error(verb: str, path: str, e: Exception) -> int:
+    """One line on stderr for a log that cannot be read (or written); exit status 2."""
+    if isinstance(e, OSError):
+        sys.stderr.write(f"msd700d: cannot {verb} {path!r}: {e.strerror or e}\n")
+    else:
+        sys.stderr.write(f"msd700d: {path}: {e}\n")
+    return 2
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from ..recording.rawlog import LogFormatError
     from .replay import replay_file, summary
@@ -47,12 +56,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             progress=sys.stderr.isatty() and not args.quiet,
             pacer=pacer,
         )
-    except OSError as e:
-        sys.stderr.write(f"msd700d: cannot replay {args.log!r}: {e.strerror or e}\n")
-        return 2
-    except LogFormatError as e:
-        sys.stderr.write(f"msd700d: {args.log}: {e}\n")
-        return 2
+    except (OSError, LogFormatError) as e:
+        return log_error("replay", args.log, e)
     finally:
         if out is not None and out is not sys.stdout.buffer:
             out.close()
@@ -63,6 +68,33 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
         plot_replay(res, args.plot, truth_csv=args.truth)
         sys.stderr.write(f"plot written to {args.plot}\n")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from ..recording.rawlog import LogFormatError
+    from .export import MissingExtra, export_mcap, require_writer
+
+    cfg = _load_config(args.config, sys.stderr)
+    if cfg is None:
+        return 2
+    try:
+        require_writer()
+        with open(args.mcap, "wb") as out:
+            res, counts = export_mcap(
+                args.log, cfg, out, progress=sys.stderr.isatty() and not args.quiet
+            )
+    except MissingExtra as e:
+        sys.stderr.write(f"msd700d: {e}\n")
+        return 2
+    except (OSError, LogFormatError) as e:
+        return log_error("export", args.log, e)
+    if not args.quiet:
+        per = ", ".join(f"{t} {n}" for t, n in counts.items() if n)
+        sys.stderr.write(
+            f"{args.mcap}: {sum(counts.values())} messages ({per}); "
+            f"{res.frames} frames, {res.n_poses} poses\n"
+        )
     return 0
 
 
@@ -138,13 +170,14 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")
     rp.set_defaults(func=_cmd_replay)
 
-    from . import export
-
     ex = sub.add_parser(
         "export", help="a raw log as an MCAP recording for Foxglove/Lichtblick/PlotJuggler"
     )
-    export.add_arguments(ex)
-    ex.set_defaults(func=export.cmd_export)
+    ex.add_argument("log", help="raw log file (# msd700d-log 1)")
+    ex.add_argument("--config", "-c", help="TOML config file (the one the run used)")
+    ex.add_argument("--mcap", required=True, metavar="OUT.mcap", help="write an MCAP file")
+    ex.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")
+    ex.set_defaults(func=_cmd_export)
 
     d = sub.add_parser("decode", help="decode an NMEA capture or raw log, one row per epoch")
     d.add_argument("file")

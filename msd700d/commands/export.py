@@ -26,7 +26,8 @@ class MissingExtra(RuntimeError):
     pass
 
 
-def _writer_class() -> Any:
+def require_writer() -> Any:
+    """The mcap package's Writer, or MissingExtra saying how to install it."""
     try:
         from mcap.writer import Writer
     except ImportError as e:
@@ -40,7 +41,7 @@ class McapSink:
     """Channels registered up front; messages written with their log times in ns."""
 
     def __init__(self, stream: IO[bytes]) -> None:
-        writer = _writer_class()(stream)
+        writer = require_writer()(stream)
         writer.start(profile=PROFILE, library="msd700d")
         self.writer = writer
         self.channels: dict[str, int] = {}
@@ -108,44 +109,3 @@ def export_mcap(
     )
     sink.finish()
     return res, sink.counts
-
-
-def cmd_export(args: Any) -> int:
-    """The ``export`` command: exit 0, or 2 with one line on stderr saying why not."""
-    from ..config import ConfigError, load
-    from ..recording.rawlog import LogFormatError
-
-    try:
-        cfg = load(args.config)
-    except ConfigError as e:
-        sys.stderr.write(f"msd700d: config error: {e}\n")
-        return 2
-    try:
-        _writer_class()
-        with open(args.mcap, "wb") as out:
-            res, counts = export_mcap(
-                args.log, cfg, out, progress=sys.stderr.isatty() and not args.quiet
-            )
-    except MissingExtra as e:
-        sys.stderr.write(f"msd700d: {e}\n")
-        return 2
-    except OSError as e:
-        sys.stderr.write(f"msd700d: cannot export {args.log!r}: {e.strerror or e}\n")
-        return 2
-    except LogFormatError as e:
-        sys.stderr.write(f"msd700d: {args.log}: {e}\n")
-        return 2
-    if not args.quiet:
-        per = ", ".join(f"{t} {n}" for t, n in counts.items() if n)
-        sys.stderr.write(
-            f"{args.mcap}: {sum(counts.values())} messages ({per}); "
-            f"{res.frames} frames, {res.n_poses} poses\n"
-        )
-    return 0
-
-
-def add_arguments(p: Any) -> None:
-    p.add_argument("log", help="raw log file (# msd700d-log 1)")
-    p.add_argument("--config", "-c", help="TOML config file (the one the run used)")
-    p.add_argument("--mcap", required=True, metavar="OUT.mcap", help="write an MCAP file")
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")

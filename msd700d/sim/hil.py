@@ -374,3 +374,16 @@ class Harness:
             return await c.wait_status(pred, timeout, interval=0.05, on_poll=self.collect)
         finally:
             await c.close()
+
+    async def drive(self, frames: list[Frame], *, speed: float = 5.0) -> dict[str, Any]:
+        """Play ``frames`` (``ctl`` ones to the control socket), losslessly, and wait
+        until the daemon has handled every odometry frame: its status then."""
+        ctl = await self.daemon.serving(self.bench.socket_path)
+        try:
+            await play(frames, self.bench, speed=speed, control=ctl, lossless=True)
+        finally:
+            await ctl.close()
+        n_odo = sum(1 for f in frames if f.stream == "odo")
+        return await self.wait_status(
+            lambda s: s["ports"]["odo"]["frames"] >= n_odo and s["queue_depth"] == 0
+        )
