@@ -117,3 +117,21 @@ async def test_live_view_streams_every_channel_at_odometry_rate(tmp_path):
     assert fix["position_covariance_type"] == 3 and fix["position_covariance"][0] > 0
     # UTC stamps (the app aligns the channels by them), not the monotonic clock.
     assert fix["timestamp"]["sec"] > 1_600_000_000
+
+
+async def test_a_viewer_that_cannot_bind_costs_no_position(tmp_path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        bench = Bench(tmp_path, {"output": {"foxglove": f"127.0.0.1:{port}"}})
+        daemon = DaemonProcess(bench.config_path)
+        try:
+            await daemon.wait_notify("READY=1", timeout=15)
+            st = await Harness(bench, daemon).status()
+            assert "error" in st["outputs"]["foxglove"]
+            assert daemon.proc.poll() is None
+            assert "live view not started" in daemon.log_text()
+        finally:
+            daemon.close()
+            bench.close()
