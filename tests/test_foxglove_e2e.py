@@ -78,6 +78,7 @@ async def test_live_view_streams_every_channel_at_odometry_rate(tmp_path):
         topics = await _handshake(ws)
         stalled = await _connect(port)  # subscribes, then never reads again
         await _handshake(stalled)
+        watched = await harness.wait_status(lambda s: s["outputs"]["foxglove"]["clients"] == 2)
 
         async def receive():
             async for m in ws:
@@ -107,7 +108,8 @@ async def test_live_view_streams_every_channel_at_odometry_rate(tmp_path):
     # The stalled viewer cost no pose; the reading one saw every one of them.
     assert len(poses) == n_poses
     view = st["outputs"]["foxglove"]
-    assert view.get("dropped", 0) == 0
+    assert watched["outputs"]["foxglove"]["subscriptions"] == 2 * len(topics)
+    assert view.get("dropped", 0) == 0 and view["sent"] >= 3 * n_poses
     assert counts["/fix/fused"] == counts["/pose"] == counts["/tf"] == n_poses
     assert counts["/odom/wheels"] == n_odo
     assert 25 <= counts["/fix/raw"] <= len(run.stream("gps"))

@@ -26,6 +26,19 @@ BACKLOG = 1024  # per client, in the SDK
 BATCH = 256  # messages handed over before yielding to the loop
 
 
+class _Subscriptions:
+    """Which clients watch which channel (SDK callbacks, from its threads)."""
+
+    def __init__(self) -> None:
+        self.pairs: set[tuple[int, int]] = set()
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self.pairs.add((client.id, channel.id))
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        self.pairs.discard((client.id, channel.id))
+
+
 class LiveView:
     def __init__(self, cfg: Config, clock_offset: float) -> None:
         """``clock_offset``: UTC minus the daemon's monotonic clock, s (the app shows
@@ -35,12 +48,14 @@ class LiveView:
         host, _, port = cfg.output.foxglove.rpartition(":")
         self._fg = foxglove
         self.context = foxglove.Context()
+        self.subscriptions = _Subscriptions()
         self.server = foxglove.start_server(
             name="msd700d",
             host=host.strip("[]"),
             port=int(port),
             context=self.context,
             message_backlog_size=BACKLOG,
+            server_listener=self.subscriptions,
         )
         self.channels = {
             ch.topic: foxglove.Channel(
@@ -107,7 +122,14 @@ class LiveView:
                     await asyncio.sleep(0)
 
     def stats(self) -> dict[str, Any]:
-        return {"port": self.port, "queued": len(self.pending), **self.counts}
+        pairs = set(self.subscriptions.pairs)
+        return {
+            "port": self.port,
+            "clients": len({c for c, _ in pairs}),
+            "subscriptions": len(pairs),
+            "queued": len(self.pending),
+            **self.counts,
+        }
 
     def close(self) -> None:
         self.server.stop()
