@@ -134,7 +134,8 @@ async def test_gpsd_sees_one_fused_report_per_epoch(tmp_path, gpsd):
     # (gpsd's first report has no time: it dates GGA's time only after an RMC.)
     assert len({r["time"] for r in tpv}) == len(tpv) >= len(gpsd.of("TPV")) - 1
     assert sent - 2 <= len(tpv) <= sent
-    assert len({r["time"][:10] for r in tpv}) == 1  # the receiver's date throughout
+    # The receiver's date from its first RMC on (the first epoch has the system's).
+    assert len({r["time"][:10] for r in tpv[3:]}) == 1
     # Flat ground: the smoothed height barely moves (the raw fixes' made 8.7 m/s).
     climbs = [abs(r["climb"]) for r in tpv if "climb" in r]
     assert len(climbs) > 0.9 * len(tpv) and max(climbs[20:]) < 0.3

@@ -1,6 +1,7 @@
 """Pose output: decimation, fan-out over real UDP sockets, fused NMEA content; logging."""
 
 import dataclasses
+import datetime
 import io
 import json
 import math
@@ -177,15 +178,20 @@ def test_logs_syslog_priority_under_journald(monkeypatch):
     assert line.startswith("<4>{") and json.loads(line[3:])["event"] == "careful"
 
 
-def test_nmea_waits_for_the_receivers_date_then_carries_it_and_a_steady_track():
+def test_nmea_is_always_dated_and_keeps_a_steady_track(monkeypatch):
+    from msd700d.sinks import udp_serial
+
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     s.settimeout(2.0)
     cfg = config.from_dict({"output": {"nmea_udp": [_addr(s)], "nmea_rate_hz": 10.0}})
     out = PoseOutput(cfg)
+    now = datetime.datetime(2026, 12, 18, 1, 0, 1, tzinfo=datetime.UTC)
+    monkeypatch.setattr(udp_serial, "_now", lambda: now)
     undated = GpsFix(t=99.9, lat=-6.89, lon=107.61, alt=700.0, utc=3600.0)
     out.publish(_pose(100.0), undated, speed=0.0)  # the epoch's RMC (the date) is due
-    assert out.stats()["other"] == {"nmea:waiting_for_date": 1}
+    rmc = s.recv(4096).split(b"\r\n")[3].split(b",")
+    assert rmc[9] == b"181226"  # the system's day, nearest the fix's time
     dated = dataclasses.replace(undated, t=100.1, date=(2026, 12, 13))
     out.publish(_pose(100.2), dated, speed=0.0)  # standing still, calibrated
     rmc = s.recv(4096).split(b"\r\n")[3].split(b",")

@@ -83,8 +83,6 @@ class PoseOutput:
         self._next_json = -math.inf
         self._next_nmea = -math.inf
         self.height = FixHeight(cfg)
-        self._dated = False  # the receiver has sent a date
-        self._undated_since: float | None = None
         self.counts: Counter[str] = Counter()
 
     @property
@@ -110,17 +108,6 @@ class PoseOutput:
         if pose.calibrated:
             course = pose.heading if v > -0.05 else (pose.heading + 180.0) % 360.0
         if last_fix is not None and last_fix.utc is not None:
-            if last_fix.date is not None:
-                self._dated = True
-            elif not self._dated:
-                # A receiver that sends a date sends it after the epoch's first sentence:
-                # wait for it (up to gps.timeout_s) rather than start with the system's
-                # date, which on a robot without a clock battery may be any day.
-                if self._undated_since is None:
-                    self._undated_since = pose.t
-                if pose.t - self._undated_since < self._fix_timeout:
-                    self.counts["nmea:waiting_for_date"] += 1
-                    return
             # The receiver's clock, advanced by the fix's age: consistent with its epochs.
             utc, date = fused_time(last_fix.utc, last_fix.date, pose.t - last_fix.t, _now())
         else:
