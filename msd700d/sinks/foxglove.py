@@ -14,12 +14,15 @@ from __future__ import annotations
 import asyncio
 import json
 from collections import Counter, deque
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from ..config import Config
 from ..fusion.height import FixHeight
 from ..messages import Message, Pose
 from . import foxglove_messages as fm
+
+if TYPE_CHECKING:
+    from foxglove.websocket import ServerListener
 
 QUEUE = 4096  # messages (~20 s of one 100 Hz pose's channels)
 BACKLOG = 1024  # per client, in the SDK
@@ -55,7 +58,7 @@ class LiveView:
             port=int(port),
             context=self.context,
             message_backlog_size=BACKLOG,
-            server_listener=self.subscriptions,
+            server_listener=cast("ServerListener", self.subscriptions),
         )
         self.channels = {
             ch.topic: foxglove.Channel(
