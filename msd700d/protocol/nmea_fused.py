@@ -56,6 +56,33 @@ def fused_time(
     return tod, (t.year, t.month, t.day)
 
 
+def fused_gga(
+    pose: Pose,
+    utc_s: float,
+    last_fix: GpsFix | None,
+    fix_timeout_s: float,
+    talker: str = "GP",
+    height: tuple[float, float] | None = None,
+) -> bytes:
+    """GGA of the fused position: the last fix's quality while it is fresh, else dead
+    reckoning; satellites and HDOP from the last fix, the altitude from ``height`` (the
+    smoothed ellipsoidal height, m) or else the last fix's. Also what goes up to an
+    NTRIP caster."""
+    fresh = pose.fix_age is not None and pose.fix_age <= fix_timeout_s
+    quality = DEAD_RECKONING
+    sats = hdop = alt = sep = None
+    if last_fix is not None:
+        sats, hdop, alt, sep = last_fix.satellites, last_fix.hdop, last_fix.alt, last_fix.geoid_sep
+        if fresh:
+            quality = last_fix.quality or 1
+    if height is not None:
+        alt = height[0]
+    if alt is not None and sep is not None:
+        alt -= sep  # GGA carries MSL altitude plus the separation, as received
+    utc_s %= 86400.0
+    return enc.gga(utc_s, pose.lat, pose.lon, quality, sats, hdop, alt, sep, talker=talker)
+
+
 def fused_sentences(
     pose: Pose,
     utc_s: float,
@@ -73,17 +100,8 @@ def fused_sentences(
     last fix's height goes out as received.
     """
     fresh = pose.fix_age is not None and pose.fix_age <= fix_timeout_s
-    quality = DEAD_RECKONING
-    sats = hdop = alt = sep = None
-    if last_fix is not None:
-        sats, hdop, alt, sep = last_fix.satellites, last_fix.hdop, last_fix.alt, last_fix.geoid_sep
-        if fresh:
-            quality = last_fix.quality or 1
-    sigma_alt = None
-    if height is not None:
-        alt, sigma_alt = height
-    if alt is not None and sep is not None:
-        alt -= sep  # GGA carries MSL altitude plus the separation, as received
+    hdop = last_fix.hdop if last_fix is not None else None
+    sigma_alt = height[1] if height is not None else None
     major, minor, orient = error_ellipse(pose.cov)
     sig_e = math.sqrt(max(pose.cov[0], 0.0))
     sig_n = math.sqrt(max(pose.cov[4], 0.0))
@@ -95,7 +113,7 @@ def fused_sentences(
     # (gpsd's epx/epy and eph/epv) go before it, HDT and GST after it (gpsd 3.22 mixes
     # a GST of the same cycle into the ATT report of an HDT that follows it).
     out = [
-        enc.gga(utc_s, pose.lat, pose.lon, quality, sats, hdop, alt, sep, talker=talker),
+        fused_gga(pose, utc_s, last_fix, fix_timeout_s, talker, height),
         enc.gbs(utc_s, sig_n, sig_e, sigma_alt, talker=talker),
         enc.psrfepe(utc_s, hdop, rms, sigma_alt, None, sig_yaw),
         enc.rmc(

@@ -36,6 +36,19 @@ def resolve(dests: list[str]) -> list[tuple[int, tuple[str, int]]]:
     return out
 
 
+def nmea_clock(t: float, last_fix: GpsFix | None) -> tuple[float, tuple[int, int, int]]:
+    """UTC seconds of day and date for a sentence about time ``t``: the receiver's clock
+    advanced by its last fix's age (consistent with its epochs), with its date carried
+    over midnight (the system's day where it sent none); else the system's clock."""
+    now = _now()
+    if last_fix is not None and last_fix.utc is not None:
+        return fused_time(last_fix.utc, last_fix.date, t - last_fix.t, now)
+    return (
+        now.hour * 3600 + now.minute * 60 + now.second + now.microsecond / 1e6,
+        (now.year, now.month, now.day),
+    )
+
+
 class UdpSender:
     """Sends each datagram to every destination; never blocks, counts what it drops."""
 
@@ -107,15 +120,9 @@ class PoseOutput:
         course = None
         if pose.calibrated:
             course = pose.heading if v > -0.05 else (pose.heading + 180.0) % 360.0
-        if last_fix is not None and last_fix.utc is not None:
-            # The receiver's clock, advanced by the fix's age: consistent with its epochs.
-            utc, date = fused_time(last_fix.utc, last_fix.date, pose.t - last_fix.t, _now())
-        else:
-            now = _now()
-            utc = now.hour * 3600 + now.minute * 60 + now.second + now.microsecond / 1e6
-            date = (now.year, now.month, now.day)
         height = self.height.at(pose.t, last_fix)
         try:
+            utc, date = nmea_clock(pose.t, last_fix)
             sentences = fused_sentences(
                 pose, utc, date, speed, course, last_fix, self._fix_timeout, height=height
             )
