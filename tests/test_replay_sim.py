@@ -1,4 +1,4 @@
-"""Issue 2's acceptance: a simulated drive replayed from its raw log beats raw GPS, and
+"""A simulated drive replayed from its raw log beats raw GPS, and
 the heading is right after the A→B calibration; the same log replays byte-identically."""
 
 import hashlib
@@ -44,7 +44,7 @@ def test_fused_track_beats_raw_gps_and_heading_is_right(sim_log):
     yaw = np.array([p.yaw for p in poses])
     herr = np.degrees(np.abs((yaw - tyaw + np.pi) % (2 * np.pi) - np.pi))
     assert np.sqrt(np.mean(herr[:500] ** 2)) < 10.0  # right after calibration
-    assert np.sqrt(np.mean(herr**2)) < 5.0  # issue 5: the course keeps it right
+    assert np.sqrt(np.mean(herr**2)) < 5.0  # the course keeps it right
     cal = res.estimator["calibration"]["result"]
     assert cal is not None and cal["sigma_deg"] < 10
 
