@@ -69,6 +69,24 @@ def _host_port(v: Any) -> str | None:
     return None
 
 
+def _foxglove(v: Any) -> str | None:
+    if v == "":
+        return None
+    bad = _host_port([v])
+    if bad is not None:
+        return '"" (off) or a "host:port" string'
+    import importlib.util
+
+    # The name "foxglove" on PyPI is also an unrelated tool: look for the SDK's core.
+    try:
+        found = importlib.util.find_spec("foxglove._foxglove_py") is not None
+    except (ImportError, ValueError):
+        found = False
+    if not found:
+        return "\"\" here: the Foxglove SDK is not installed (pip install 'msd700d[foxglove]')"
+    return None
+
+
 def _caster(v: Any) -> str | None:
     return None if not v or _host_port([v]) is None else 'empty, or "host:port"'
 
@@ -175,12 +193,38 @@ class FilterConfig:
         "1/s",
         _non_negative,
     )
+    wheel_asymmetry_sigma: float = _key(
+        0.005,
+        "1-sigma of the initial left/right wheel asymmetry a (the right wheel reads "
+        "1 + a/2, the left 1 - a/2 times its true speed, so the odometry's yaw rate is off "
+        "by a x speed / wheel_base_m: a 2 % asymmetry reads a straight at 0.7 m/s as a "
+        "2.5 deg/s turn). Learnt online from the course, chords and fixes; 0 = fixed at 0, "
+        "not learnt.",
+        "",
+        _non_negative,
+    )
+    wheel_asymmetry_density: float = _key(
+        1e-8,
+        "Random walk of the wheel asymmetry (tyre wear and pressure change it slowly).",
+        "1/s",
+        _non_negative,
+    )
+    wheel_asymmetry_max: float = _key(
+        0.06,
+        "Physical bound of |wheel asymmetry|: beyond it the odometry is broken, not "
+        "miscalibrated. An estimate on the bound is held there and reported (status "
+        "at_bound, a warning, counter bound_hit:wheel_asymmetry), as are the yaw-rate and "
+        "speed scales on theirs (0.2..1.5, 0.5..1.5).",
+        "",
+        _positive,
+    )
     learned_state_file: str = _key(
         "auto",
         "Where the daemon keeps what it learnt about the robot (the yaw-rate and speed "
-        "scales) across restarts, so the first turn after a restart does not relearn the "
-        'skid: a path; "auto" = learned.json in the systemd StateDirectory when run as '
-        'the service, else none; "" = off. Replay and sim never use it.',
+        "scales, the wheel asymmetry) across restarts, so the first turn after a restart "
+        'does not relearn the skid: a path; "auto" = learned.json in the systemd '
+        'StateDirectory when run as the service, else none; "" = off. Replay and sim '
+        "never use it.",
     )
     history_s: float = _key(
         2.0,
@@ -724,11 +768,20 @@ class OutputConfig:
         _non_negative,
     )
     nmea_udp: list[str] = _key(
-        [], 'Fused NMEA (GGA, RMC, HDT, GST) to these "host:port".', "", _host_port
+        [], 'Fused NMEA (GGA, GBS, PSRFEPE, RMC, HDT, GST) to these "host:port".', "", _host_port
     )
     nmea_serial: str = _key("", "Fused NMEA to this serial device; empty = off.")
     nmea_baud: int = _key(115200, "Baud rate of nmea_serial.", "", _positive)
     nmea_rate_hz: float = _key(10.0, "Fused NMEA rate.", "Hz", _positive)
+    foxglove: str = _key(
+        "",
+        'Serve the live view (Foxglove WebSocket protocol) on this "host:port", e.g. '
+        '"127.0.0.1:8765"; empty = off. Anyone who reaches the port sees the robot\'s '
+        "position, unauthenticated: keep 127.0.0.1 (tunnel over ssh) unless the network "
+        "is trusted. Needs the foxglove extra.",
+        "",
+        _foxglove,
+    )
 
 
 @dataclass(frozen=True)
