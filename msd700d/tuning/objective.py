@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..config import Config
-from ..fusion.augmented import IBX, IBY, IX, IY, IYAW
+from ..fusion.augmented import IBX, IBY, IX, IY, IYAW, N
 from ..fusion.estimator import Estimator
 from ..messages import Frame, GpsEpoch, GpsFix, Message, WheelSpeeds
 from ..pipeline import Decoders
@@ -123,7 +123,7 @@ def fix_likelihood(est: Estimator, zx: float, zy: float, r_var: float) -> tuple[
     l1 = ekf.l1
     cy, sy = math.cos(s[IYAW]), math.sin(s[IYAW])
     y = np.array([zx - (s[IX] + l1 * cy + s[IBX]), zy - (s[IY] + l1 * sy + s[IBY])])
-    H = np.zeros((2, 7))
+    H = np.zeros((2, N))
     H[0, IX] = H[1, IY] = H[0, IBX] = H[1, IBY] = 1.0
     H[0, IYAW], H[1, IYAW] = -l1 * sy, l1 * cy
     S = H @ ekf.P @ H.T + r_var * np.eye(2)
@@ -196,9 +196,9 @@ def _predict_withheld(est: Estimator, m: GpsFix, delay_s: float) -> tuple[float,
     assert frame is not None  # initialised implies a frame
     zx, zy = frame.to_local(m.lat, m.lon, m.alt)
     sigma, _ = est.fix_sigma(m)
-    g = est.cfg.gps
+    floor, fraction, _ = est._regime(m)  # the white part exactly as on_fix splits it
     var = sigma * sigma
-    r_white = max((1.0 - g.bias_fraction) * var, g.sigma_floor_m**2)
+    r_white = max((1.0 - fraction) * var, floor**2)
     ekf = est.ekf
     later = est.history.events_after(m.t - delay_s)
     now = None
