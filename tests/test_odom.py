@@ -219,6 +219,38 @@ def test_near_miss_sentences_with_valid_checksum_never_raise(body: list[bytes]) 
     assert dec.tally.frames == 1
 
 
+@settings(max_examples=400, deadline=None)
+@given(
+    lines=st.lists(
+        st.one_of(
+            st.builds(
+                lambda t, a, b: encode_odom(t, a, b),
+                st.integers(0, 3000) | st.sampled_from([U32 - 1, 0]),
+                st.floats(-6.0, 6.0),
+                st.floats(-6.0, 6.0),
+            ),
+            st.lists(
+                st.sampled_from(
+                    [b"ODOM", b",", b"1", b"0", b".", b"-", b"+", b"5", b"9" * 11, b"e", b"inf"]
+                ),
+                max_size=10,
+            ).map(lambda parts: with_checksum(b"".join(parts))),
+            st.binary(max_size=30).map(lambda junk: b"$ODOM,1," + junk),
+        ),
+        max_size=25,
+    ),
+    max_dt=st.sampled_from([0.5, 0.015]),
+)
+def test_canonical_fast_path_gives_what_the_general_path_gives(
+    lines: list[bytes], max_dt: float
+) -> None:
+    fast = OdomDecoder(max_dt=max_dt)
+    general = OdomDecoder(max_dt=max_dt)
+    for i, line in enumerate(lines):
+        assert fast.decode(float(i), line) == general._decode_general(float(i), line)
+    assert fast.tally == general.tally
+
+
 # --- csv ---------------------------------------------------------------------------
 
 

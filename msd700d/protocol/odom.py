@@ -49,6 +49,11 @@ _NUMBER = re.compile(
 _UINT = re.compile(rb"\d{1,10}")
 _HEX2 = re.compile(rb"[0-9A-Fa-f]{2}")
 _NAME = re.compile(rb"[A-Z][A-Z0-9]{1,9}")
+# The line as a healthy controller sends it (no garbage, no exponent, no blanks): one
+# match instead of the general path's five. A line it matches gives exactly what the
+# general path gives: the form is a subset of what that path accepts, and everything but
+# the plain success goes on to the general path to be counted.
+_CANONICAL = re.compile(rb"\$ODOM,(\d{1,10}),([-+]?\d+\.?\d*),([-+]?\d+\.?\d*)\*([0-9A-Fa-f]{2})")
 
 
 # XOR of the characters between ``$`` and ``*``; the name is kept for this module's users.
@@ -138,6 +143,32 @@ class OdomDecoder(_LineDecoder):
 
     def decode(self, t: float, line: bytes) -> list[WheelSpeeds]:
         """Decode one framed line received at ``t`` (seconds, monotonic)."""
+        m = _CANONICAL.fullmatch(line)
+        if m is not None:
+            f_ms, f_left, f_right, hh = m.groups()
+            if int(hh, 16) == nmea_checksum(line[1:-3]):
+                v_left = float(f_left)
+                v_right = float(f_right)
+                limit = self.max_wheel_speed
+                t_ms = int(f_ms)
+                # inf fails these comparisons and goes to the general path, as do a
+                # duplicate and a counter beyond 32 bits.
+                if -limit <= v_left <= limit and -limit <= v_right <= limit and t_ms < _U32:
+                    last = self._last_ms
+                    if last is None:
+                        self._last_ms = t_ms
+                        self.tally.used()
+                        return [WheelSpeeds(t, v_left, v_right, None)]
+                    diff = (t_ms - last) % _U32
+                    if diff:
+                        self._last_ms = t_ms
+                        self.tally.used()
+                        dt = diff / 1000.0 if diff <= self._max_ms else None
+                        return [WheelSpeeds(t, v_left, v_right, dt)]
+        return self._decode_general(t, line)
+
+    def _decode_general(self, t: float, line: bytes) -> list[WheelSpeeds]:
+        """Every line the canonical form does not cover, with its tally reason."""
         tally = self.tally
         line = line.rstrip(_TRAILING_WS)
         if not line:
