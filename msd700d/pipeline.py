@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from .config import Config
 from .fusion.estimator import Estimator
-from .messages import Command, Frame, GpsFix, Message, Pose
+from .messages import Command, Frame, GpsFix, Message, Pose, WheelSpeeds
 from .protocol.control import RequestError, parse_request
 from .protocol.nmea import NmeaDecoder
 from .protocol.odom import DECODERS, CsvOdomDecoder, OdomDecoder
@@ -92,9 +92,17 @@ class Pipeline:
     def feed(self, frame: Frame, fixes: list[GpsFix] | None = None) -> list[Pose]:
         """The poses one frame yields; the GPS fixes it carried go to ``fixes`` if given
         (replay keeps them for its plot)."""
+        msgs = self.decoders.decode(frame)
+        if not msgs:
+            return []
+        est = self.estimator
+        if len(msgs) == 1 and type(msgs[0]) is WheelSpeeds:
+            # The one sample of an odometry line: most frames, and the only pose source.
+            pose = est.on_wheels(msgs[0])  # type: ignore[arg-type]
+            return [] if pose is None else [pose]
         poses = []
-        handle = self.estimator.handle
-        for msg in self.decoders.decode(frame):
+        handle = est.handle
+        for msg in msgs:
             pose = handle(msg)
             if pose is not None:
                 poses.append(pose)

@@ -106,7 +106,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return run_sim(args)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The full parser; given the ``command`` about to run, the simulator's arguments (which
+    import the simulator, numpy and the HIL bench: ~0.2 s) only when it is ``sim``."""
     p = argparse.ArgumentParser(
         prog="msd700d",
         description="GPS + wheel-odometry EKF position daemon for the MSD700 robot.",
@@ -118,14 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--config", "-c", help="TOML config file (default: built-in defaults)")
     r.set_defaults(func=_cmd_run)
 
-    try:
+    s = sub.add_parser("sim", help="run the daemon against a simulated robot on ptys")
+    if command in (None, "sim"):
         from .sim import add_sim_arguments
-    except ImportError:  # pragma: no cover - until the simulator lands
-        add_sim_arguments = None
-    if add_sim_arguments is not None:
-        s = sub.add_parser("sim", help="run the daemon against a simulated robot on ptys")
+
         add_sim_arguments(s)
-        s.set_defaults(func=_cmd_sim)
+    s.set_defaults(func=_cmd_sim)
 
     rp = sub.add_parser("replay", help="replay a raw log through the estimator")
     rp.add_argument("log", help="raw log file (# msd700d-log 1)")
@@ -157,8 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = sys.argv[1:] if argv is None else list(argv)
+    command = next((w for w in words if not w.startswith("-")), None)
+    args = build_parser(command).parse_args(argv)
     try:
         return int(args.func(args))
     except KeyboardInterrupt:

@@ -179,6 +179,8 @@ class Estimator:
         if not self.initialised:
             self.stats["odometry_before_first_fix"] += 1
             return None
+        # Once per odometry sample: attributes are read once into locals.
+        t = m.t
         dt = m.dt
         if dt is None:
             self.stats["odometry_gaps"] += 1
@@ -187,7 +189,8 @@ class Estimator:
             # Two csv lines with one receive stamp: the second covers no time, so no motion.
             self.stats["odometry_zero_dt"] += 1
         else:
-            vl, vr = m.v_left, m.v_right
+            vl = m.v_left
+            vr = m.v_right
             v = 0.5 * (vr + vl)
             w = (vr - vl) / self._l2
             bp = self._bp
@@ -195,18 +198,19 @@ class Estimator:
                 a = w if w >= 0.0 else -w
                 if a < bp[0] or a > bp[1]:
                     w *= bp[2]
-            self.history.append(self.ekf, m.t, "odo", (v, w, dt, vl, vr))
-            if self._chords_live(m.t):
-                s = self.ekf.s
-                self.chords.on_odometry(m.t, s[IC] * v, s[IK] * w, dt)
-            self.ekf.predict(v, w, dt, vl, vr)
+            ekf = self.ekf
+            self.history.append(ekf, t, "odo", (v, w, dt, vl, vr))
+            if self._chords_live(t):
+                s = ekf.s
+                self.chords.on_odometry(t, s[IC] * v, s[IK] * w, dt)
+            ekf.predict(v, w, dt, vl, vr)
             self.stats["odometry_integrated"] += 1
             if self.cal.state is not CalState.IDLE:
                 self.cal.on_motion(w * dt, abs(v) * dt)
-        self._last_odo_t = m.t
+        self._last_odo_t = t
         if self.auto.active:
-            self.auto.on_odometry(m.t, m.v_left, m.v_right)
-        return self._pose(m.t)
+            self.auto.on_odometry(t, m.v_left, m.v_right)
+        return self._pose(t)
 
     # -- GPS ------------------------------------------------------------------------------
 
@@ -631,23 +635,26 @@ class Estimator:
 
     def _pose(self, t: float) -> Pose:
         ekf = self.ekf
-        s = ekf.s
-        x, y, yaw = s[IX], s[IY], s[IYAW]
+        x, y, yaw = ekf.s[:3]
         frame = self.frame
         assert frame is not None  # initialised implies a frame
         lat, lon = frame.to_geodetic(x, y)
+        # yaw_to_heading, inline: this runs once per odometry sample.
+        heading = (90.0 - math.degrees(yaw)) % 360.0
+        if heading >= 360.0:
+            heading = 0.0
         lf = self.last_fix_t
         pose = Pose(
-            t=t,
-            lat=lat,
-            lon=lon,
-            x=x,
-            y=y,
-            yaw=yaw,
-            heading=yaw_to_heading(yaw),
-            cov=ekf.cov3(),
-            calibrated=self.calibrated,
-            fix_age=None if lf is None else t - lf,
+            t,
+            lat,
+            lon,
+            x,
+            y,
+            yaw,
+            heading,
+            ekf.cov3(),
+            self.calibrated,
+            None if lf is None else t - lf,
         )
         self.last_pose = pose
         return pose

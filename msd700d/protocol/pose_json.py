@@ -23,13 +23,15 @@ _FORMAT = (
     '"heading": %.4f, "cov": [%.6g, %.6g, %.6g, %.6g, %.6g, %.6g, %.6g, %.6g, %.6g], '
     '"calibrated": %s, "fix_age": %s}'
 )
+_FORMAT_LINE = _FORMAT + "\n"
 
 
-def encode_pose(p: Pose) -> bytes:
+def encode_pose(p: Pose, newline: bool = False) -> bytes:
+    """The pose object; with ``newline`` the line of a JSON-lines file (one format call)."""
     fix_age = "null" if p.fix_age is None else "%.3f" % p.fix_age  # noqa: UP031
     # One %-format call: this runs once per odometry sample.
     return (
-        _FORMAT
+        (_FORMAT_LINE if newline else _FORMAT)
         % (
             p.t,
             p.lat,
