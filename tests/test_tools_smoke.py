@@ -35,13 +35,20 @@ def test_bench_prints_every_implementation_and_the_replay():
     predict, update = _numbers(core.split("core", 1)[1])[:2]
     assert predict > 0 and update > 0
     assert "replay of 0.01 h simulated drive" in out
+    stages = [line.split()[0] for line in out.split("µs/frame", 1)[1].splitlines()[1:]]
+    assert stages[:6] == ["read", "frame", "decode", "filter", "pose", "encode"], out
 
 
 @pytest.mark.e2e
 def test_bench_live_measures_latency_cpu_and_start_up():
     out = _run("bench_live.py", "--seconds", "2")
     assert re.search(r"latency pty write → pose datagram: p50 [\d.]+ ms, p99 [\d.]+ ms", out)
-    assert re.search(r"daemon CPU [\d.]+ % of one core; peak RSS [\d.]+ MB", out)
+    assert re.search(
+        r"daemon CPU [\d.]+ % of one core \(\d+ µs per input line, recording on\)", out
+    )
+    assert re.search(r"peak RSS [\d.]+ MB", out)
+    stages = [line.split()[0] for line in out.split("µs/frame", 1)[1].splitlines()[1:]]
+    assert stages[:7] == ["frame", "decode", "filter", "pose", "encode", "send", "record"], out
 
 
 def test_bench_rawlog_and_rosserial_run():

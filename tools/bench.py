@@ -1,15 +1,16 @@
 #!/usr/bin/env python3
 """Benchmark the estimator core against a plain numpy EKF and FilterPy, side by side.
 
-    python tools/bench.py [--steps N] [--hours H]
+    python tools/bench.py [--steps N] [--hours H] [--odo-hz 100] [--gps-hz 10]
 
 Prints µs per predict and per update for:
 - msd700d's filter as the daemon runs it (7 states: pose, yaw-rate and speed scales, GPS
   wander; analytic Jacobians) on its compiled core, and on the pure-Python fallback core,
 - the research document's filter in numpy with numerical Jacobians (tools/document_ekf.py),
 - FilterPy's ExtendedKalmanFilter driven with the 3-state arc model,
-all on the same inputs, and the time to replay one hour of a simulated drive (50 Hz
-odometry + 1 Hz GPS, decoding included) through ``msd700d replay``'s code path.
+all on the same inputs; then one hour of a simulated drive (100 Hz odometry, 10 Hz
+GGA + RMC) through ``msd700d replay``'s code path, next to the document's filter on the
+same frames, and the budget of that replay per stage (tools/stage_budget.py).
 This is a benchmark, not a test: the numbers depend on the machine.
 """
 
@@ -143,27 +144,62 @@ def bench_filterpy(data) -> tuple[float, float] | None:
     return best_of(run_predict, 3) / n * 1e6, best_of(run_update, 3) / n * 1e6
 
 
-def bench_replay(hours: float) -> tuple[float, int, int]:
-    from msd700d.commands.replay import replay_file
+def simulated_log(path: Path, hours: float, odo_hz: float, gps_hz: float) -> tuple[float, ...]:
+    """A simulated drive (GGA + RMC per GPS epoch) as a raw log at ``path``; its datum."""
+    import dataclasses
+
     from msd700d.sim import presets, simulate, write_log
 
-    run = simulate(presets.nominal(seed=3, duration_s=hours * 3600.0))
-    cfg = config.from_dict({"datum": run.datum_section()})
+    sc = presets.nominal(seed=3, duration_s=hours * 3600.0)
+    sc = dataclasses.replace(
+        sc,
+        odo=dataclasses.replace(sc.odo, rate_hz=odo_hz),
+        gps=dataclasses.replace(sc.gps, rate_hz=gps_hz),
+    )
+    run = simulate(sc)
+    write_log(run, path)
+    return run.datum
+
+
+def bench_replay(hours: float, odo_hz: float, gps_hz: float) -> None:
+    """The replay of a simulated drive: whole, per stage, and the document's filter on the
+    same frames (both in this process, so start-up is not in either)."""
+    from document_ekf import run_document_ekf
+    from stage_budget import measure, table
+
+    from msd700d.commands.replay import replay_file
+    from msd700d.recording.rawlog import read_log
+
     with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "hour.log"
-        write_log(run, path)
+        path = Path(d) / "drive.log"
+        datum = simulated_log(path, hours, odo_hz, gps_hz)
+        cfg = config.from_dict({"datum": dict(zip(("lat", "lon", "alt"), datum, strict=True))})
         size = path.stat().st_size
         with open(os.devnull, "wb") as out:
             t0 = time.perf_counter()
             res = replay_file(str(path), cfg, out)
             elapsed = time.perf_counter() - t0
-    return elapsed, res.frames, size
+        t0 = time.perf_counter()
+        run_document_ekf(read_log(path), datum)
+        doc = time.perf_counter() - t0
+        lines = path.read_bytes().splitlines(keepends=True)
+    frames = res.frames
+    print(
+        f"replay of {hours:g} h simulated drive ({odo_hz:g} Hz odometry, {gps_hz:g} Hz GGA + "
+        f"RMC: {frames} frames, {res.n_poses} poses, {size / 1e6:.1f} MB): {elapsed:.2f} s, "
+        f"{elapsed / frames * 1e6:.2f} µs per frame; the document's filter on the same "
+        f"frames {doc:.2f} s: {elapsed / doc:.3f}×"
+    )
+    budget, n, _ = measure(lines, cfg, live=False)
+    print(table(budget, n, elapsed, "replay loop, pipeline"))
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=20000, help="steps per timing run")
     ap.add_argument("--hours", type=float, default=1.0, help="replayed drive length")
+    ap.add_argument("--odo-hz", type=float, default=100.0, help="replayed odometry rate")
+    ap.add_argument("--gps-hz", type=float, default=10.0, help="replayed GPS epoch rate")
     ap.add_argument("--no-replay", action="store_true")
     args = ap.parse_args(argv)
 
@@ -189,12 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, (p, u) in rows:
         print(f"{name:44} {p:11.2f} {u:10.2f} {p + u:9.2f} {(p + u) / base:7.1f}")
     if not args.no_replay:
-        elapsed, frames, size = bench_replay(args.hours)
-        print(
-            f"replay of {args.hours:g} h simulated drive ({frames} frames, {size / 1e6:.1f} MB): "
-            f"{elapsed:.2f} s ({elapsed / frames * 1e6:.1f} µs per frame, decode + filter + "
-            f"pose JSON)"
-        )
+        bench_replay(args.hours, args.odo_hz, args.gps_hz)
     return 0
 
 

@@ -4,10 +4,12 @@
     python tools/bench_live.py [--seconds 60] [--odo-hz 100] [--gps-hz 10]
 
 Runs ``msd700d run`` as a subprocess on two fake serial ports, plays a simulated drive at
-the given rates in real time, and measures: the latency from writing an odometry line on
-the pty to receiving its pose datagram over UDP (p50, p99, max), the daemon's CPU time
-as % of one core, its peak RSS, and the time from exec to READY=1. Targets on a 2-core
-machine: p99 ≤ 2 ms, CPU ≤ 3 %, RSS ≤ 60 MB, READY ≤ 1 s. A benchmark, not a test.
+the given rates in real time with recording on (``--no-record``: off), and measures: the
+latency from writing an odometry line on the pty to receiving its pose datagram over UDP
+(p50, p99, max), the daemon's CPU time as % of one core, its peak RSS, the time from exec
+to READY=1, and the budget per stage of the same lines (tools/stage_budget.py; the rest
+of the daemon's CPU is its reads, event loop and wake-ups). Targets on a 2-core machine:
+p50 ≤ 0.5 ms, p99 ≤ 2 ms, CPU ≤ 1 %, RSS ≤ 60 MB, READY ≤ 1 s. A benchmark, not a test.
 """
 
 from __future__ import annotations
@@ -24,7 +26,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+sys.path.insert(0, str(ROOT / "tools"))
+
+from stage_budget import measure, table  # noqa: E402
+
+from msd700d import config  # noqa: E402
 from msd700d.protocol.pose_json import decode_pose  # noqa: E402
+from msd700d.recording.rawlog import format_line  # noqa: E402
 from msd700d.sim import presets, simulate  # noqa: E402
 from msd700d.sim.hil import Bench, DaemonProcess  # noqa: E402
 
@@ -47,7 +55,7 @@ def _pct(values: list[float], q: float) -> float:
     return s[min(len(s) - 1, round(q / 100 * (len(s) - 1)))]
 
 
-async def bench(seconds: float, odo_hz: float, gps_hz: float) -> None:
+async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> None:
     sc = presets.nominal(seed=2, duration_s=seconds + 5)
     sc = dataclasses.replace(
         sc,
@@ -55,15 +63,20 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float) -> None:
         gps=dataclasses.replace(sc.gps, rate_hz=gps_hz),
     )
     run = simulate(sc)
+    sc_datum = run.datum_section()
     frames = [f for f in run.frames if f.stream != "ctl"]
     with tempfile.TemporaryDirectory() as d:
-        bench = Bench(Path(d), {"datum": run.datum_section()})
+        sections = {"datum": run.datum_section()}
+        if record:
+            sections["record"] = {"dir": str(Path(d) / "rec")}
+        bench = Bench(Path(d), sections)
         daemon = DaemonProcess(bench.config_path)
         try:
             await (await daemon.serving(bench.socket_path)).close()
             ready_s = next(t for t, f in daemon.messages if f == "READY=1") - daemon.started
             pid = daemon.proc.pid
             odo_writes: list[float] = []
+            played = []
             received: list[tuple[float, bytes]] = []
             loop = asyncio.get_running_loop()
             stop = False
@@ -89,6 +102,7 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float) -> None:
                     await asyncio.sleep(delay)
                 now = time.monotonic()
                 bench.device(f.stream).write(f.payload + b"\r\n")
+                played.append(f)
                 if f.stream == "odo":
                     odo_writes.append(now)
             await asyncio.sleep(0.5)
@@ -118,9 +132,17 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float) -> None:
         f"p99 {_pct(lat_ms, 99):.3f} ms, max {max(lat_ms):.3f} ms"
     )
     print(
-        f"daemon CPU {cpu / wall * 100:.2f} % of one core; peak RSS {rss:.1f} MB; "
+        f"daemon CPU {cpu / wall * 100:.2f} % of one core ({cpu / len(played) * 1e6:.0f} µs "
+        f"per input line, recording {'on' if record else 'off'}); peak RSS {rss:.1f} MB; "
         f"exec → READY {ready_s * 1e3:.0f} ms"
     )
+    # The same lines through the daemon's components one stage at a time; what the daemon
+    # spent beyond their sum is its reads, event loop and wake-ups.
+    cfg = config.from_dict({"datum": sc_datum})
+    budget, n, _ = measure([format_line(f) for f in played], cfg, live=True)
+    if not record:
+        budget = [b for b in budget if b[0] != "record"]
+    print(table(budget, n, cpu, "read, event loop, wake-ups"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -128,8 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--odo-hz", type=float, default=100.0)
     ap.add_argument("--gps-hz", type=float, default=10.0)
+    ap.add_argument("--no-record", action="store_true", help="run with recording off")
     args = ap.parse_args(argv)
-    asyncio.run(bench(args.seconds, args.odo_hz, args.gps_hz))
+    asyncio.run(bench(args.seconds, args.odo_hz, args.gps_hz, not args.no_record))
     return 0
 
 

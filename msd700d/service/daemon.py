@@ -6,8 +6,11 @@
                                                                            ▼
                                                PoseOutput: JSON/NMEA → UDP, serial
 
-The EKF task is the only consumer of the queue and the only caller of the estimator; it
-also sends the systemd watchdog ping, so a stalled filter gets the daemon restarted.
+The EKF task is the only consumer of the queue; it also sends the systemd watchdog ping,
+so a stalled filter gets the daemon restarted. The ports put their messages into an
+:class:`_Inbox` in front of the queue, which hands a message to the estimator at once
+when the queue is empty (the EKF task is then waiting on it, so nothing is overtaken),
+saving the EKF task's wake-up on nearly every line; everything else waits in the queue.
 """
 
 from __future__ import annotations
@@ -55,6 +58,25 @@ class _Tick:
     """Queue marker: the EKF loop is alive (watchdog), time to refresh the status."""
 
 
+class _Inbox:
+    """The ports' ``put_nowait``: now, in the caller's task, while the EKF loop waits on
+    an empty queue (same order, one task wake-up fewer per line); queued otherwise.
+    Raises ``asyncio.QueueFull`` as the queue does."""
+
+    __slots__ = ("handle_now", "open", "queue")
+
+    def __init__(self, queue: asyncio.Queue[Any], handle_now: Any) -> None:
+        self.queue = queue
+        self.handle_now = handle_now
+        self.open = False  # only while the EKF loop runs
+
+    def put_nowait(self, item: Any) -> None:
+        if self.open and self.queue.empty():
+            self.handle_now(item)
+        else:
+            self.queue.put_nowait(item)
+
+
 class _Stop:
     """Queue marker: drain what is before me, then stop."""
 
@@ -75,6 +97,7 @@ class Daemon:
         self.learned = None if path is None else learned_state.Keeper(path, cfg.robot.wheel_base_m)
         self._learned_save: asyncio.Task[None] | None = None
         self.queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=QUEUE_SIZE)
+        self.inbox = _Inbox(self.queue, self._handle_message)
         self.started = stamp()
         self.counts: Counter[str] = Counter()
         self.recorder: LogWriter | None = None
@@ -97,13 +120,13 @@ class Daemon:
             hold_dtr=cfg.odometry.hold_dtr,
         )
         self.sources = {
-            "gps": PortSource("gps", gps_port, dec.gps.decode, self.record, self.queue),
-            "odo": PortSource("odo", odo_port, dec.odo.decode, self.record, self.queue),
+            "gps": PortSource("gps", gps_port, dec.gps.decode, self.record, self.inbox),
+            "odo": PortSource("odo", odo_port, dec.odo.decode, self.record, self.inbox),
         }
         # -- rosserial (issue 6): the daemon hosts the firmware's rosserial link --
         if isinstance(dec.odo, RosserialDecoder):
             self.sources["odo"] = RosserialSource(
-                odo_port, dec.odo, self.record, self.queue, wall=time.time
+                odo_port, dec.odo, self.record, self.inbox, wall=time.time
             )
         # -- end rosserial --
         self.control = ControlServer(cfg.control.socket, self.handle_request, cfg.control.group)
@@ -183,35 +206,51 @@ class Daemon:
 
     async def ekf_loop(self) -> None:
         est = self.pipeline.estimator
-        handle = est.handle
-        publish = self.output.publish
+        handle_message = self._handle_message
         get = self.queue.get
-        while True:
-            item = await get()
-            cls = type(item)
-            if cls is _Tick:
-                self.notifier.watchdog()
-                self.notifier.status(self.status_line())
-                self._keep_learned()
-                continue
-            if cls is _Stop:
-                return
-            try:
+        self.inbox.open = True
+        try:
+            while True:
+                item = await get()
+                cls = type(item)
+                if cls is _Tick:
+                    self.notifier.watchdog()
+                    self.notifier.status(self.status_line())
+                    self._keep_learned()
+                    continue
+                if cls is _Stop:
+                    return
                 if cls is _Request:
-                    reply = est.on_command(item.command)
+                    try:
+                        reply = est.on_command(item.command)
+                    except Exception:
+                        self._internal_error(item)
+                        continue
                     if not item.reply.done():
                         item.reply.set_result(reply)
                     continue
-                pose = handle(item)
-                if pose is not None:
-                    # A pose comes only from an odometry sample: its speed feeds RMC.
-                    publish(pose, est.last_fix, 0.5 * (item.v_left + item.v_right))
-            except Exception:
-                # A bug must not take the robot's position away: count, log once per kind.
-                key = f"internal_error:{type(item).__name__}"
-                self.counts[key] += 1
-                if self.counts[key] == 1:
-                    self.log.exception("error handling message", message=repr(item)[:200])
+                handle_message(item)
+        finally:
+            self.inbox.open = False
+
+    def _handle_message(self, item: Any) -> None:
+        """One decoded message through the estimator, its pose out (EKF loop or inbox)."""
+        try:
+            pose = self.pipeline.estimator.handle(item)
+            if pose is not None:
+                # A pose comes only from an odometry sample: its speed feeds RMC.
+                self.output.publish(
+                    pose, self.pipeline.estimator.last_fix, 0.5 * (item.v_left + item.v_right)
+                )
+        except Exception:
+            self._internal_error(item)
+
+    def _internal_error(self, item: Any) -> None:
+        # A bug must not take the robot's position away: count, log once per kind.
+        key = f"internal_error:{type(item).__name__}"
+        self.counts[key] += 1
+        if self.counts[key] == 1:
+            self.log.exception("error handling message", message=repr(item)[:200])
 
     # -- learnt state across restarts -------------------------------------------------------
 

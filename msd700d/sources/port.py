@@ -17,7 +17,8 @@ from ..transport.clock import stamp
 
 
 class PortSource:
-    """One serial input (gps or odo) feeding the EKF queue."""
+    """One serial input (gps or odo) feeding the EKF queue (or what stands in front of it
+    with the same ``put_nowait``: the daemon's inbox)."""
 
     def __init__(
         self,

@@ -1,0 +1,127 @@
+"""The cost of each stage of the frame → pose path, measured on the real components.
+
+    read → frame → decode → filter → pose → encode → send → record
+
+Each stage runs alone over the same frames, in order, with the outputs of the stage
+before it prepared up front, so its time is that stage's and nothing else's:
+
+- read: the log's lines from the file (replay) — the live daemon's reads are in its
+  remainder (the event loop, the syscalls, the wake-ups), which the caller gets by
+  subtracting this budget from what it measured as a whole;
+- frame: a log line → ``Frame`` (replay: ``parse_lines``), or a received chunk of one
+  line → its line (live: ``LineFramer.feed``);
+- decode: ``Decoders.decode`` (NMEA, odometry, control);
+- filter: ``Estimator.handle`` of every message, the pose building taken out;
+- pose: ``Estimator._pose`` once per pose;
+- encode: ``encode_pose`` once per pose;
+- send: one datagram per pose to a UDP socket on this host (live only);
+- record: ``LogWriter.write`` of every frame to a file (live only).
+
+Used by tools/bench.py (replay) and tools/bench_live.py (the daemon). A benchmark, not
+a test: the numbers depend on the machine.
+"""
+
+from __future__ import annotations
+
+import socket
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from msd700d.config import Config
+from msd700d.fusion.estimator import Estimator
+from msd700d.messages import Frame
+from msd700d.pipeline import Decoders
+from msd700d.protocol.framing import LineFramer
+from msd700d.protocol.pose_json import encode_pose
+from msd700d.recording.rawlog import LogWriter, parse_lines
+
+Budget = list[tuple[str, float]]  # (stage, seconds over all frames)
+
+
+def _timed(fn: Callable[[], object]) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def measure(lines: list[bytes], cfg: Config, *, live: bool) -> tuple[Budget, int, int]:
+    """The budget over the raw-log ``lines`` (with their ``\\n``); also the frame and pose
+    counts. ``live`` measures the daemon's stages (chunk framing, send, record) instead of
+    the replay's (file read, log-line parsing)."""
+    budget: Budget = []
+    frames = list(parse_lines(lines))
+    if live:
+        framer = LineFramer()
+        chunks = [f.payload + b"\r\n" for f in frames]
+        budget.append(("frame", _timed(lambda: [framer.feed(c) for c in chunks])))
+    else:
+        with tempfile.TemporaryDirectory() as d:
+            path = Path(d) / "bench.log"
+            path.write_bytes(b"".join(lines))
+
+            def read() -> None:
+                with open(path, "rb") as f:
+                    for _line in f:
+                        pass
+
+            budget.append(("read", _timed(read)))
+        budget.append(("frame", _timed(lambda: list(parse_lines(lines)))))
+    decoders = Decoders(cfg)
+    messages: list[list] = []
+    budget.append(("decode", _timed(lambda: messages.extend(map(decoders.decode, frames)))))
+    est = Estimator(cfg)
+    poses = []
+
+    def run_filter() -> None:
+        handle = est.handle
+        add = poses.append
+        for msgs in messages:
+            for m in msgs:
+                p = handle(m)
+                if p is not None:
+                    add(p)
+
+    t_filter = _timed(run_filter)
+    pose_of = est._pose
+    ts = [p.t for p in poses]
+    t_pose = _timed(lambda: [pose_of(t) for t in ts])
+    budget.append(("filter", t_filter - t_pose))
+    budget.append(("pose", t_pose))
+    encoded: list[bytes] = []
+    budget.append(("encode", _timed(lambda: encoded.extend(map(encode_pose, poses)))))
+    if live:
+        rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        rx.bind(("127.0.0.1", 0))
+        rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        from msd700d.sinks.udp_serial import UdpSender
+
+        sender = UdpSender([f"127.0.0.1:{rx.getsockname()[1]}"])
+        budget.append(("send", _timed(lambda: [sender.send(b) for b in encoded])))
+        sender.close()
+        rx.close()
+        with tempfile.TemporaryDirectory() as d:
+            writer = LogWriter(d, "bench")
+            budget.append(("record", _timed(lambda: [writer.write(f) for f in frames])))
+            writer.close()
+    return budget, len(frames), len(poses)
+
+
+def table(budget: Budget, frames: int, whole: float | None = None, label: str = "") -> str:
+    """The budget as µs per frame and share, with the whole run's remainder if given."""
+    rows = [f"{'stage':28} {'µs/frame':>9} {'share':>6}"]
+    total = sum(s for _, s in budget)
+    ref = whole if whole is not None and whole > total else total
+    for name, s in budget:
+        rows.append(f"{name:28} {s / frames * 1e6:9.2f} {s / ref * 100:5.0f}%")
+    if whole is not None:
+        rest = whole - total
+        rows.append(f"{label or 'rest':28} {rest / frames * 1e6:9.2f} {rest / ref * 100:5.0f}%")
+        rows.append(f"{'whole':28} {whole / frames * 1e6:9.2f}  100%")
+    else:
+        rows.append(f"{'sum':28} {total / frames * 1e6:9.2f}  100%")
+    return "\n".join(rows)
+
+
+__all__ = ["Budget", "Frame", "measure", "table"]
