@@ -1,6 +1,7 @@
-"""The compiled filter core: optional, so an install without a C compiler (or without the
-Python headers) still works, on the pure-Python core (msd700d.fusion.augmented says which
-one is in use). Everything else is declared in pyproject.toml."""
+"""The compiled filter core and per-sample codecs: optional, so an install without a C
+compiler (or without the Python headers) still works, on the pure-Python versions
+(msd700d.fusion.augmented says which core is in use). Everything else is declared in
+pyproject.toml."""
 
 from setuptools import Extension, setup
 
@@ -12,6 +13,13 @@ setup(
             extra_compile_args=["-O2", "-Wall", "-Wextra"],
             libraries=["m"],  # sin, cos, exp, remainder: not every libpython pulls libm in
             optional=True,
-        )
+        ),
+        # The per-sample codecs ($ODOM line, pose JSON); protocol/ falls back to Python.
+        Extension(
+            "msd700d.protocol._fastcodec",
+            ["msd700d/protocol/_fastcodec.c"],
+            extra_compile_args=["-O2", "-Wall", "-Wextra"],
+            optional=True,
+        ),
     ]
 )

@@ -72,7 +72,7 @@ def replay_frames(
         for pose in feed(frame, fixes):
             res.n_poses += 1
             if write is not None:
-                write(encode_pose(pose, newline=True))
+                write(encode_pose(pose, True))  # newline: a JSON-lines file
             if keep:
                 res.poses.append(pose)
     pipe.finish(last_t)

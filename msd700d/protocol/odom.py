@@ -60,6 +60,24 @@ _CANONICAL = re.compile(rb"\$ODOM,(\d{1,10}),([-+]?\d+\.?\d*),([-+]?\d+\.?\d*)\*
 nmea_checksum = xor_checksum
 
 
+def canonical_odom_py(line: bytes) -> tuple[int, float, float] | None:
+    """(t_ms, v_left, v_right) of a line in the canonical form with a right checksum,
+    else None (the general path then decides, and counts)."""
+    m = _CANONICAL.fullmatch(line)
+    if m is None:
+        return None
+    f_ms, f_left, f_right, hh = m.groups()
+    if int(hh, 16) != nmea_checksum(line[1:-3]):
+        return None
+    return int(f_ms), float(f_left), float(f_right)
+
+
+try:  # the same in C (protocol/_fastcodec.c), held to this one by the tests
+    from ._fastcodec import canonical_odom
+except ImportError:  # pragma: no cover - built wherever a C compiler is
+    canonical_odom = canonical_odom_py
+
+
 def encode_odom(t_ms: int, v_left: float, v_right: float) -> bytes:
     """One ``$ODOM`` line without terminator, with checksum.
 
@@ -143,28 +161,24 @@ class OdomDecoder(_LineDecoder):
 
     def decode(self, t: float, line: bytes) -> list[WheelSpeeds]:
         """Decode one framed line received at ``t`` (seconds, monotonic)."""
-        m = _CANONICAL.fullmatch(line)
-        if m is not None:
-            f_ms, f_left, f_right, hh = m.groups()
-            if int(hh, 16) == nmea_checksum(line[1:-3]):
-                v_left = float(f_left)
-                v_right = float(f_right)
-                limit = self.max_wheel_speed
-                t_ms = int(f_ms)
-                # inf fails these comparisons and goes to the general path, as do a
-                # duplicate and a counter beyond 32 bits.
-                if -limit <= v_left <= limit and -limit <= v_right <= limit and t_ms < _U32:
-                    last = self._last_ms
-                    if last is None:
-                        self._last_ms = t_ms
-                        self.tally.used()
-                        return [WheelSpeeds(t, v_left, v_right, None)]
-                    diff = (t_ms - last) % _U32
-                    if diff:
-                        self._last_ms = t_ms
-                        self.tally.used()
-                        dt = diff / 1000.0 if diff <= self._max_ms else None
-                        return [WheelSpeeds(t, v_left, v_right, dt)]
+        parsed = canonical_odom(line)
+        if parsed is not None:
+            t_ms, v_left, v_right = parsed
+            limit = self.max_wheel_speed
+            # inf fails these comparisons and goes to the general path, as do a
+            # duplicate and a counter beyond 32 bits.
+            if -limit <= v_left <= limit and -limit <= v_right <= limit and t_ms < _U32:
+                last = self._last_ms
+                if last is None:
+                    self._last_ms = t_ms
+                    self.tally.used()
+                    return [WheelSpeeds(t, v_left, v_right, None)]
+                diff = (t_ms - last) % _U32
+                if diff:
+                    self._last_ms = t_ms
+                    self.tally.used()
+                    dt = diff / 1000.0 if diff <= self._max_ms else None
+                    return [WheelSpeeds(t, v_left, v_right, dt)]
         return self._decode_general(t, line)
 
     def _decode_general(self, t: float, line: bytes) -> list[WheelSpeeds]:

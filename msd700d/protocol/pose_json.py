@@ -26,7 +26,7 @@ _FORMAT = (
 _FORMAT_LINE = _FORMAT + "\n"
 
 
-def encode_pose(p: Pose, newline: bool = False) -> bytes:
+def encode_pose_py(p: Pose, newline: bool = False) -> bytes:
     """The pose object; with ``newline`` the line of a JSON-lines file (one format call)."""
     fix_age = "null" if p.fix_age is None else "%.3f" % p.fix_age  # noqa: UP031
     # One %-format call: this runs once per odometry sample.
@@ -45,6 +45,12 @@ def encode_pose(p: Pose, newline: bool = False) -> bytes:
             fix_age,
         )
     ).encode()
+
+
+try:  # the same in C (protocol/_fastcodec.c), held byte for byte to this one by the tests
+    from ._fastcodec import encode_pose
+except ImportError:  # pragma: no cover - built wherever a C compiler is
+    encode_pose = encode_pose_py
 
 
 def decode_pose(data: bytes | str) -> dict[str, Any]:

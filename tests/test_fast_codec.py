@@ -1,0 +1,108 @@
+"""The compiled per-sample codecs (protocol/_fastcodec.c) against their Python versions,
+byte for byte: the canonical $ODOM line and the pose JSON."""
+
+from __future__ import annotations
+
+import contextlib
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from msd700d.messages import Pose
+from msd700d.protocol import odom, pose_json
+from msd700d.protocol.odom import encode_odom, nmea_checksum
+
+fast = pytest.importorskip("msd700d.protocol._fastcodec")
+
+
+def test_the_codecs_in_use_are_the_compiled_ones() -> None:
+    assert odom.canonical_odom is fast.canonical_odom
+    assert pose_json.encode_pose is fast.encode_pose
+
+
+def _with_checksum(body: bytes) -> bytes:
+    return b"$%s*%02X" % (body, nmea_checksum(body))
+
+
+_PIECES = [b"ODOM", b",", b"1", b"0", b"9", b".", b"-", b"+", b"e", b"inf", b" ", b"7" * 11]
+lines = st.one_of(
+    st.builds(encode_odom, st.integers(0, 2**32 + 5), st.floats(), st.floats()),
+    st.lists(st.sampled_from(_PIECES), max_size=12).map(lambda p: _with_checksum(b"".join(p))),
+    st.lists(st.sampled_from(_PIECES), max_size=12).map(lambda p: b"$" + b"".join(p) + b"*00"),
+    st.binary(max_size=40).map(lambda junk: b"$ODOM,12," + junk),
+    st.binary(max_size=40),
+)
+
+
+@settings(max_examples=1500, deadline=None)
+@given(line=lines)
+def test_canonical_odom_matches_python(line: bytes) -> None:
+    assert fast.canonical_odom(line) == odom.canonical_odom_py(line)
+
+
+def test_canonical_odom_known_lines() -> None:
+    line = encode_odom(4294967295, -1.25, 0.5)
+    assert fast.canonical_odom(line) == (4294967295, -1.25, 0.5)
+    wrong = line[:-2] + b"%02X" % (int(line[-2:], 16) ^ 1)
+    assert fast.canonical_odom(wrong) is None
+    assert fast.canonical_odom(b" " + line) is None  # leading garbage: the general path
+    long = _with_checksum(b"ODOM,5,0." + b"1" * 200 + b",2")
+    assert fast.canonical_odom(long) == odom.canonical_odom_py(long)
+
+
+numbers = st.one_of(
+    st.floats(),
+    st.floats(-1e4, 1e4),
+    st.floats(-1e-3, 1e-3),
+    st.sampled_from([0.0, -0.0, 0.5, 1e300, -1e-300, 5e-324]),
+    st.integers(-(10**6), 10**6),
+)
+
+
+@settings(max_examples=1500, deadline=None)
+@given(
+    v=st.lists(numbers, min_size=7, max_size=7),
+    cov=st.tuples(*[numbers] * 9),
+    calibrated=st.booleans(),
+    fix_age=st.none() | numbers,
+    newline=st.booleans(),
+)
+def test_encode_pose_matches_python(v, cov, calibrated, fix_age, newline) -> None:
+    p = Pose(*v, cov, calibrated, fix_age)
+    assert fast.encode_pose(p, newline) == pose_json.encode_pose_py(p, newline)
+    if not newline:
+        assert fast.encode_pose(p) == pose_json.encode_pose_py(p)
+
+
+def test_encode_pose_refuses_a_bad_cov_like_python() -> None:
+    p = Pose(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, (1.0, 2.0), True, None)  # type: ignore[arg-type]
+    with pytest.raises(TypeError):
+        pose_json.encode_pose_py(p)
+    with pytest.raises(TypeError):
+        fast.encode_pose(p)
+
+
+def test_no_reference_leaks() -> None:
+    import tracemalloc
+
+    p = Pose(1.5, -6.9, 107.6, 1.0, 2.0, 0.3, 12.0, (1e-3,) * 9, True, 0.25)
+    good = encode_odom(1000, 0.5, -0.25)
+    bad_cov = Pose(1.5, -6.9, 107.6, 1.0, 2.0, 0.3, 12.0, (1.0,), False, None)  # type: ignore[arg-type]
+
+    def calls(n: int) -> None:
+        for _ in range(n):
+            fast.encode_pose(p, True)
+            fast.canonical_odom(good)
+            fast.canonical_odom(b"$ODOM,1,2,3*00")
+            # Not pytest.raises: its records would be counted as growth.
+            with contextlib.suppress(TypeError):
+                fast.encode_pose(bad_cov)
+
+    calls(100)
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    calls(20000)
+    grown = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    assert grown < 50_000, grown
