@@ -175,18 +175,19 @@ def bench_replay(hours: float, odo_hz: float, gps_hz: float) -> None:
         datum = simulated_log(path, hours, odo_hz, gps_hz)
         cfg = config.from_dict({"datum": dict(zip(("lat", "lon", "alt"), datum, strict=True))})
         size = path.stat().st_size
+        # CPU seconds, not wall: the machine may be shared.
         with open(os.devnull, "wb") as out:
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             res = replay_file(str(path), cfg, out)
-            elapsed = time.perf_counter() - t0
-        t0 = time.perf_counter()
+            elapsed = time.process_time() - t0
+        t0 = time.process_time()
         run_document_ekf(read_log(path), datum)
-        doc = time.perf_counter() - t0
+        doc = time.process_time() - t0
         lines = path.read_bytes().splitlines(keepends=True)
     frames = res.frames
     print(
         f"replay of {hours:g} h simulated drive ({odo_hz:g} Hz odometry, {gps_hz:g} Hz GGA + "
-        f"RMC: {frames} frames, {res.n_poses} poses, {size / 1e6:.1f} MB): {elapsed:.2f} s, "
+        f"RMC: {frames} frames, {res.n_poses} poses, {size / 1e6:.1f} MB): {elapsed:.2f} s CPU, "
         f"{elapsed / frames * 1e6:.2f} µs per frame; the document's filter on the same "
         f"frames {doc:.2f} s: {elapsed / doc:.3f}×"
     )

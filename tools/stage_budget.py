@@ -2,8 +2,8 @@
 
     read → frame → decode → filter → pose → encode → send → record
 
-Each stage runs alone over the same frames, in order, with the outputs of the stage
-before it prepared up front, so its time is that stage's and nothing else's:
+Each stage runs alone over the same frames, in order, timed in CPU seconds, with the
+outputs of the stage before it prepared up front, so its time is that stage's alone:
 
 - read: the log's lines from the file (replay) — the live daemon's reads are in its
   remainder (the event loop, the syscalls, the wake-ups), which the caller gets by
@@ -41,9 +41,10 @@ Budget = list[tuple[str, float]]  # (stage, seconds over all frames)
 
 
 def _timed(fn: Callable[[], object]) -> float:
-    t0 = time.perf_counter()
+    """CPU seconds of ``fn``: on a shared machine, wall time would count the neighbours."""
+    t0 = time.process_time()
     fn()
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def measure(lines: list[bytes], cfg: Config, *, live: bool) -> tuple[Budget, int, int]:
