@@ -17,6 +17,7 @@ import shutil
 import sys
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +59,24 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
         metavar="E",
         help="true ground speed = wheel speed × (1 + E)",
     )
+    g.add_argument(
+        "--wheel-asymmetry",
+        type=float,
+        metavar="A",
+        help="encoders read right × (1 + A/2), left × (1 − A/2) (0.02 = 2 %%)",
+    )
+    g.add_argument(
+        "--slip",
+        type=float,
+        metavar="P",
+        help="probability of a slip burst (turning 20–60 %% less for 0.5–2 s) per turn",
+    )
+    g.add_argument(
+        "--yaw-rate-bias",
+        type=float,
+        metavar="RAD_S",
+        help="the odometry reports this much extra yaw rate, standing still included",
+    )
     g.add_argument("--odo-noise", type=float, metavar="MPS", help="wheel speed noise, m/s")
     g.add_argument("--odo-rate", type=float, metavar="HZ", help="odometry rate")
     g.add_argument("--gps-rate", type=float, metavar="HZ", help="GPS fix rate")
@@ -66,7 +85,10 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
         "--gps-wander",
         type=float,
         metavar="M",
-        help="GPS slowly wandering error (Gauss–Markov, τ 30 s), m",
+        help="GPS slowly wandering error (Gauss–Markov, τ --gps-wander-tau), m",
+    )
+    g.add_argument(
+        "--gps-wander-tau", type=float, metavar="S", help="time constant of the GPS wander, s"
     )
     g.add_argument("--gps-latency", type=float, metavar="S", help="fix epoch → arrival, s")
     g.add_argument(
@@ -92,6 +114,10 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
 _OVERRIDES = {
     "skid": ("robot", "skid_factor"),
     "wheel_scale_error": ("robot", "scale_err"),
+    "wheel_asymmetry": ("robot", "wheel_asymmetry"),
+    "slip": ("robot", "slip_probability"),
+    "yaw_rate_bias": ("odo", "yaw_rate_bias_rad_s"),
+    "gps_wander_tau": ("gps", "wander_tau_s"),
     "antenna_offset": ("robot", "gps_offset_m"),
     "odo_noise": ("odo", "noise_mps"),
     "odo_rate": ("odo", "rate_hz"),
@@ -112,7 +138,7 @@ def _scenario(args: argparse.Namespace) -> Any:
     if args.duration is None:
         args.duration = 240.0 if args.scenario == "outages" else 150.0
     sc = presets.preset(args.scenario, seed=args.seed, duration_s=args.duration)
-    parts = {"robot": sc.robot, "odo": sc.odo, "gps": sc.gps}
+    parts: dict[str, Any] = {"robot": sc.robot, "odo": sc.odo, "gps": sc.gps}
     for arg, (part, name) in _OVERRIDES.items():
         value = getattr(args, arg)
         if value is not None:
@@ -135,8 +161,6 @@ def _scenario(args: argparse.Namespace) -> Any:
 def _config_sections(path: str | None) -> dict[str, dict[str, Any]]:
     if not path:
         return {}
-    import tomllib
-
     with open(path, "rb") as f:
         data = tomllib.load(f)
     # The sim owns the devices, socket and outputs; everything else is the user's.
@@ -153,20 +177,32 @@ def _config_sections(path: str | None) -> dict[str, dict[str, Any]]:
 
 async def _sim(args: argparse.Namespace) -> int:
     from .. import config as config_mod
-    from ..sim import evaluation, simulate
+    from ..sim import simulate
 
     try:
         scenario = _scenario(args)
     except ValueError as e:
         sys.stderr.write(f"msd700d sim: {e}\n")
         return 2
+    try:
+        sections = _config_sections(args.config)
+    except OSError as e:
+        sys.stderr.write(
+            f"msd700d sim: cannot read config file {args.config!r}: {e.strerror or e}\n"
+        )
+        return 2
+    except tomllib.TOMLDecodeError as e:
+        sys.stderr.write(f"msd700d sim: config file {args.config!r} is not valid TOML: {e}\n")
+        return 2
     run = simulate(scenario)
-    out = sys.stdout
-    tmp = Path(tempfile.mkdtemp(prefix="msd700d-sim-"))
-    sections = _config_sections(args.config)
     sections.setdefault("datum", run.datum_section())
     if args.antenna_offset is not None:
         sections.setdefault("robot", {})["gps_offset_m"] = args.antenna_offset
+    elif scenario.robot.gps_offset_m:
+        sections.setdefault("robot", {}).setdefault("gps_offset_m", scenario.robot.gps_offset_m)
+    # What the scenario's operator measured (e.g. the fix delay), unless the config says.
+    for section, key, value in scenario.operator:
+        sections.setdefault(section, {}).setdefault(key, value)
     if args.record:
         sections.setdefault("record", {})["dir"] = str(Path(args.record).resolve())
     # A simulated robot learns nothing the real one should start from.
@@ -176,6 +212,23 @@ async def _sim(args: argparse.Namespace) -> int:
     except config_mod.ConfigError as e:
         sys.stderr.write(f"msd700d sim: config error: {e}\n")
         return 2
+    tmp = Path(tempfile.mkdtemp(prefix="msd700d-sim-"))
+    try:
+        return await _run_on_bench(args, run, sections, tmp)
+    finally:
+        # Also when the daemon failed to start or the run was interrupted.
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+async def _run_on_bench(
+    args: argparse.Namespace,
+    run: Any,
+    sections: dict[str, dict[str, Any]],
+    tmp: Path,
+) -> int:
+    from ..sim import evaluation
+
+    out = sys.stdout
     bench = Bench(tmp, sections)
     daemon = DaemonProcess(bench.config_path)
     poses: list[dict[str, Any]] = []
@@ -237,7 +290,7 @@ async def _sim(args: argparse.Namespace) -> int:
             def all_in(st: dict[str, Any]) -> bool:
                 sent = st["outputs"].get("udp", {}).get("sent", 0)
                 taken = st["ports"]["odo"]["frames"] >= n_odo and st["queue_depth"] == 0
-                return taken and len(poses) >= sent
+                return bool(taken and len(poses) >= sent)
 
             try:
                 status = await ctl.wait_status(all_in, timeout=10.0, interval=0.05)
@@ -265,8 +318,7 @@ async def _sim(args: argparse.Namespace) -> int:
     if not poses:
         sys.stderr.write("msd700d sim: no poses received\n")
         return 1
-    finish = run.calibration.get("finish")
-    t_from = (finish + 1.0) if finish is not None else run.frames[0].t
+    t_from = evaluation.scoring_start(run)
     # Daemon stamps are monotonic seconds; map them onto the simulation's clock.
     speed = args.speed
     fused = [
@@ -285,7 +337,7 @@ async def _sim(args: argparse.Namespace) -> int:
         for p in poses
     ]
     rows = [
-        evaluation.pose_errors("fused (msd700d)", run, fused, t_from),  # type: ignore[arg-type]
+        evaluation.pose_errors("fused (msd700d)", run, fused, t_from),
         evaluation.gps_errors(run, t_from),
         evaluation.odometry_only(run, t_from),
     ]
@@ -300,11 +352,12 @@ async def _sim(args: argparse.Namespace) -> int:
             f"calibration: heading {cal['heading_deg']:.2f}° ± {cal['sigma_deg']:.2f}° over "
             f"{cal['baseline_m']:.1f} m (Δyaw {cal['dyaw_deg']:.1f}°)\n"
         )
-    out.write("accuracy after calibration, against ground truth:\n")
+    since = "1 s after the calibration" if run.calibration else "60 s after the first motion"
+    out.write(f"accuracy from {since}, against ground truth:\n")
     out.write(evaluation.table(rows) + "\n")
     out.write(
-        "(odometry only: dead reckoning started from the TRUE pose when the calibration "
-        "ended, no GPS — a reference that drifts without bound; the fused track needs no "
+        "(odometry only: dead reckoning started from the TRUE pose where the scoring "
+        "starts, no GPS — a reference that drifts without bound; the fused track needs no "
         "true start)\n"
     )
     c = est["counters"]
@@ -330,7 +383,6 @@ async def _sim(args: argparse.Namespace) -> int:
 
         plot_run(run, fused, args.plot)
         out.write(f"plot written to {args.plot}\n")
-    shutil.rmtree(tmp, ignore_errors=True)
     return 0 if rc == 0 else 1
 
 

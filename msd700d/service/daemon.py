@@ -19,7 +19,6 @@ import asyncio
 import contextlib
 import math
 import os
-import re
 import signal
 import time
 from collections import Counter
@@ -33,10 +32,14 @@ from ..fusion.augmented import IMPLEMENTATION as FILTER_CORE
 from ..messages import Command, Frame
 from ..pipeline import Pipeline
 from ..protocol.control import encode
-from ..protocol.nmea_encode import checksum
+from ..protocol.nmea import looks_like_nmea
+from ..protocol.nmea_fused import fused_gga
 from ..protocol.rosserial import RosserialDecoder
+from ..protocol.rtcm3 import MAX_FRAME
 from ..recording.rawlog import LogWriter
-from ..sinks.udp_serial import PoseOutput
+from ..sinks.udp_serial import PoseOutput, nmea_clock
+from ..sources.base import Source
+from ..sources.ntrip import NtripClient
 from ..sources.port import PortSource
 from ..sources.rosserial import RosserialSource
 from ..transport.clock import stamp
@@ -46,12 +49,6 @@ from . import learned_state, logs
 from .systemd import Notifier
 
 QUEUE_SIZE = 4096
-_NMEA = re.compile(rb"\$([A-Z][A-Z0-9]{2,9},[\x20-\x7e]*?)\*([0-9A-Fa-f]{2})")
-
-
-def looks_like_nmea(data: bytes) -> bool:
-    """True if ``data`` holds a complete checksummed NMEA sentence (baud probing)."""
-    return any(checksum(m.group(1)) == int(m.group(2), 16) for m in _NMEA.finditer(data))
 
 
 class _Tick:
@@ -100,6 +97,7 @@ class Daemon:
         self.inbox = _Inbox(self.queue, self._handle_message)
         self.started = stamp()
         self.counts: Counter[str] = Counter()
+        self._heading_logged = 0  # estimator heading events already logged
         self.recorder: LogWriter | None = None
         self._record_warned = False
         self._serial_out: asyncio.Queue[bytes] | None = (
@@ -119,16 +117,17 @@ class Daemon:
             on_state=lambda o, n: self._port_state("odo", o, n),
             hold_dtr=cfg.odometry.hold_dtr,
         )
-        self.sources = {
+        self.sources: dict[str, Source] = {
             "gps": PortSource("gps", gps_port, dec.gps.decode, self.record, self.inbox),
             "odo": PortSource("odo", odo_port, dec.odo.decode, self.record, self.inbox),
         }
-        # -- rosserial (issue 6): the daemon hosts the firmware's rosserial link --
+        # The rosserial link: the daemon hosts the firmware's topics.
         if isinstance(dec.odo, RosserialDecoder):
             self.sources["odo"] = RosserialSource(
                 odo_port, dec.odo, self.record, self.inbox, wall=time.time
             )
-        # -- end rosserial --
+        self.gps_port = gps_port
+        self.ntrip = NtripClient(cfg.ntrip, self._forward_correction, self._position_gga, self.log)
         self.control = ControlServer(cfg.control.socket, self.handle_request, cfg.control.group)
         self._stop = asyncio.Event()
 
@@ -202,6 +201,24 @@ class Daemon:
             return {"ok": False, "error": "daemon busy (queue full), try again"}
         return await asyncio.wait_for(fut, 5.0)
 
+    # -- RTK corrections --------------------------------------------------------------------
+
+    def _forward_correction(self, frame: bytes) -> bool:
+        """One RTCM frame to the receiver, whole, or dropped whole when more than
+        ``ntrip.max_queue_s`` of line time is already waiting for the port."""
+        port = self.gps_port
+        bytes_per_s = (port.baud or 115200) / 10  # 8N1: ten bits a byte
+        limit = max(2 * MAX_FRAME, int(bytes_per_s * self.cfg.ntrip.max_queue_s))
+        return port.write_nowait(frame, max_buffer=limit)
+
+    def _position_gga(self) -> bytes | None:
+        est = self.pipeline.estimator
+        pose = est.last_pose
+        if pose is None:
+            return None
+        utc, _ = nmea_clock(pose.t, est.last_fix)
+        return fused_gga(pose, utc, est.last_fix, self.cfg.gps.timeout_s)
+
     # -- the EKF task -----------------------------------------------------------------------
 
     async def ekf_loop(self) -> None:
@@ -217,6 +234,7 @@ class Daemon:
                     self.notifier.watchdog()
                     self.notifier.status(self.status_line())
                     self._keep_learned()
+                    self._log_heading_events()
                     continue
                 if cls is _Stop:
                     return
@@ -264,6 +282,15 @@ class Daemon:
             self.log.info("starting from learnt scales", path=str(keeper.path), **data)
         elif keeper.error is not None:
             self.log.warning("learnt state not used", path=str(keeper.path), error=keeper.error)
+
+    def _log_heading_events(self) -> None:
+        """Log the estimator's heading resets (and distrust) since the last tick."""
+        est = self.pipeline.estimator
+        new = est.heading_events_total - self._heading_logged
+        if new > 0:
+            for text in est.heading_events[-new:]:
+                self.log.warning("heading", event=text)
+            self._heading_logged = est.heading_events_total
 
     def _keep_learned(self) -> None:
         keeper = self.learned
@@ -378,6 +405,7 @@ class Daemon:
                 "calibrated": pose.calibrated,
                 "fix_age": None if pose.fix_age is None else round(pose.fix_age, 3),
             },
+            "ntrip": self.ntrip.status(now),
             "queue_depth": self.queue.qsize(),
             "outputs": self.output.stats(),
             "control": dict(self.control.counts) | {"clients": self.control.clients},
@@ -428,6 +456,8 @@ class Daemon:
         helpers = [asyncio.create_task(self.tick_loop(), name="tick")]
         if self._serial_out is not None:
             helpers.append(asyncio.create_task(self.serial_out_loop(), name="nmea-serial"))
+        if self.ntrip.enabled:
+            helpers.append(asyncio.create_task(self.ntrip.run(), name="ntrip"))
         self.notifier.ready(self.status_line())
         self.log.info(
             "started",
@@ -437,6 +467,9 @@ class Daemon:
             odometry=self.cfg.odometry.device,
             control=self.cfg.control.socket,
             udp=self.cfg.output.udp,
+            ntrip=f"{self.cfg.ntrip.caster}/{self.cfg.ntrip.mountpoint}"
+            if self.ntrip.enabled
+            else None,
         )
         stop_wait = asyncio.create_task(self._stop.wait(), name="stop")
         done, _ = await asyncio.wait(
