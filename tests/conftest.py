@@ -4,7 +4,8 @@
   (``filter={"max_dt_s": 0.2}``; ``a__b`` nests, for sub-tables);
 - :func:`make_fix` — a GPS fix at local east/north metres about the datum;
 - :func:`eventually` / :func:`eventually_blocking` — wait for a condition with a timeout,
-  instead of a sleep tuned by observation.
+  instead of a sleep tuned by observation;
+- :func:`memory_growth` — what many calls of a compiled extension leave allocated.
 """
 
 from __future__ import annotations
@@ -43,6 +44,20 @@ def make_fix(t: float, x: float = 0.0, y: float = 0.0, **kw: Any) -> GpsFix:
     kw.setdefault("satellites", 9)
     kw.setdefault("hdop", 1.0)
     return GpsFix(t=t, **kw)
+
+
+def memory_growth(calls: Callable[[int], object], n: int = 20000) -> int:
+    """Bytes still allocated after ``calls(n)`` (after a warm-up of ``calls(100)``): a
+    reference leak of one float a call shows as ~0.5 MB at the default ``n``."""
+    import tracemalloc
+
+    calls(100)
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    calls(n)
+    grown = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    return grown
 
 
 def _deadline(timeout: float) -> Callable[[], bool]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 
 import pytest
+from conftest import memory_growth
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -84,8 +85,6 @@ def test_encode_pose_refuses_a_bad_cov_like_python() -> None:
 
 
 def test_no_reference_leaks() -> None:
-    import tracemalloc
-
     p = Pose(1.5, -6.9, 107.6, 1.0, 2.0, 0.3, 12.0, (1e-3,) * 9, True, 0.25)
     good = encode_odom(1000, 0.5, -0.25)
     bad_cov = Pose(1.5, -6.9, 107.6, 1.0, 2.0, 0.3, 12.0, (1.0,), False, None)  # type: ignore[arg-type]
@@ -99,10 +98,5 @@ def test_no_reference_leaks() -> None:
             with contextlib.suppress(TypeError):
                 fast.encode_pose(bad_cov)
 
-    calls(100)
-    tracemalloc.start()
-    before = tracemalloc.get_traced_memory()[0]
-    calls(20000)
-    grown = tracemalloc.get_traced_memory()[0] - before
-    tracemalloc.stop()
+    grown = memory_growth(calls)
     assert grown < 50_000, grown

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import memory_growth
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -367,8 +368,6 @@ def test_compiled_core_refuses_bad_arguments_clearly():
 def test_compiled_core_does_not_leak_references():
     """Every object the extension hands out is owned by the caller: a leak of one float a
     call would show as ~0.5 MB here."""
-    import tracemalloc
-
     core = augmented.CAugmentedEkf(L2, L1, NOISE)
 
     def calls(n):
@@ -382,12 +381,7 @@ def test_compiled_core_does_not_leak_references():
             core.restore(core.copy_state())
             _ = (core.s, core.p_flat, core.innovation, core.cov3(), core.k_range, core.yaw)
 
-    calls(100)
-    tracemalloc.start()
-    before = tracemalloc.get_traced_memory()[0]
-    calls(20000)
-    grown = tracemalloc.get_traced_memory()[0] - before
-    tracemalloc.stop()
+    grown = memory_growth(calls)
     assert grown < 50_000, grown
 
 
