@@ -72,12 +72,19 @@ class Pipeline:
         self.decoders = Decoders(cfg)
         self.estimator = Estimator(cfg)
 
-    def feed(self, frame: Frame, fixes: list[GpsFix] | None = None) -> list[Pose]:
+    def feed(
+        self,
+        frame: Frame,
+        fixes: list[GpsFix] | None = None,
+        seen: list[Message] | None = None,
+    ) -> list[Pose]:
         """The poses one frame yields; the GPS fixes it carried go to ``fixes`` if given
-        (replay keeps them for its plot)."""
+        (replay keeps them for its plot), every decoded message to ``seen`` (export)."""
         msgs = self.decoders.decode(frame)
         if not msgs:
             return []
+        if seen is not None:
+            seen.extend(msgs)
         est = self.estimator
         if len(msgs) == 1 and type(msgs[0]) is WheelSpeeds:
             # The one sample of an odometry line: most frames, and the only pose source.

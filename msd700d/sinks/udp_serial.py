@@ -14,9 +14,14 @@ from collections import Counter
 from datetime import UTC, datetime
 
 from ..config import Config
+from ..fusion.height import FixHeight
 from ..messages import GpsFix, Pose
-from ..protocol.nmea_fused import fused_sentences
+from ..protocol.nmea_fused import fused_sentences, fused_time
 from ..protocol.pose_json import encode_pose
+
+
+def _now() -> datetime:
+    return datetime.now(UTC)
 
 
 def resolve(dests: list[str]) -> list[tuple[int, tuple[str, int]]]:
@@ -31,12 +36,13 @@ def resolve(dests: list[str]) -> list[tuple[int, tuple[str, int]]]:
     return out
 
 
-def nmea_clock(t: float, last_fix: GpsFix | None) -> tuple[float, tuple[int, int, int] | None]:
+def nmea_clock(t: float, last_fix: GpsFix | None) -> tuple[float, tuple[int, int, int]]:
     """UTC seconds of day and date for a sentence about time ``t``: the receiver's clock
-    advanced by its last fix's age (consistent with its epochs), else the system's."""
+    advanced by its last fix's age (consistent with its epochs), with its date carried
+    over midnight (the system's day where it sent none); else the system's clock."""
+    now = _now()
     if last_fix is not None and last_fix.utc is not None:
-        return last_fix.utc + (t - last_fix.t), last_fix.date
-    now = datetime.now(UTC)
+        return fused_time(last_fix.utc, last_fix.date, t - last_fix.t, now)
     return (
         now.hour * 3600 + now.minute * 60 + now.second + now.microsecond / 1e6,
         (now.year, now.month, now.day),
@@ -89,6 +95,7 @@ class PoseOutput:
         self._fix_timeout = cfg.gps.timeout_s
         self._next_json = -math.inf
         self._next_nmea = -math.inf
+        self.height = FixHeight(cfg)
         self.counts: Counter[str] = Counter()
 
     @property
@@ -106,14 +113,19 @@ class PoseOutput:
 
     def _send_nmea(self, pose: Pose, last_fix: GpsFix | None, v: float) -> None:
         # Speed and course over ground from the odometry: differencing fused positions
-        # would spike at every GPS correction. Course needs a heading and some motion.
+        # would spike at every GPS correction. Once calibrated the course is the fused
+        # heading (reversed when reversing), also at a standstill and spinning in place:
+        # the heading is known, and a consumer should not see the track come and go.
         speed = abs(v)
         course = None
-        if pose.calibrated and speed > 0.05:
-            course = pose.heading if v > 0 else (pose.heading + 180.0) % 360.0
-        utc, date = nmea_clock(pose.t, last_fix)
+        if pose.calibrated:
+            course = pose.heading if v > -0.05 else (pose.heading + 180.0) % 360.0
+        height = self.height.at(pose.t, last_fix)
         try:
-            sentences = fused_sentences(pose, utc, date, speed, course, last_fix, self._fix_timeout)
+            utc, date = nmea_clock(pose.t, last_fix)
+            sentences = fused_sentences(
+                pose, utc, date, speed, course, last_fix, self._fix_timeout, height=height
+            )
         except ValueError:
             self.counts["nmea:unencodable"] += 1
             return
@@ -132,6 +144,8 @@ class PoseOutput:
             out["udp"] = dict(self.json.counts)
         if self.nmea is not None:
             out["nmea_udp"] = dict(self.nmea.counts)
+        if self.height.filter.rejected:
+            self.counts["height:rejected"] = self.height.filter.rejected
         if self.counts:
             out["other"] = dict(self.counts)
         return out
