@@ -166,11 +166,15 @@ def test_chord_brings_back_a_heading_set_wrong_by_hand():
     true_yaw = heading_to_yaw(30.0)
     results = {}
     for enabled, gsf in ((True, False), (False, False), (False, True)):
+        # Wheels known to agree: with an unknown asymmetry the heading's sigma grows with
+        # every metre (0.5 % over 150 m is ±130°), and the second chord is fused instead
+        # of imposed; this is about the reset.
         est = Estimator(
             _cfg(
                 heading_aiding={"chord_enabled": enabled},
                 heading_watch={"gsf_enabled": gsf},
                 noise__before=TRUSTED,
+                filter={"wheel_asymmetry_sigma": 0.0},
             )
         )
         wrong = Command(2.0, {"cmd": "set_heading", "deg": 210.0})

@@ -1,7 +1,7 @@
 """The estimator's filter: an EKF over the pose plus what the research document assumed
 away.
 
-State s = [x, y, yaw, k, c, bx, by] (see ``fusion.motion``, "the augmented model"):
+State s = [x, y, yaw, k, c, bx, by, asym] (derived in ``tools/derive_ekf.py``):
 
 - x, y, yaw: the axle centre, metres east/north of the datum, yaw CCW from east;
 - k: yaw-rate scale, ω = k·ω_odo. A skid-steer's effective track is wider than its
@@ -10,12 +10,20 @@ State s = [x, y, yaw, k, c, bx, by] (see ``fusion.motion``, "the augmented model
 - c: speed scale, v = c·v_odo (tyre wear, pressure, slip on the straight);
 - bx, by: the receiver's slowly wandering error, first-order Gauss–Markov with time
   constant τ and stationary variance set from the current fix sigma, so consecutive
-  fixes are not treated as independent.
+  fixes are not treated as independent;
+- asym: the left/right wheel difference, ω = k·(ω_odo − asym·v_odo/L2): the right wheel
+  reads (1 + asym/2), the left (1 − asym/2) times its true speed, so a straight drive
+  looks like a turn to the odometry; learnt from the course, chords and fixes with a
+  small random walk of its own.
 
-Prediction uses the arc motion with (c·v_odo, k·ω_odo); its Jacobians F = ∂f/∂s and
-G = ∂f/∂(v_odo, ω_odo) are written out by hand below and checked against the readable
-``motion.augmented_jacobians`` and finite differences in the tests; the FilterPy oracle
-test drives ``filterpy.kalman.ExtendedKalmanFilter`` with the same model.
+Prediction uses the arc motion with (c·v_odo, k·(ω_odo − asym·v_odo/L2)). The model is
+written once, in ``tools/derive_ekf.py``: sympy derives its Jacobians F = ∂f/∂s and
+G = ∂f/∂(v_odo, ω_odo), the covariance prediction and the measurement functions with
+their Jacobians, and prints them as ``_generated.py`` (used here) and ``_ekf_generated.h``
+(compiled into the C core). The tests check the generated Jacobians against finite
+differences, the motion against ``motion.predict_state``, and drive
+``filterpy.kalman.ExtendedKalmanFilter`` with the same model as an oracle for the filter's
+algebra.
 
 Two cores carry the same algebra behind one interface: the compiled ``_ekf7.Core``
 (``_ekf7.c``, ~0.3 µs a predict) and :class:`PyCore` below, plain floats on a flat
@@ -33,6 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _generated as _gen
+from ._generated import IASYM, IBX, IBY, IC, IK, IX, IY, IYAW, N
 from .motion import wrap_angle
 
 try:
@@ -40,12 +50,11 @@ try:
 except ImportError:  # pragma: no cover - built without a compiler
     _ekf7 = None
 
-N = 7
-IX, IY, IYAW, IK, IC, IBX, IBY = range(N)
+__all__ = ["IASYM", "IBX", "IBY", "IC", "IK", "IX", "IY", "IYAW", "N"]
 
-_sin = math.sin
-_cos = math.cos
-_exp = math.exp
+_predict = _gen.predict
+_wheel_input_covariance = _gen.wheel_input_covariance
+_document_noise = _gen.document_noise
 _isfinite = math.isfinite
 _PI = math.pi
 
@@ -54,6 +63,9 @@ _PI = math.pi
 # taking the filter somewhere it cannot come back from.
 K_RANGE = (0.2, 1.5)
 C_RANGE = (0.5, 1.5)
+# The wheel asymmetry's default bound (``filter.wheel_asymmetry_max``): a tyre or track a
+# few percent off is wear; beyond 6 % the odometry is broken, not miscalibrated.
+ASYM_MAX = 0.06
 
 
 @dataclass(slots=True)
@@ -84,6 +96,8 @@ class PyCore:
         "_I",
         "_noise",
         "_p",
+        "asym_density",
+        "asym_range",
         "bias_var",
         "c_density",
         "c_range",
@@ -105,11 +119,13 @@ class PyCore:
         self.k_density = 0.0
         self.c_density = 0.0
         self.bias_var = 0.0
+        self.asym_density = 0.0
         self.document_noise = False
         self.k_range = (-math.inf, math.inf)
         self.c_range = (-math.inf, math.inf)
+        self.asym_range = (-math.inf, math.inf)
         self._noise = (0.0, 0.0, 0.0, 0.0, 0.0)
-        self.s = [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]
+        self.s = [0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0]
         self._p = np.eye(N).ravel().tolist()
         self._I = np.eye(N)
         self.innovation: tuple[float, ...] = ()
@@ -154,7 +170,7 @@ class PyCore:
     def cov3(self) -> tuple[float, float, float, float, float, float, float, float, float]:
         """The 3×3 covariance of (x, y, yaw), row-major."""
         p = self._p
-        return (p[0], p[1], p[2], p[7], p[8], p[9], p[14], p[15], p[16])
+        return (p[0], p[1], p[2], p[N], p[N + 1], p[N + 2], p[2 * N], p[2 * N + 1], p[2 * N + 2])
 
     def copy_state(self) -> tuple[list[float], list[float]]:
         return list(self.s), list(self._p)
@@ -174,129 +190,38 @@ class PyCore:
         No time (dt ≤ 0) or a non-finite input is no motion: nothing changes."""
         if not (dt > 0.0 and _isfinite(dt) and _isfinite(v_odo + w_odo + v_left + v_right)):
             return
-        s = self.s
-        yaw, k, c = s[IYAW], s[IK], s[IC]
-        w = k * w_odo
-        half = 0.5 * w * dt
-        if half != 0.0:
-            sn_h = _sin(half)
-            sc = sn_h / half
-        else:
-            sn_h = 0.0
-            sc = 1.0
-        base = v_odo * dt * sc  # the chord per unit speed scale
-        chord = c * base
-        phi = yaw + half
-        cp = _cos(phi)
-        sp = _sin(phi)
-        dx = chord * cp
-        dy = chord * sp
-        s[IX] += dx
-        s[IY] += dy
-        yaw += w * dt
-        if yaw > _PI or yaw <= -_PI:
-            yaw = wrap_angle(yaw)
-        s[IYAW] = yaw
-        fb = _exp(-dt / self.tau_b)
-        s[IBX] *= fb
-        s[IBY] *= fb
-
-        # ∂chord/∂ω (through sinc) and the Jacobian columns for yaw, k, c.
-        if -1e-2 < half < 1e-2:
-            h2 = half * half
-            dsc = half * (-1.0 / 3.0 + h2 * (1.0 / 30.0 - h2 / 840.0))
-        else:
-            dsc = (half * _cos(half) - sn_h) / (half * half)
-        hdt = 0.5 * dt
-        dchord_dw = c * v_odo * dt * dsc * hdt
-        gw0 = cp * dchord_dw - dy * hdt  # ∂(x, y)/∂ω
-        gw1 = sp * dchord_dw + dx * hdt
-        f02 = -dy
-        f12 = dx
-        f03 = gw0 * w_odo
-        f13 = gw1 * w_odo
-        f23 = dt * w_odo
-        f04 = base * cp
-        f14 = base * sp
-        # P ← F P Fᵀ on the flat row-major list: F is the identity but for the yaw, k and
-        # c columns of the first three rows and the wander's decay, so A = F P is three
-        # row combinations and two scalings, and A Fᵀ the same on columns.
-        p = self._p
-        r2 = p[14:21]
-        r3 = p[21:28]
-        r4 = p[28:35]
-        a0 = [
-            x0 + f02 * x2 + f03 * x3 + f04 * x4
-            for x0, x2, x3, x4 in zip(p[0:7], r2, r3, r4, strict=True)
-        ]
-        a1 = [
-            x1 + f12 * x2 + f13 * x3 + f14 * x4
-            for x1, x2, x3, x4 in zip(p[7:14], r2, r3, r4, strict=True)
-        ]
-        a2 = [x2 + f23 * x3 for x2, x3 in zip(r2, r3, strict=True)]
-        a5 = [fb * x for x in p[35:42]]
-        a6 = [fb * x for x in p[42:49]]
-        P: list[float] = []
-        ext = P.extend
-        for b0, b1, b2, b3, b4, b5, b6 in (a0, a1, a2, r3, r4, a5, a6):
-            ext(
-                (
-                    b0 + f02 * b2 + f03 * b3 + f04 * b4,
-                    b1 + f12 * b2 + f13 * b3 + f14 * b4,
-                    b2 + f23 * b3,
-                    b3,
-                    b4,
-                    fb * b5,
-                    fb * b6,
-                )
-            )
-
         wheel_mps, wheel_frac, yaw_density, yaw_frac, document_sigma = self._noise
         if self.document_noise:
-            q = document_sigma * dt
-            hq = document_sigma / self.l2
-            P[0] += q * q
-            P[8] += q * q
-            P[16] += hq * hq
+            sv = svw = sw = 0.0
+            qx, qy, qyaw = _document_noise(document_sigma, self.l2, dt)
         else:
-            sl = wheel_mps + wheel_frac * abs(v_left)
-            sr = wheel_mps + wheel_frac * abs(v_right)
-            inv_dt = 1.0 / dt
-            ql = sl * sl * inv_dt
-            qr = sr * sr * inv_dt
-            inv_l2 = 1.0 / self.l2
-            sv = 0.25 * (ql + qr)
-            svw = 0.5 * (qr - ql) * inv_l2
-            wk = yaw_frac * (v_right - v_left) * inv_l2
-            sw = (ql + qr) * inv_l2 * inv_l2 + (yaw_density + wk * wk) * inv_dt
-            # G = ∂f/∂(v_odo, ω_odo): the (v, ω) columns scaled by c and k.
-            g00 = cp * dt * sc * c
-            g10 = sp * dt * sc * c
-            g01 = gw0 * k
-            g11 = gw1 * k
-            g21 = dt * k
-            m00 = sv * g00 + svw * g01
-            m01 = svw * g00 + sw * g01
-            m10 = sv * g10 + svw * g11
-            m11 = svw * g10 + sw * g11
-            q01 = g10 * m00 + g11 * m01
-            q02 = g21 * m01
-            q12 = g21 * m11
-            P[0] += g00 * m00 + g01 * m01
-            P[1] += q01
-            P[7] += q01
-            P[8] += g10 * m10 + g11 * m11
-            P[2] += q02
-            P[14] += q02
-            P[9] += q12
-            P[15] += q12
-            P[16] += g21 * g21 * sw
-        qb = self.bias_var * (1.0 - fb * fb)
-        P[24] += self.k_density * dt
-        P[32] += self.c_density * dt
-        P[40] += qb
-        P[48] += qb
-        self._p = P
+            sv, svw, sw = _wheel_input_covariance(
+                v_left, v_right, dt, self.l2, wheel_mps, wheel_frac, yaw_density, yaw_frac
+            )
+            qx = qy = qyaw = 0.0
+        s, self._p = _predict(
+            self.s,
+            self._p,
+            v_odo,
+            w_odo,
+            dt,
+            self.tau_b,
+            self.l2,
+            sv,
+            svw,
+            sw,
+            qx,
+            qy,
+            qyaw,
+            self.k_density,
+            self.c_density,
+            self.bias_var,
+            self.asym_density,
+        )
+        yaw = s[IYAW]
+        if yaw > _PI or yaw <= -_PI:
+            s[IYAW] = wrap_angle(yaw)
+        self.s = s
 
     # -- updates ------------------------------------------------------------------------
 
@@ -342,6 +267,7 @@ class PyCore:
         s[IYAW] = wrap_angle(s[IYAW])
         s[IK] = min(max(s[IK], self.k_range[0]), self.k_range[1])
         s[IC] = min(max(s[IC], self.c_range[0]), self.c_range[1])
+        s[IASYM] = min(max(s[IASYM], self.asym_range[0]), self.asym_range[1])
         IKH = self._I - K @ H
         P = IKH @ P @ IKH.T + K @ R @ K.T
         self._p = (0.5 * (P + P.T)).ravel().tolist()
@@ -357,30 +283,16 @@ class PyCore:
     ) -> bool:
         """Fuse an antenna fix (east, north) whose white error has variance r_var (m²)
         per axis; h = position of the antenna L1 ahead of the axle + the wander."""
-        s = self.s
-        l1 = self.l1
-        cy = _cos(s[IYAW])
-        sy = _sin(s[IYAW])
-        y = np.array([zx - (s[IX] + l1 * cy + s[IBX]), zy - (s[IY] + l1 * sy + s[IBY])])
-        H = np.array(
-            [
-                [1.0, 0.0, -l1 * sy, 0.0, 0.0, 1.0, 0.0],
-                [0.0, 1.0, l1 * cy, 0.0, 0.0, 0.0, 1.0],
-            ]
-        )
-        frozen = () if heading_from_position else (IYAW, IK)
-        return self._update(y, H, np.array([[r_var, 0.0], [0.0, r_var]]), gate, frozen)
+        h, H = _gen.gps_position(self.s, self.l1)
+        y = np.array([zx - h[0], zy - h[1]])
+        frozen = () if heading_from_position else (IYAW, IK, IASYM)
+        return self._update(y, np.array(H), np.array([[r_var, 0.0], [0.0, r_var]]), gate, frozen)
 
     def course_prediction(self, v_odo: float, w_odo: float) -> tuple[float, list[float]]:
-        """(h, H row) of the antenna's course over ground; see motion.course_measurement."""
-        s = self.s
-        a = s[IK] * w_odo * self.l1
-        b = s[IC] * v_odo
-        d = a * a + b * b
-        h = wrap_angle(s[IYAW] + math.atan2(a, b))
-        dk = (w_odo * self.l1 * b) / d if d > 0 else 0.0
-        dc = (-a * v_odo) / d if d > 0 else 0.0
-        return h, [0.0, 0.0, 1.0, dk, dc, 0.0, 0.0]
+        """(h, H row) of the antenna's course over ground (rad, CCW from east): the
+        direction of the antenna's velocity, yaw itself driving straight."""
+        h, row = _gen.course(self.s, self.l1, self.l2, v_odo, w_odo)
+        return wrap_angle(h), row
 
     def update_course(
         self, course: float, r_var: float, v_odo: float, w_odo: float, gate: float = math.inf
@@ -391,14 +303,9 @@ class PyCore:
         return self._update(y, np.array([row]), np.array([[r_var]]), gate)
 
     def speed_prediction(self, v_odo: float, w_odo: float) -> tuple[float, list[float]]:
-        """(h, H row) of the antenna's speed over ground; see motion.speed_measurement."""
-        s = self.s
-        a = s[IK] * w_odo * self.l1
-        b = s[IC] * v_odo
-        h = math.hypot(a, b)
-        dk = (a * w_odo * self.l1) / h if h > 0 else 0.0
-        dc = (b * v_odo) / h if h > 0 else 0.0
-        return h, [0.0, 0.0, 0.0, dk, dc, 0.0, 0.0]
+        """(h, H row) of the antenna's speed over ground (m/s): GPS measures it from the
+        carrier's Doppler shift, free of the wander, so it observes the speed scale c."""
+        return _gen.speed(self.s, self.l1, self.l2, v_odo, w_odo)
 
     def update_speed(
         self, speed: float, r_var: float, v_odo: float, w_odo: float, gate: float = math.inf
@@ -410,10 +317,9 @@ class PyCore:
 
     def update_yaw(self, yaw: float, r_var: float, gate: float = math.inf) -> bool:
         """Fuse a direct heading measurement (the A→B calibration's result)."""
-        y = np.array([wrap_angle(yaw - self.s[IYAW])])
-        row = np.zeros((1, N))
-        row[0, IYAW] = 1.0
-        return self._update(y, row, np.array([[r_var]]), gate)
+        h, row = _gen.heading(self.s)
+        y = np.array([wrap_angle(yaw - h)])
+        return self._update(y, np.array([row]), np.array([[r_var]]), gate)
 
 
 class _Filter:
@@ -431,8 +337,10 @@ class _Filter:
     k_density: float
     c_density: float
     document_noise: bool
+    asym_density: float
     k_range: tuple[float, float]
     c_range: tuple[float, float]
+    asym_range: tuple[float, float]
     set_noise: Callable[..., None]
 
     def __init__(
@@ -445,6 +353,8 @@ class _Filter:
         tau_b: float = 30.0,
         k_density: float = 0.0,
         c_density: float = 0.0,
+        asym_density: float = 0.0,
+        asym_max: float = ASYM_MAX,
     ) -> None:
         super().__init__()
         self.l2 = wheel_base
@@ -456,6 +366,8 @@ class _Filter:
         self.c_density = c_density
         self.k_range = K_RANGE
         self.c_range = C_RANGE
+        self.asym_density = asym_density
+        self.asym_range = (-asym_max, asym_max)
 
     @property
     def noise(self) -> AugmentedNoise:
@@ -474,7 +386,7 @@ class _Filter:
 
     @property
     def P(self) -> np.ndarray:
-        """The 7×7 covariance (a copy: assign it back to change it)."""
+        """The N×N covariance (a copy: assign it back to change it)."""
         return np.array(self.p_flat).reshape(N, N)
 
     @P.setter
@@ -502,6 +414,19 @@ class _Filter:
         P[IBX, IBX] = P[IBY, IBY] = bias_var
         self.P = P
 
+    def update_state(self, i: int, z: float, r_var: float) -> None:
+        """Fuse a direct measurement z (variance r_var) of state entry ``i`` — e.g. the
+        wheel asymmetry the A→B calibration implies when the odometry's turn disagrees
+        with the fix track. Rare, so done here on the covariance matrix (Joseph form)."""
+        P = self.P
+        s = np.asarray(self.s, dtype=float)
+        k = P[:, i] / (P[i, i] + r_var)
+        s = s + k * (z - s[i])
+        ikh = np.eye(N)
+        ikh[:, i] -= k
+        self.s = s.tolist()
+        self.P = ikh @ P @ ikh.T + r_var * np.outer(k, k)
+
     def restart_wander(self, bias_var: float) -> None:
         """The receiver's error changed kind (RTK float ↔ fixed): its new wander owes
         nothing to the old one. The wander restarts from zero with its own variance and
@@ -518,7 +443,11 @@ class _Filter:
         self.P = P
 
     def set_yaw(self, yaw: float, var_yaw: float) -> None:
-        """Replace the heading (set by hand): its correlations are dropped."""
+        """Replace the heading (by hand, or a reset of a heading found wrong): its
+        correlations are dropped. The wheel asymmetry keeps what it learnt: a heading
+        found wrong is often one an asymmetry not yet learnt turned away (resetting it
+        too changed nothing measurable on the simulator, and would relearn it after each
+        reset)."""
         s = self.s
         s[IYAW] = wrap_angle(yaw)
         self.s = s
@@ -530,7 +459,7 @@ class _Filter:
 
 
 class PyAugmentedEkf(_Filter, PyCore):
-    """The 7-state EKF on the pure-Python core."""
+    """The EKF on the pure-Python core."""
 
     __slots__ = ("_noise_set",)
 
@@ -538,7 +467,7 @@ class PyAugmentedEkf(_Filter, PyCore):
 if _ekf7 is not None:
 
     class CAugmentedEkf(_Filter, _ekf7.Core):
-        """The 7-state EKF on the compiled core."""
+        """The EKF on the compiled core."""
 
         __slots__ = ("_noise_set",)
 

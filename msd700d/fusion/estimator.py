@@ -33,7 +33,22 @@ from typing import Any
 
 from ..config import Config, NoiseConfig
 from ..messages import Command, GpsEpoch, GpsFix, Heading, Message, Pose, WheelSpeeds
-from .augmented import IBX, IBY, IC, IK, IX, IY, IYAW, AugmentedEkf, AugmentedNoise, N
+from ._generated import body_rates
+from .augmented import (
+    C_RANGE,
+    IASYM,
+    IBX,
+    IBY,
+    IC,
+    IK,
+    IX,
+    IY,
+    IYAW,
+    K_RANGE,
+    AugmentedEkf,
+    AugmentedNoise,
+    N,
+)
 from .autocal import AutoCalibration
 from .calibration import Calibration, CalibrationError, CalState
 from .chord import Chord, ChordTracker
@@ -41,6 +56,7 @@ from .geodesy import Datum, LocalFrame
 from .heading_watch import HeadingWatch, WatchParams
 from .history import Event, History
 from .motion import wrap_angle
+from .odometry_check import StandstillTurn
 from .yaw_gsf import GsfParams, MotionYaw
 
 _HALF_PI = 0.5 * math.pi
@@ -78,6 +94,8 @@ class Estimator:
             tau_b=cfg.gps.bias_tau_s,
             k_density=f.yaw_rate_scale_density if f.yaw_rate_scale_sigma > 0 else 0.0,
             c_density=f.speed_scale_density if f.speed_scale_sigma > 0 else 0.0,
+            asym_density=f.wheel_asymmetry_density if f.wheel_asymmetry_sigma > 0 else 0.0,
+            asym_max=f.wheel_asymmetry_max,
         )
         self.history = History(f.history_s)
         d = cfg.datum
@@ -90,6 +108,20 @@ class Estimator:
         # The scales' start (value, sigma): the config's, or an earlier run's (start_from).
         self._k0 = (cfg.filter.yaw_rate_scale, cfg.filter.yaw_rate_scale_sigma)
         self._c0 = (1.0, cfg.filter.speed_scale_sigma)
+        self._a0 = (0.0, cfg.filter.wheel_asymmetry_sigma)
+        # The learnt states' physical bounds: one sitting on its bound is reported.
+        self._bounded = [
+            (name, i, lo, hi)
+            for name, i, (lo, hi), sigma in (
+                ("yaw_rate_scale", IK, K_RANGE, f.yaw_rate_scale_sigma),
+                ("speed_scale", IC, C_RANGE, f.speed_scale_sigma),
+                ("wheel_asymmetry", IASYM, self.ekf.asym_range, f.wheel_asymmetry_sigma),
+            )
+            if sigma > 0
+        ]
+        self.at_bound: set[str] = set()
+        self.standstill = StandstillTurn()
+        self.warnings: list[tuple[str, dict[str, Any]]] = []  # for the daemon's log
         self._apply = self._apply_event
         self._chords_were_live = False
         self.stats: Counter[str] = Counter()
@@ -185,6 +217,8 @@ class Estimator:
             self.on_command(msg)
         elif isinstance(msg, Heading):
             self.on_heading(msg)
+        if self.initialised:
+            self._check_bounds(msg.t)
         return None
 
     # -- history events -------------------------------------------------------------------
@@ -238,9 +272,11 @@ class Estimator:
             self.history.append(ekf, t, "odo", (v, w, dt, vl, vr))
             if self._chords_live(t):
                 s = ekf.s
-                self.chords.on_odometry(t, s[IC] * v, s[IK] * w, dt)
+                self.chords.on_odometry(t, *body_rates(s[IK], s[IC], s[IASYM], v, w, self._l2), dt)
             ekf.predict(v, w, dt, vl, vr)
             self.stats["odometry_integrated"] += 1
+            if self.standstill.on_wheels(vl, vr, dt, self._l2):
+                self._standstill_turn(m.t)
             if self.cal.state is not CalState.IDLE:
                 self.cal.on_motion(w * dt, abs(v) * dt)
         self._last_odo_t = t
@@ -456,9 +492,12 @@ class Estimator:
         # and a yaw correction fused now instead of then moves the position by
         # (speed × period × correction), ~3 cm for a 2° correction at 1 m/s.
         turn = 0.0  # predicted by the odometry alone, not by updates since then
+        snap = self.ekf.snapshot_value
         for e in self.history.events_after(t_meas):
             if e[1] == "odo":
-                turn += self.ekf.snapshot_value(e[3], IK) * e[2][1] * e[2][2]
+                ev, ew, edt = e[2][0], e[2][1], e[2][2]
+                k, a = snap(e[3], IK), snap(e[3], IASYM)
+                turn += body_rates(k, 1.0, a, ev, ew, self._l2)[1] * edt
         z = wrap_angle(heading_to_yaw(course_deg) + turn)
         t_now = self._last_odo_t if self._last_odo_t is not None else t
         ok = self._fuse_at(t_now, "crs", (z, sigma * sigma, v, w, h.gate_nis), "course")
@@ -585,7 +624,7 @@ class Estimator:
         p = ekf.p_flat
         k = ekf.s[IK]
         my.tau_s = self.chords.tau_s  # the wander's, of this fix's regime
-        yaw = my.on_fix(t, self.chords, zx, zy, white_var, bias_var, p[IK * 8] / (k * k))
+        yaw = my.on_fix(t, self.chords, zx, zy, white_var, bias_var, p[IK * (N + 1)] / (k * k))
         if yaw is None:
             return
         self.stats["gsf_updates"] += 1
@@ -593,7 +632,7 @@ class Estimator:
             return  # its hypotheses turn with the odometry: no better than the filter's
         gvar = my.bank.var
         t_now = self._last_odo_t if self._last_odo_t is not None else t
-        reason = self.watch.on_gsf(t_now, ekf.yaw, p[IYAW * 8], yaw, gvar)
+        reason = self.watch.on_gsf(t_now, ekf.yaw, p[IYAW * (N + 1)], yaw, gvar)
         if reason is not None:
             self._reset_heading(t_now, "gsf", reason, yaw, gvar)
         else:
@@ -605,7 +644,7 @@ class Estimator:
         if self.calibrated or not self.initialised:
             return
         p = self.ekf.p_flat
-        if p[IYAW * 8] >= math.radians(self.cfg.calibration.calibrated_sigma_deg) ** 2:
+        if p[IYAW * (N + 1)] >= math.radians(self.cfg.calibration.calibrated_sigma_deg) ** 2:
             return
         self.stats["calibrated_by_sigma"] += 1
         self._mark_calibrated()
@@ -647,6 +686,7 @@ class Estimator:
         P = self.ekf.P
         sk = math.sqrt(max(float(P[IK, IK]), 0.0))
         sc = math.sqrt(max(float(P[IC, IC]), 0.0))
+        sa = math.sqrt(max(float(P[IASYM, IASYM]), 0.0))
         if f.yaw_rate_scale_sigma > 0 and sk > 0.5 * f.yaw_rate_scale_sigma:
             return None
         return {
@@ -654,6 +694,8 @@ class Estimator:
             "yaw_rate_scale_sigma": sk,
             "speed_scale": s[IC],
             "speed_scale_sigma": sc,
+            "wheel_asymmetry": s[IASYM],
+            "wheel_asymmetry_sigma": sa,
         }
 
     def start_from(self, learned: dict[str, float]) -> None:
@@ -664,11 +706,11 @@ class Estimator:
         f = self.cfg.filter
 
         def start(
-            value: float, sigma: float, cfg_value: float, cfg_sigma: float
+            value: float, sigma: float, cfg_value: float, cfg_sigma: float, floor: float = 0.05
         ) -> tuple[float, float]:
             if cfg_sigma <= 0:
                 return cfg_value, 0.0
-            return value, min(cfg_sigma, max(2.0 * sigma, 0.05))
+            return value, min(cfg_sigma, max(2.0 * sigma, floor))
 
         self._k0 = start(
             learned["yaw_rate_scale"],
@@ -679,6 +721,15 @@ class Estimator:
         self._c0 = start(
             learned["speed_scale"], learned["speed_scale_sigma"], 1.0, f.speed_scale_sigma
         )
+        if "wheel_asymmetry" in learned:  # files from before it was learnt lack it
+            # Its floor is a fifth of the configured sigma, not 0.05: that is the bound.
+            self._a0 = start(
+                learned["wheel_asymmetry"],
+                learned["wheel_asymmetry_sigma"],
+                0.0,
+                f.wheel_asymmetry_sigma,
+                0.2 * f.wheel_asymmetry_sigma,
+            )
         self.stats["started_from_learned"] += 1
 
     def _initialise(self, zx: float, zy: float, var: float, bias_var: float) -> None:
@@ -686,9 +737,9 @@ class Estimator:
         yaw = heading_to_yaw(f.initial_heading_deg)
         l1 = self.cfg.robot.gps_offset_m
         ekf = self.ekf
-        (k0, sk0), (c0, sc0) = self._k0, self._c0
+        (k0, sk0), (c0, sc0), (a0, sa0) = self._k0, self._c0, self._a0
         ekf.reset(
-            [zx - l1 * math.cos(yaw), zy - l1 * math.sin(yaw), yaw, k0, c0, 0, 0],
+            [zx - l1 * math.cos(yaw), zy - l1 * math.sin(yaw), yaw, k0, c0, 0, 0, a0],
             [
                 var,
                 var,
@@ -697,8 +748,10 @@ class Estimator:
                 sc0**2,
                 bias_var,
                 bias_var,
+                sa0**2,
             ],
         )
+        self.at_bound.clear()
         # One fix pins position + wander, not each alone: they are anti-correlated.
         P = ekf.P
         P[IX, IBX] = P[IBX, IX] = -bias_var
@@ -706,6 +759,44 @@ class Estimator:
         ekf.P = P
         self.history.clear()
         self.initialised = True
+
+    # -- what the filter must not hide ---------------------------------------------------
+
+    def _check_bounds(self, t: float) -> None:
+        """Report a learnt state that sits on its physical bound (the core holds it there):
+        counted once per arrival (``bound_hit:<name>``), listed in status ``at_bound`` while
+        it stays, and a warning for the log."""
+        s = self.ekf.s
+        for name, i, lo, hi in self._bounded:
+            v = s[i]
+            # Within 1 % of the range of a bound is on it; it has left beyond 5 %: an
+            # estimate pressing on its bound moves by a hair between clamps, and that is
+            # one arrival, not one per fix.
+            margin = (hi - lo) * (0.01 if name not in self.at_bound else 0.05)
+            on = v <= lo + margin or v >= hi - margin
+            if on and name not in self.at_bound:
+                self.at_bound.add(name)
+                self.stats[f"bound_hit:{name}"] += 1
+                self.warnings.append(
+                    (f"{name} reached its bound", {"t": t, "value": v, "bound": [lo, hi]})
+                )
+                del self.warnings[:-20]  # nobody drains them in a replay
+            elif not on and name in self.at_bound:
+                self.at_bound.discard(name)
+
+    def _standstill_turn(self, t: float) -> None:
+        """The odometry turns a standing robot: a broken sensor, counted, warned once."""
+        self.stats["odometry_turning_at_standstill"] += 1
+        if self.stats["odometry_turning_at_standstill"] == 1:
+            w = self.standstill.last_yaw_rate
+            self.warnings.append(
+                ("odometry reports turning at standstill", {"t": t, "yaw_rate_rad_s": w})
+            )
+
+    def take_warnings(self) -> list[tuple[str, dict[str, Any]]]:
+        """The warnings since the last call (message, fields), for the daemon to log."""
+        out, self.warnings = self.warnings, []
+        return out
 
     # -- commands -------------------------------------------------------------------------
 
@@ -764,6 +855,7 @@ class Estimator:
             # wheel asymmetry (value, sigma; fraction of the speed).
             self.implied_asymmetry = (result.implied_asymmetry, result.implied_asymmetry_sigma)
             self.stats["calibration_odometry_disagrees"] += 1
+            self._seed_asymmetry(result.implied_asymmetry, result.implied_asymmetry_sigma)
         yaw = result.yaw + cal.dyaw_since_b
         ekf = self.ekf
         if not ekf.update_yaw(yaw, result.sigma_yaw**2):  # pragma: no cover - gate is inf
@@ -771,6 +863,20 @@ class Estimator:
         self.history.clear()
         self.watch.clear()
         self._mark_calibrated()
+
+    def _seed_asymmetry(self, value: float, sigma: float | None) -> None:
+        """Fuse the asymmetry the calibration's disagreement implies as a measurement of
+        the state (it is learnt: the course and the fixes go on refining it); held in its
+        bound like any update."""
+        if sigma is None or not sigma > 0 or self.cfg.filter.wheel_asymmetry_sigma <= 0:
+            return
+        ekf = self.ekf
+        ekf.update_state(IASYM, value, sigma * sigma)
+        lo, hi = ekf.asym_range
+        s = ekf.s
+        s[IASYM] = min(max(s[IASYM], lo), hi)
+        ekf.s = s
+        self.stats["asymmetry_from_calibration"] += 1
 
     def _mark_calibrated(self) -> None:
         if not self.calibrated:
@@ -830,6 +936,16 @@ class Estimator:
         st["auto"] = self.auto.status()
         return st
 
+    def _standstill_status(self) -> dict[str, Any] | None:
+        n = self.stats["odometry_turning_at_standstill"]
+        if not n:
+            return None
+        w = self.standstill.last_yaw_rate
+        return {
+            "windows": n,
+            "last_yaw_rate_deg_s": None if w is None else round(math.degrees(w), 2),
+        }
+
     def _heading_status(self) -> dict[str, Any]:
         my = self.motion_yaw
         w = self.watch.status(self._last_odo_t if self._last_odo_t is not None else self.last_fix_t)
@@ -861,6 +977,10 @@ class Estimator:
             "yaw_rate_scale": round(s[IK], 4),
             "effective_track_m": round(self._l2 / s[IK], 4),
             "speed_scale": round(s[IC], 4),
+            "wheel_asymmetry": round(s[IASYM], 5),
+            "sigma_wheel_asymmetry": round(sd(IASYM), 5),
+            "at_bound": sorted(self.at_bound),
+            "odometry_turning_at_standstill": self._standstill_status(),
             "gps_wander_m": [round(s[IBX], 3), round(s[IBY], 3)],
             "calibration": self._cal_status(),
             **self._heading_status(),
