@@ -907,7 +907,8 @@ class Estimator:
 
     def _pose(self, t: float) -> Pose:
         ekf = self.ekf
-        x, y, yaw = ekf.s[:3]
+        s = ekf.s
+        x, y, yaw = s[IX], s[IY], s[IYAW]
         frame = self.frame
         assert frame is not None  # initialised implies a frame
         lat, lon = frame.to_geodetic(x, y)
