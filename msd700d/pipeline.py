@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from .config import Config
 from .fusion.estimator import Estimator
-from .messages import Frame, GpsFix, Message, Pose
+from .messages import Frame, GpsFix, Message, Pose, WheelSpeeds
 from .protocol.control import ControlDecoder
 from .protocol.nmea import NmeaDecoder
 from .protocol.odom import DECODERS, CsvOdomDecoder, OdomDecoder
@@ -80,11 +80,18 @@ class Pipeline:
     ) -> list[Pose]:
         """The poses one frame yields; the GPS fixes it carried go to ``fixes`` if given
         (replay keeps them for its plot), every decoded message to ``seen`` (export)."""
-        poses = []
-        handle = self.estimator.handle
         msgs = self.decoders.decode(frame)
+        if not msgs:
+            return []
         if seen is not None:
             seen.extend(msgs)
+        est = self.estimator
+        if len(msgs) == 1 and type(msgs[0]) is WheelSpeeds:
+            # The one sample of an odometry line: most frames, and the only pose source.
+            pose = est.on_wheels(msgs[0])  # type: ignore[arg-type]
+            return [] if pose is None else [pose]
+        poses = []
+        handle = est.handle
         for msg in msgs:
             pose = handle(msg)
             if pose is not None:
