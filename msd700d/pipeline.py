@@ -88,7 +88,7 @@ class Pipeline:
         est = self.estimator
         if len(msgs) == 1 and type(msgs[0]) is WheelSpeeds:
             # The one sample of an odometry line: most frames, and the only pose source.
-            pose = est.on_wheels(msgs[0])  # type: ignore[arg-type]
+            pose = est.on_wheels(msgs[0])
             return [] if pose is None else [pose]
         poses = []
         handle = est.handle

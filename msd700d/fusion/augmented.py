@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -326,7 +327,10 @@ class _Filter:
     """What both cores share: construction from the model's parameters, the noise set,
     the covariance as a matrix and the rare state surgery (resets, heading by hand)."""
 
-    __slots__ = ()
+    if not TYPE_CHECKING:
+        # No instance dict on the filters; hidden from the type checker, which would
+        # otherwise refuse the attributes the cores provide (declared below).
+        __slots__ = ()
 
     # Provided by the core (declared for the type checker).
     s: list[float]
@@ -342,6 +346,7 @@ class _Filter:
     c_range: tuple[float, float]
     asym_range: tuple[float, float]
     set_noise: Callable[..., None]
+    _noise_set: AugmentedNoise
 
     def __init__(
         self,
@@ -371,11 +376,11 @@ class _Filter:
 
     @property
     def noise(self) -> AugmentedNoise:
-        return self._noise_set  # type: ignore[attr-defined]
+        return self._noise_set
 
     @noise.setter
     def noise(self, n: AugmentedNoise) -> None:
-        self._noise_set = n  # type: ignore[attr-defined]
+        self._noise_set = n
         self.set_noise(
             n.wheel_sigma_mps,
             n.wheel_sigma_frac,
@@ -466,7 +471,7 @@ class PyAugmentedEkf(_Filter, PyCore):
 
 if _ekf7 is not None:
 
-    class CAugmentedEkf(_Filter, _ekf7.Core):
+    class CAugmentedEkf(_Filter, _ekf7.Core):  # type: ignore[misc]  # no stubs for the C core
         """The EKF on the compiled core."""
 
         __slots__ = ("_noise_set",)

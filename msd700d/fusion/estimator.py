@@ -362,7 +362,7 @@ class Estimator:
         regime = m.quality if m.quality in (4, 5) else 1
         if not self.initialised:
             self._initialise(zx, zy, var, bias_var)
-            accepted = True
+            accepted: bool | None = True
         else:
             changed = self._regime_q is not None and regime != self._regime_q
             # RTK fixed <-> float <-> none, or an RTK wander more than 2 sigma more

@@ -15,7 +15,7 @@ from bisect import bisect_right
 from collections.abc import Callable
 from typing import Any
 
-from .augmented import AugmentedEkf
+from .augmented import PyAugmentedEkf as Filter  # the static type of either core
 
 # An event: [t, kind, data, snapshot before it]; kinds are applied by the caller.
 Event = list[Any]
@@ -40,7 +40,7 @@ class History:
     def oldest(self) -> float | None:
         return self._times[0] if self._times else None
 
-    def append(self, ekf: AugmentedEkf, t: float, kind: str, data: Any) -> None:
+    def append(self, ekf: Filter, t: float, kind: str, data: Any) -> None:
         """Record an event applied now (the caller applies it after this call)."""
         times = self._times
         if times and t < times[-1]:
@@ -67,12 +67,12 @@ class History:
 
     def insert(
         self,
-        ekf: AugmentedEkf,
+        ekf: Filter,
         t: float,
         kind: str,
         data: Any,
         apply: Callable[[Event, bool], Any],
-    ) -> Any:
+    ) -> bool | None:
         """Fuse an event at time ``t`` in the past (or now) and re-apply what followed.
 
         ``apply(event, first)`` applies one event to ``ekf``; ``first`` is True only for
@@ -83,7 +83,8 @@ class History:
         i = bisect_right(times, t)
         if i == len(times):
             self.append(ekf, t, kind, data)
-            return apply(self._events[-1], True)
+            first: bool | None = apply(self._events[-1], True)
+            return first
         if i == 0:
             return None
         events = self._events
@@ -91,7 +92,7 @@ class History:
         new: Event = [t, kind, data, ekf.copy_state()]
         events.insert(i, new)
         times.insert(i, t)
-        result = apply(new, True)
+        result: bool | None = apply(new, True)
         for e in events[i + 1 :]:
             e[3] = ekf.copy_state()
             apply(e, False)

@@ -48,7 +48,7 @@ def encode_pose_py(p: Pose, newline: bool = False) -> bytes:
 
 
 try:  # the same in C (protocol/_fastcodec.c), held byte for byte to this one by the tests
-    from ._fastcodec import encode_pose
+    from ._fastcodec import encode_pose as encode_pose
 except ImportError:  # pragma: no cover - built wherever a C compiler is
     encode_pose = encode_pose_py
 

@@ -109,7 +109,8 @@ class CmaEs:
 
 
 def clip(x: np.ndarray) -> np.ndarray:
-    return np.clip(x, 0.0, 1.0)
+    out: np.ndarray = np.clip(x, 0.0, 1.0)
+    return out
 
 
 def boundary_penalty(x: np.ndarray) -> float:

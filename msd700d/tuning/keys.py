@@ -160,7 +160,8 @@ def with_values(cfg: Config, values: dict[str, float]) -> Config:
     # from_dict validates the values exactly as a file's would be (checks included);
     # the rest of the config comes from cfg, not from the defaults.
     checked = from_dict(data)
-    return _merge(cfg, checked, data)
+    merged: Config = _merge(cfg, checked, data)
+    return merged
 
 
 def _merge(base: Any, new: Any, data: dict[str, Any]) -> Any:

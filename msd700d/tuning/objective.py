@@ -149,14 +149,15 @@ def score(
     if objective not in OBJECTIVES:
         raise ValueError(f"unknown objective {objective!r}; known: {', '.join(OBJECTIVES)}")
     if objective == "innovations":
-        return _result(objective, *_run(decoded, cfg, None))
+        est, held, sig_pos, sig_yaw, n_pose = _run(decoded, cfg, None)
+        return _result(objective, est, held, sig_pos, sig_yaw, n_pose)
     ho = holdout or Holdout()
     # Each fold shifts the gaps, so every stretch of the log is predicted once.
-    est, held, *sums = _run(decoded, cfg, ho)
+    est, held, sig_pos, sig_yaw, n_pose = _run(decoded, cfg, ho)
     for k in range(1, ho.folds):
         shifted = replace(ho, settle_s=ho.settle_s + k * ho.every_s / ho.folds)
         held += _run(decoded, cfg, shifted)[1]
-    return _result(objective, est, held, *sums)
+    return _result(objective, est, held, sig_pos, sig_yaw, n_pose)
 
 
 def _run(
@@ -178,7 +179,7 @@ def _run(
             if start is None and est.calibrated:
                 start = m.t + ho.settle_s
             if start is not None and m.t >= start and (m.t - start) % ho.every_s < ho.horizon_s:
-                if kind is GpsFix and est.initialised and est._fix_problem(m) is None:
+                if isinstance(m, GpsFix) and est.initialised and est._fix_problem(m) is None:
                     held.append(_predict_withheld(est, m, g.delay_s))
                 continue
         pose = handle(m)
