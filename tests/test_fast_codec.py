@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 
 from msd700d.messages import Pose
 from msd700d.protocol import odom, pose_json
-from msd700d.protocol.odom import encode_odom, nmea_checksum
+from msd700d.protocol.checksum import xor_checksum
+from msd700d.protocol.odom import encode_odom
 
 fast = pytest.importorskip("msd700d.protocol._fastcodec")
 
@@ -23,7 +24,7 @@ def test_the_codecs_in_use_are_the_compiled_ones() -> None:
 
 
 def _with_checksum(body: bytes) -> bytes:
-    return b"$%s*%02X" % (body, nmea_checksum(body))
+    return b"$%s*%02X" % (body, xor_checksum(body))
 
 
 _PIECES = [b"ODOM", b",", b"1", b"0", b"9", b".", b"-", b"+", b"e", b"inf", b" ", b"7" * 11]

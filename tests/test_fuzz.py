@@ -27,10 +27,10 @@ from hypothesis import strategies as st
 
 from msd700d.messages import GpsEpoch, GpsFix, WheelSpeeds
 from msd700d.protocol import rosserial
+from msd700d.protocol.checksum import xor_checksum
 from msd700d.protocol.control import MAX_LINE, RequestError, encode, parse_request
 from msd700d.protocol.framing import LineFramer
 from msd700d.protocol.nmea import NmeaDecoder
-from msd700d.protocol.nmea_encode import checksum
 from msd700d.protocol.odom import CsvOdomDecoder, OdomDecoder, encode_odom
 from msd700d.recording.rawlog import LogFormatError, LogStats, parse_lines
 
@@ -47,7 +47,7 @@ DATA = Path(__file__).resolve().parent / "data"
 
 def _nmea(body: str) -> bytes:
     b = body.encode()
-    return b"$%s*%02X" % (b, checksum(b))
+    return b"$%s*%02X" % (b, xor_checksum(b))
 
 
 SEED_NMEA = [

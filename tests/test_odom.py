@@ -8,32 +8,32 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from msd700d.protocol.checksum import xor_checksum
 from msd700d.protocol.odom import (
     DECODERS,
     CsvOdomDecoder,
     OdomDecoder,
     encode_csv,
     encode_odom,
-    nmea_checksum,
 )
 
 U32 = 2**32
 
 
 def with_checksum(body: bytes) -> bytes:
-    return b"$%s*%02X" % (body, nmea_checksum(body))
+    return b"$%s*%02X" % (body, xor_checksum(body))
 
 
 def test_checksum_matches_a_known_nmea_sentence() -> None:
     # From the NMEA 0183 literature: $GPGGA,...*47
     body = b"GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,"
-    assert nmea_checksum(body) == 0x47
+    assert xor_checksum(body) == 0x47
 
 
 def test_encode_odom_format() -> None:
     line = encode_odom(1234, 0.5, -0.25)
     assert line.startswith(b"$ODOM,1234,0.5000,-0.2500*")
-    assert int(line[-2:], 16) == nmea_checksum(line[1:-3])
+    assert int(line[-2:], 16) == xor_checksum(line[1:-3])
     assert b"\n" not in line and b"\r" not in line
     assert encode_odom(U32 + 5, 0.0, 0.0).startswith(b"$ODOM,5,")
     assert encode_csv(0.5, -0.25) == b"0.5000,-0.2500"
@@ -150,7 +150,7 @@ def test_leading_garbage_and_trailing_cr_tolerated() -> None:
     assert (ws.v_left, ws.v_right, ws.dt) == (0.25, 0.5, None)
     # lowercase checksum hex is accepted
     body = b"ODOM,27,0.2500,0.5000"
-    (ws,) = dec.decode(0.02, b"$%s*%02x" % (body, nmea_checksum(body)))
+    (ws,) = dec.decode(0.02, b"$%s*%02x" % (body, xor_checksum(body)))
     assert ws.dt == pytest.approx(0.02)
 
 

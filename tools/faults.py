@@ -53,8 +53,8 @@ sys.path.insert(0, str(ROOT))
 
 from msd700d import config as config_mod  # noqa: E402
 from msd700d.commands.replay import replay_file  # noqa: E402
+from msd700d.protocol.checksum import xor_checksum  # noqa: E402
 from msd700d.protocol.framing import LineFramer  # noqa: E402
-from msd700d.protocol.nmea_encode import checksum  # noqa: E402
 from msd700d.protocol.odom import encode_odom  # noqa: E402
 from msd700d.recording.rawlog import LogStats, read_log  # noqa: E402
 from msd700d.sim import presets, simulate  # noqa: E402
@@ -123,7 +123,7 @@ def _nmea_with_time(line: bytes, shift_s: float) -> bytes:
     m, s = divmod(rem, 60)
     fields[1] = b"%02d%02d%05.2f" % (h, m, s)
     body = b",".join(fields)
-    return b"$%s*%02X" % (body, checksum(body))
+    return b"$%s*%02X" % (body, xor_checksum(body))
 
 
 # --- ports with exact accounting ----------------------------------------------------------

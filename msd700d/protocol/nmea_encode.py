@@ -22,7 +22,6 @@ import re
 from msd700d.protocol.checksum import xor_checksum
 
 __all__ = [
-    "checksum",
     "format_lat",
     "format_lon",
     "format_time",
@@ -43,7 +42,6 @@ _FORBIDDEN = re.compile(rb"[^\x20-\x7e]|[*$]")
 
 
 # XOR of all bytes between ``$`` and ``*`` (one implementation for every codec).
-checksum = xor_checksum
 
 
 def sentence(talker: str, kind: str, fields: list[str]) -> bytes:
@@ -56,7 +54,7 @@ def sentence(talker: str, kind: str, fields: list[str]) -> bytes:
 def _sealed(body: bytes) -> bytes:
     if _FORBIDDEN.search(body) is not None:
         raise ValueError(f"field text not allowed in NMEA: {body!r}")
-    return b"$%s*%02X" % (body, checksum(body))
+    return b"$%s*%02X" % (body, xor_checksum(body))
 
 
 def _finite(name: str, value: float) -> float:

@@ -35,7 +35,6 @@ __all__ = [
     "OdomDecoder",
     "encode_csv",
     "encode_odom",
-    "nmea_checksum",
 ]
 
 _U32 = 1 << 32
@@ -57,7 +56,6 @@ _CANONICAL = re.compile(rb"\$ODOM,(\d{1,10}),([-+]?\d+\.?\d*),([-+]?\d+\.?\d*)\*
 
 
 # XOR of the characters between ``$`` and ``*``; the name is kept for this module's users.
-nmea_checksum = xor_checksum
 
 
 def canonical_odom_py(line: bytes) -> tuple[int, float, float] | None:
@@ -67,7 +65,7 @@ def canonical_odom_py(line: bytes) -> tuple[int, float, float] | None:
     if m is None:
         return None
     f_ms, f_left, f_right, hh = m.groups()
-    if int(hh, 16) != nmea_checksum(line[1:-3]):
+    if int(hh, 16) != xor_checksum(line[1:-3]):
         return None
     return int(f_ms), float(f_left), float(f_right)
 
@@ -86,7 +84,7 @@ def encode_odom(t_ms: int, v_left: float, v_right: float) -> bytes:
     so fakes can exercise the decoder's rejection.
     """
     body = b"ODOM,%d,%.4f,%.4f" % (t_ms % _U32, v_left, v_right)
-    return b"$%s*%02X" % (body, nmea_checksum(body))
+    return b"$%s*%02X" % (body, xor_checksum(body))
 
 
 def encode_csv(v_left: float, v_right: float) -> bytes:
@@ -201,7 +199,7 @@ class OdomDecoder(_LineDecoder):
             if _HEX2.fullmatch(hh) is None:
                 tally.rejected("syntax")
                 return []
-            if int(hh, 16) != nmea_checksum(body):
+            if int(hh, 16) != xor_checksum(body):
                 tally.rejected("checksum")
                 return []
         else:
