@@ -467,6 +467,48 @@ class GpsConfig:
 
 
 @dataclass(frozen=True)
+class ReceiverModelConfig:
+    """The receiver's error model (white, wander, wander time constant) learnt from the fixes."""
+
+    enabled: bool = _key(
+        True,
+        "Learn the model (false: gps.bias_fraction and gps.bias_tau_s as configured).",
+    )
+    window_s: float = _key(
+        900.0,
+        "Memory of the learning: older fixes count less, with this time constant.",
+        "s",
+        _positive,
+    )
+    min_fixes: int = _key(
+        120,
+        "Fixes seen before the learnt model replaces the configured one.",
+        "",
+        _positive,
+    )
+    prior_sd: float = _key(
+        0.7,
+        "Width of the prior around the configured model, in natural-log units of the "
+        "white and wander amplitudes and of the time constant (0.7: about a factor 2).",
+        "",
+        _positive,
+    )
+    drift_frac: float = _key(
+        0.03,
+        "Growth of the odometry's own error the learning allows for, per metre driven "
+        "(heading and speed-scale error).",
+        "",
+        _non_negative,
+    )
+    nis_window: int = _key(
+        100,
+        "Fused fixes in the status's consistency figure (mean NIS per degree of freedom).",
+        "",
+        _positive,
+    )
+
+
+@dataclass(frozen=True)
 class OdometryConfig:
     """The motor controller port."""
 
@@ -539,6 +581,43 @@ class OdometryConfig:
 
 
 @dataclass(frozen=True)
+class WheelHealthConfig:
+    """Plausibility of each wheel's reading: a side stuck while the other drives is broken."""
+
+    enabled: bool = _key(True, "Watch the wheels (false: every reading is believed).")
+    stuck_s: float = _key(
+        3.0,
+        "A side whose reading has not changed for this long while the other side moves is "
+        "implausible (longer than a pivot on one stopped track).",
+        "s",
+        _positive,
+    )
+    min_speed_mps: float = _key(
+        0.1, "The other side counts as moving from this speed on.", "m/s", _positive
+    )
+    recover_s: float = _key(
+        1.0,
+        "An implausible side is believed again after its reading has changed for this long.",
+        "s",
+        _positive,
+    )
+    fallback_sigma_mps: float = _key(
+        0.5,
+        "Speed error of the motion the fixes show, used while a side is implausible, per "
+        "wheel and averaged over 1 s (wide: the fixes must steer the pose).",
+        "m/s",
+        _positive,
+    )
+    fallback_yaw_rate_density: float = _key(
+        0.5,
+        "Growth of the heading variance per second while a side is implausible (the turns "
+        "are unknown then).",
+        "rad^2/s",
+        _positive,
+    )
+
+
+@dataclass(frozen=True)
 class OutputConfig:
     """Where fused poses go."""
 
@@ -602,7 +681,9 @@ class Config:
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     heading_aiding: HeadingAidingConfig = field(default_factory=HeadingAidingConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
+    receiver_model: ReceiverModelConfig = field(default_factory=ReceiverModelConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    wheel_health: WheelHealthConfig = field(default_factory=WheelHealthConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
     record: RecordConfig = field(default_factory=RecordConfig)

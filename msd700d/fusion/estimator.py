@@ -37,9 +37,12 @@ from .augmented import IBX, IBY, IC, IK, IX, IY, IYAW, AugmentedEkf, AugmentedNo
 from .autocal import AutoCalibration
 from .calibration import Calibration, CalibrationError, CalState
 from .chord import Chord, ChordTracker
+from .consistency import NisMonitor
 from .geodesy import Datum, LocalFrame
 from .history import Event, History
 from .motion import wrap_angle
+from .receiver_model import ReceiverModel
+from .wheel_health import FixVelocity, WheelHealth
 
 _HALF_PI = 0.5 * math.pi
 
@@ -112,6 +115,27 @@ class Estimator:
             cfg.gps.bias_tau_s,
         )
         self._chord_rejects = 0
+        rm = cfg.receiver_model
+        self.receiver = ReceiverModel(
+            cfg.gps.bias_fraction,
+            cfg.gps.bias_tau_s,
+            enabled=rm.enabled,
+            window_s=rm.window_s,
+            min_fixes=rm.min_fixes,
+            prior_sd=rm.prior_sd,
+            drift_frac=rm.drift_frac,
+        )
+        self.fix_nis = NisMonitor(rm.nis_window)
+        self._fix_nis = math.nan
+        wh = cfg.wheel_health
+        self.wheels = WheelHealth(
+            wh.stuck_s if wh.enabled else math.inf, wh.min_speed_mps, wh.recover_s
+        )
+        self.fix_velocity = FixVelocity()
+        self._wheels_were_ok = True
+        self._noise_fallback = AugmentedNoise(
+            wh.fallback_sigma_mps, 0.0, wh.fallback_yaw_rate_density, 0.0, 1.0
+        )
 
     def _new_calibration(self) -> None:
         c = self.cfg.calibration
@@ -164,7 +188,10 @@ class Estimator:
             ekf.predict(d[0], d[1], d[2], d[3], d[4])
             return None
         if kind == "pos":
-            return ekf.update_position(d[0], d[1], d[2], d[3], d[4])
+            ok = ekf.update_position(d[0], d[1], d[2], d[3], d[4])
+            if first:  # later events re-applied after it overwrite ekf.nis
+                self._fix_nis = ekf.nis
+            return ok
         if kind == "crs":
             return ekf.update_course(d[0], d[1], d[2], d[3], d[4])
         if kind == "yaw":
@@ -188,6 +215,11 @@ class Estimator:
             self.stats["odometry_zero_dt"] += 1
         else:
             vl, vr = m.v_left, m.v_right
+            ok = self.wheels.on_wheels(m.t, vl, vr)
+            if ok is not self._wheels_were_ok:
+                self._wheels_switch(ok)
+            if not ok:
+                vl = vr = self._wheels_fallback(m.t)
             v = 0.5 * (vr + vl)
             w = (vr - vl) / self._l2
             bp = self._bp
@@ -207,6 +239,27 @@ class Estimator:
         if self.auto.active:
             self.auto.on_odometry(m.t, m.v_left, m.v_right)
         return self._pose(m.t)
+
+    def _wheels_switch(self, ok: bool) -> None:
+        """A side became implausible, or plausible again: switch the noise set."""
+        self._wheels_were_ok = ok
+        if not ok:
+            self.stats[f"odometry_implausible:{self.wheels.status().split()[2]}"] += 1
+            self.chords.clear()  # its turn came from the wheels
+        self.receiver.restart()
+        self.ekf.noise = self._noise_now()
+
+    def _wheels_fallback(self, t: float) -> float:
+        """Both wheels' speed while a side is implausible: the fixes' speed along the
+        heading (so no turn: the course, or the fixes through the heading's correlation
+        with the position, steer the heading)."""
+        self.stats["odometry_fallback_steps"] += 1
+        return self.fix_velocity.along(t, self.ekf.yaw) / self.ekf.s[IC]
+
+    def _noise_now(self) -> AugmentedNoise:
+        if not self.wheels.ok:
+            return self._noise_fallback
+        return self._noise_after if self.calibrated else self._noise_before
 
     # -- GPS ------------------------------------------------------------------------------
 
@@ -250,6 +303,7 @@ class Estimator:
             self.stats["fixes_rejected"] += 1
             self.stats[f"fixes_rejected:{problem}"] += 1
             return
+        t_meas = m.t - self.cfg.gps.delay_s
         frame = self.frame
         if frame is None:
             frame = self.frame = LocalFrame(
@@ -261,11 +315,11 @@ class Estimator:
         self.stats[f"fix_sigma_from_{src}"] += 1
         g = self.cfg.gps
         var = sigma * sigma
-        bias_var = g.bias_fraction * var
-        r_white = max((1.0 - g.bias_fraction) * var, g.sigma_floor_m**2)
+        r_white, bias_var = self.receiver.variances(var, g.sigma_floor_m)
         ekf = self.ekf
         ekf.bias_var = bias_var
-        t_meas = m.t - g.delay_s
+        ekf.tau_b = self.chords.tau_s = self.receiver.tau_s
+        before = self._antennas(t_meas)
         if not self.initialised:
             self._initialise(zx, zy, var, bias_var)
             accepted = True
@@ -279,11 +333,16 @@ class Estimator:
                 accepted = ekf.update_position(zx, zy, r_white, g.gate_nis, hfp)
         if accepted:
             self.stats["fixes_used"] += 1
+            if before is not None:
+                self.fix_nis.add(self._fix_nis)
+                if self.wheels.ok:  # no dead reckoning to learn against otherwise
+                    self.receiver.on_fix(t_meas, (zx, zy), sigma, *before, self._antennas(None)[1])
             self._rejects = 0
             self._reject_since = None
             self.last_fix_t = m.t
             self.last_fix = m
             self.cal.on_fix(zx, zy)
+            self.fix_velocity.on_fix(t_meas, zx, zy)
             chord = (
                 self.chords.on_fix(t_meas, zx, zy, r_white, bias_var)
                 if self._chords_live(m.t)
@@ -307,11 +366,29 @@ class Estimator:
             # The chords' fixes are kept: they were accepted, and the reset says the filter,
             # not GPS, was wrong (a heading far off spends its fixes on resets like this).
             self.history.clear()
+            self.receiver.restart()
             self.stats["position_resets"] += 1
             self._rejects = 0
             self._reject_since = None
             self.last_fix_t = m.t
             self.last_fix = m
+
+    def _antennas(
+        self, t_meas: float | None
+    ) -> tuple[tuple[float, float], tuple[float, float]] | None:
+        """The antenna position at ``t_meas`` and now, by the filter (None: no history
+        there); ``t_meas`` None gives now twice."""
+        l1 = self.cfg.robot.gps_offset_m
+        s = self.ekf.s
+        now = (s[IX] + l1 * math.cos(s[IYAW]), s[IY] + l1 * math.sin(s[IYAW]))
+        if t_meas is None:
+            return now, now
+        e = self.history.event_before(t_meas, "odo") if self.initialised else None
+        if e is None:
+            return None
+        v = self.ekf.snapshot_value
+        x, y, yaw = v(e[3], IX), v(e[3], IY), v(e[3], IYAW)
+        return (x + l1 * math.cos(yaw), y + l1 * math.sin(yaw)), now
 
     def _heading_from_position(self, t: float) -> bool:
         """Whether a fix may correct the heading (through its correlation with position).
@@ -351,9 +428,10 @@ class Estimator:
         v, w = odo[2][0], odo[2][1]
         if abs(v) < h.min_speed_mps or abs(w) > h.max_yaw_rate_rad_s:
             return
-        if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0:
+        if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0 and self.wheels.ok:
             self._speed(speed, v, w)
         if course_deg is not None and math.isfinite(course_deg):
+            self.fix_velocity.on_course(t_meas, speed, heading_to_yaw(course_deg))
             self._course(t, t_meas, speed, course_deg, v, w)
 
     def _speed(self, speed: float, v: float, w: float) -> None:
@@ -545,6 +623,8 @@ class Estimator:
         P[IY, IBY] = P[IBY, IY] = -bias_var
         ekf.P = P
         self.history.clear()
+        self.receiver.restart()
+        self.fix_nis.clear()
         self.initialised = True
 
     # -- commands -------------------------------------------------------------------------
@@ -608,13 +688,13 @@ class Estimator:
     def _mark_calibrated(self) -> None:
         if not self.calibrated:
             self.calibrated = True
-            self.ekf.noise = self._noise_after
+            self.ekf.noise = self._noise_now()
 
     def reset(self) -> None:
         """Forget the state: wait for a fix, heading uncalibrated (the datum is kept)."""
         self.initialised = False
         self.calibrated = False
-        self.ekf.noise = self._noise_before
+        self.ekf.noise = self._noise_now()
         self.auto.stop()
         self._new_calibration()
         self.history.clear()
@@ -652,6 +732,9 @@ class Estimator:
         self.last_pose = pose
         return pose
 
+    def _sigma_now(self) -> float | None:
+        return None if self.last_fix is None else self.fix_sigma(self.last_fix)[0]
+
     def _cal_status(self) -> dict[str, Any]:
         st = self.cal.status()
         st["auto"] = self.auto.status()
@@ -675,6 +758,9 @@ class Estimator:
             "effective_track_m": round(self._l2 / s[IK], 4),
             "speed_scale": round(s[IC], 4),
             "gps_wander_m": [round(s[IBX], 3), round(s[IBY], 3)],
+            "odometry": self.wheels.status(),
+            "receiver_model": self.receiver.status(self._sigma_now()),
+            "consistency": self.fix_nis.status(),
             "calibration": self._cal_status(),
             "counters": dict(sorted(self.stats.items())),
         }

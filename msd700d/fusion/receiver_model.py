@@ -1,0 +1,244 @@
+"""The receiver's error model, learnt from its own fixes: white part, wander, time constant.
+
+The filter models a fix's error per axis as white noise plus a first-order Gauss–Markov
+wander (``fusion.augmented``: states bx, by). Its split of the fix variance σ² (from GST,
+HDOP × UERE or the config) into white ``qw·σ²`` and wander ``qb·σ²`` and the wander's
+time constant τ come from the config (``gps.bias_fraction``, ``gps.bias_tau_s``) and were
+chosen on one receiver; a receiver with more white noise, or a slower wander, is then
+fused below what its fixes allow. This module estimates (qw, qb, τ) online.
+
+What it looks at is the fixes against the filter's own dead reckoning: between two fixes
+the filter moves the antenna by what the odometry says; summing those moves (and not the
+corrections the fixes make) gives a track ``D`` whose error grows only with the odometry's
+(a fraction of the distance driven), so ``r = z − D`` is the receiver's error plus a slow
+offset. For every hypothesis (qw, qb, τ) on a log-spaced grid a two-state Kalman filter
+per axis — the wander and a random-walk offset whose noise grows with the distance driven
+(``drift_frac``) — scores how likely the residual sequence is; the log-likelihoods are
+summed with exponential forgetting over ``window_s``. The estimate is the posterior
+mean (in log space) with a Gaussian prior around the configured values, so a short run
+keeps the configured model; it is not applied before ``min_fixes`` fixes. This is
+maximum-likelihood estimation of the error model's parameters (the "innovation-based"
+adaptive filters' idea, done on a residual that the filter's own corrections do not
+colour, so the learnt model does not feed back into what it learns from); the grid
+bounds the parameters physically and says when an estimate sits at a bound.
+
+Pure and cheap: numpy over a few hundred hypotheses, once per fix (~50 µs).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+# Grid steps (ratio between neighbours) and extents around the configured values, in
+# grid steps below and above: white and wander amplitude (as a share of the fix sigma,
+# which is what GST/HDOP scale) from ~1/6 to ~3× the configured, τ from 4.6 to 200 s
+# at the default 30 s — a consumer receiver's range (issue: white 0.3–2.5 m, wander
+# 0.5–3 m, τ 10–150 s at σ ≈ 2 m).
+_AMP_STEP = 1.45
+_AMP_RANGE = (-5, 3)
+_TAU_STEP = 1.6
+_TAU_RANGE = (-4, 4)
+_FLOOR = 1e-6
+_BIG = 1e8  # the dead-reckoned track's unknown start (m²)
+_CAP = 25.0  # a residual beyond 5 sigma counts as 5 sigma: one outlier must not decide
+
+
+def _grid(center: float, step: float, lo: int, hi: int) -> np.ndarray:
+    return center * step ** np.arange(lo, hi + 1, dtype=float)
+
+
+class ReceiverModel:
+    """Learns (white share qw, wander share qb, wander τ) of the fix variance."""
+
+    def __init__(
+        self,
+        bias_fraction: float,
+        tau_s: float,
+        *,
+        enabled: bool = True,
+        window_s: float = 900.0,
+        min_fixes: int = 120,
+        prior_sd: float = 0.7,
+        drift_frac: float = 0.03,
+    ) -> None:
+        self.enabled = enabled
+        self.window_s = window_s
+        self.min_fixes = min_fixes
+        self.drift_frac = drift_frac
+        self.prior = (max(1.0 - bias_fraction, 1e-3), max(bias_fraction, 1e-3), tau_s)
+        mw0 = math.sqrt(self.prior[0])
+        mb0 = math.sqrt(self.prior[1])
+        aw = _grid(mw0, _AMP_STEP, *_AMP_RANGE)
+        ab = _grid(mb0, _AMP_STEP, *_AMP_RANGE)
+        at = _grid(tau_s, _TAU_STEP, *_TAU_RANGE)
+        w, b, t = np.meshgrid(aw, ab, at, indexing="ij")
+        self._qw = (w * w).ravel()
+        self._qb = (b * b).ravel()
+        self._tau = t.ravel()
+        self._axes = (aw * aw, ab * ab, at)
+        ln = (np.log(self._qw), np.log(self._qb), np.log(self._tau))
+        self._ln = np.stack(ln)
+        self._prior_sd = prior_sd
+        self._log_prior = self._make_prior(self.prior)
+        self.value = self.prior
+        self.learnt_from: dict[str, float] | None = None
+        self.fixes = 0
+        self._loglik = np.zeros_like(self._qw)
+        self._restart()
+
+    def _restart(self) -> None:
+        """Forget the residual track (after a position reset or a long gap)."""
+        n = len(self._qw)
+        self._st = np.zeros((4, n))  # bx, ax, by, ay
+        self._pbb = np.zeros(n)
+        self._pba = np.zeros(n)
+        self._paa = np.full(n, _BIG)
+        self._t: float | None = None
+        self._jump = (0.0, 0.0)  # the fixes' corrections so far, summed
+        self._last_post: tuple[float, float] | None = None
+
+    def restart(self) -> None:
+        """The filter's position jumped (a reset): the dead-reckoned track starts anew."""
+        self._restart()
+
+    # -- learning ---------------------------------------------------------------------------
+
+    def on_fix(
+        self,
+        t: float,
+        z: tuple[float, float],
+        sigma: float,
+        at_epoch: tuple[float, float],
+        pre: tuple[float, float],
+        post: tuple[float, float],
+    ) -> None:
+        """A fused fix ``z`` (local metres) of per-axis sigma ``sigma``: ``at_epoch`` is
+        the filter's antenna position at the fix's epoch before the update, ``pre`` and
+        ``post`` the antenna position now before and after it (their difference is the
+        correction the fix made, left out of the dead-reckoned track)."""
+        if not self.enabled:
+            return
+        if not (sigma > 0 and math.isfinite(sigma + z[0] + z[1] + post[0] + post[1])):
+            return
+        rx = z[0] - at_epoch[0] + self._jump[0]
+        ry = z[1] - at_epoch[1] + self._jump[1]
+        var = sigma * sigma
+        last = self._last_post
+        moved = 0.0 if last is None else math.hypot(pre[0] - last[0], pre[1] - last[1])
+        self._jump = (self._jump[0] + post[0] - pre[0], self._jump[1] + post[1] - pre[1])
+        self._last_post = post
+        st, pbb, pba, paa = self._st, self._pbb, self._pba, self._paa
+        first = self._t is None
+        if not first:
+            dt = t - self._t
+            if not dt > 0:
+                return
+            phi = np.exp(-dt / self._tau)
+            phi2 = phi * phi
+            st[0] *= phi
+            st[2] *= phi
+            pbb *= phi2
+            pbb += self._qb * var * (1.0 - phi2)
+            pba *= phi
+            paa += (self.drift_frac * moved) ** 2 + _FLOOR
+            self._loglik *= math.exp(-dt / self.window_s)
+        else:
+            pbb[:] = self._qb * var
+        self._t = t
+        s = pbb + 2.0 * pba + paa + self._qw * var
+        ex = rx - st[0] - st[1]
+        ey = ry - st[2] - st[3]
+        if not first:  # the first residual after a restart only places the offset
+            nx = np.minimum(ex * ex / s, _CAP)
+            ny = np.minimum(ey * ey / s, _CAP)
+            self._loglik -= np.log(s) + 0.5 * (nx + ny)
+            self.fixes += 1
+        kb = (pbb + pba) / s
+        ka = (pba + paa) / s
+        st[0] += kb * ex
+        st[1] += ka * ex
+        st[2] += kb * ey
+        st[3] += ka * ey
+        bb, ba, aa = pbb - kb * (pbb + pba), pba - kb * (pba + paa), paa - ka * (pba + paa)
+        self._pbb, self._pba, self._paa = bb, ba, aa
+        if self.fixes >= self.min_fixes:
+            self.value = self._estimate()
+
+    def _make_prior(self, center: tuple[float, ...]) -> np.ndarray:
+        """Log prior over the grid: Gaussian in log amplitude (sd ``prior_sd``; the shares
+        are squared amplitudes, hence twice that in log share) and in log τ."""
+        ln0 = np.log(np.array(center))[:, None]
+        sd = np.array([2.0, 2.0, 1.0])[:, None] * self._prior_sd
+        return -0.5 * (((self._ln - ln0) / sd) ** 2).sum(axis=0)
+
+    def _posterior(self) -> np.ndarray:
+        lp = self._loglik + self._log_prior
+        w = np.exp(lp - lp.max())
+        return w / w.sum()
+
+    def _estimate(self) -> tuple[float, float, float]:
+        m = self._ln @ self._posterior()
+        return (float(math.exp(m[0])), float(math.exp(m[1])), float(math.exp(m[2])))
+
+    # -- what the filter uses -----------------------------------------------------------
+
+    def variances(self, var: float, floor_m: float) -> tuple[float, float]:
+        """(white variance, wander variance) for a fix of total variance ``var``; the
+        white part floored at ``floor_m``²."""
+        qw, qb, _ = self.value
+        return max(qw * var, floor_m * floor_m), qb * var
+
+    @property
+    def tau_s(self) -> float:
+        return self.value[2]
+
+    def at_bound(self) -> list[str]:
+        """The parameters whose estimate sits at the edge of their physical range."""
+        out = []
+        for name, v, axis in zip(("white", "wander", "tau"), self.value, self._axes, strict=True):
+            lo, hi = float(axis[0]), float(axis[-1])
+            step = math.sqrt(float(axis[1] / axis[0]))  # half a grid step (log)
+            if v <= lo * step or v >= hi / step:
+                out.append(name)
+        return out
+
+    def status(self, sigma: float | None = None) -> dict[str, Any]:
+        qw, qb, tau = self.value
+        st: dict[str, Any] = {
+            "learning": self.enabled,
+            "fixes": self.fixes,
+            "applied": self.fixes >= self.min_fixes or self.learnt_from is not None,
+            "white_share": round(qw, 4),
+            "wander_share": round(qb, 4),
+            "wander_tau_s": round(tau, 2),
+            "at_bound": self.at_bound(),
+        }
+        if sigma is not None:
+            st["white_sigma_m"] = round(math.sqrt(qw) * sigma, 3)
+            st["wander_sigma_m"] = round(math.sqrt(qb) * sigma, 3)
+        return st
+
+    # -- what outlives a restart ------------------------------------------------------------
+
+    def learned(self) -> dict[str, float] | None:
+        """The learnt model for the learnt-state file, once it is learnt (else None)."""
+        if not self.enabled or self.fixes < self.min_fixes:
+            return None
+        qw, qb, tau = self.value
+        return {"gps_white_share": qw, "gps_wander_share": qb, "gps_wander_tau_s": tau}
+
+    def start_from(self, learned: dict[str, float]) -> None:
+        """Start from an earlier run's model: used at once, and the prior moves there
+        (with the same width), so the new run refines it rather than starting over."""
+        if not self.enabled:
+            return
+        v = (learned["gps_white_share"], learned["gps_wander_share"], learned["gps_wander_tau_s"])
+        lo = (self._axes[0][0], self._axes[1][0], self._axes[2][0])
+        hi = (self._axes[0][-1], self._axes[1][-1], self._axes[2][-1])
+        v = tuple(min(max(x, float(a)), float(b)) for x, a, b in zip(v, lo, hi, strict=True))
+        self._log_prior = self._make_prior(v)
+        self.value = (float(v[0]), float(v[1]), float(v[2]))
+        self.learnt_from = dict(learned)
