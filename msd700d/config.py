@@ -487,9 +487,9 @@ class ReceiverModelConfig:
         _positive,
     )
     prior_sd: float = _key(
-        0.7,
+        1.0,
         "Width of the prior around the configured model, in natural-log units of the "
-        "white and wander amplitudes and of the time constant (0.7: about a factor 2).",
+        "white and wander amplitudes and of the time constant (1.0: a factor e).",
         "",
         _positive,
     )

@@ -70,6 +70,39 @@ def _socket_path(args: argparse.Namespace) -> str:
     return os.environ.get("MSD700D_SOCKET", DEFAULT_SOCKET)
 
 
+def _fmt_robustness(est: dict[str, Any]) -> list[str]:
+    """The receiver model, the fixes' consistency and the wheels' plausibility."""
+    lines = []
+    rm = est.get("receiver_model")
+    if rm:
+        amps = ""
+        if "white_sigma_m" in rm:
+            amps = f" ({rm['white_sigma_m']:.2f} m / {rm['wander_sigma_m']:.2f} m)"
+        state = "learnt" if rm.get("applied") else "configured"
+        if not rm.get("learning"):
+            state = "fixed by config"
+        bound = f", AT BOUND: {', '.join(rm['at_bound'])}" if rm.get("at_bound") else ""
+        lines.append(
+            f"receiver  white {rm['white_share']:.3f} / wander {rm['wander_share']:.3f} of the "
+            f"fix variance{amps}, wander tau {rm['wander_tau_s']:.0f} s ({state}, "
+            f"{rm['fixes']} fixes{bound})"
+        )
+    c = est.get("consistency")
+    if c:
+        if c.get("nis_per_dof") is None:
+            lines.append(f"consistency  unknown yet ({c['fixes']} fixes)")
+        else:
+            lo, hi = c["band_95"]
+            lines.append(
+                f"consistency  fix NIS/dof {c['nis_per_dof']:.2f} over {c['fixes']} fixes "
+                f"(95 % band {lo:.2f}..{hi:.2f}): {c['verdict']}"
+            )
+    odo = est.get("odometry")
+    if odo:
+        lines.append(f"odometry  {odo}" + ("" if odo == "ok" else "  (pose from the fixes)"))
+    return lines
+
+
 def _fmt_status(s: dict[str, Any]) -> str:
     core = s.get("filter_core")
     lines = [
@@ -88,6 +121,7 @@ def _fmt_status(s: dict[str, Any]) -> str:
             f"learnt    yaw-rate scale {est['yaw_rate_scale']:.3f} (effective track "
             f"{est['effective_track_m']:.3f} m), speed scale {est['speed_scale']:.3f}"
         )
+    lines.extend(_fmt_robustness(est))
     learned = s.get("learned_state")
     if learned:
         if learned.get("error"):

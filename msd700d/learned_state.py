@@ -12,7 +12,12 @@ renamed over the old one), 0644::
 
     {"msd700d_learned": 1, "wheel_base_m": 0.325, "yaw_rate_scale": 0.667,
      "yaw_rate_scale_sigma": 0.012, "speed_scale": 1.0, "speed_scale_sigma": 0.0,
+     "gps_white_share": 0.31, "gps_wander_share": 0.74, "gps_wander_tau_s": 41.2,
      "saved_utc": "2026-12-13T16:20:00Z"}
+
+The ``gps_*`` fields are the receiver's learnt error model (``fusion.receiver_model``:
+white and wander shares of the fix variance, the wander's time constant), present once
+it is learnt; a file without them starts the receiver model from the config.
 
 A file for another wheel base (the robot's geometry changed), of an unknown version, or
 with values outside the filter's physical ranges is refused with the reason; the daemon
@@ -33,6 +38,10 @@ from .fusion.augmented import C_RANGE, K_RANGE
 
 VERSION = 1
 FIELDS = ("yaw_rate_scale", "yaw_rate_scale_sigma", "speed_scale", "speed_scale_sigma")
+# The receiver's learnt error model (fusion.receiver_model): present once it is learnt.
+# They describe the receiver, not the robot's geometry, but live here so one file says
+# what the daemon has learnt; a file without them is still version 1.
+RECEIVER_FIELDS = ("gps_white_share", "gps_wander_share", "gps_wander_tau_s")
 
 
 class LearnedStateError(ValueError):
@@ -68,6 +77,15 @@ def check(data: Any, wheel_base_m: float) -> dict[str, float]:
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise LearnedStateError(f"{key} = {v!r}: expected a finite number")
         out[key] = float(v)
+    present = [k for k in RECEIVER_FIELDS if k in data]
+    if present and len(present) != len(RECEIVER_FIELDS):
+        missing = ", ".join(k for k in RECEIVER_FIELDS if k not in data)
+        raise LearnedStateError(f"the receiver model is incomplete: {missing} missing")
+    for key in present:
+        v = data[key]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+            raise LearnedStateError(f"{key} = {v!r}: expected a finite number > 0")
+        out[key] = float(v)
     for key, (lo, hi) in (("yaw_rate_scale", K_RANGE), ("speed_scale", C_RANGE)):
         if not lo <= out[key] <= hi:
             raise LearnedStateError(f"{key} = {out[key]!r}: expected {lo}..{hi}")
@@ -96,6 +114,7 @@ def save(path: Path, learned: dict[str, float], wheel_base_m: float, saved_utc: 
     """Write ``learned`` atomically; OSError propagates (the caller logs and goes on)."""
     body = {"msd700d_learned": VERSION, "wheel_base_m": wheel_base_m}
     body |= {k: round(float(learned[k]), 6) for k in FIELDS}
+    body |= {k: round(float(learned[k]), 6) for k in RECEIVER_FIELDS if k in learned}
     body["saved_utc"] = saved_utc
     tmp = path.with_name(f".{path.name}.tmp")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
@@ -111,6 +130,16 @@ def save(path: Path, learned: dict[str, float], wheel_base_m: float, saved_utc: 
             os.unlink(tmp)
         raise
     fsync_dir(path.parent)  # the new name survives a power cut
+
+
+def _same(a: dict[str, float], b: dict[str, float]) -> bool:
+    """Whether two learnt states differ too little to be worth a write."""
+    if any((k in a) != (k in b) for k in RECEIVER_FIELDS):
+        return False
+    if max(abs(a[k] - b[k]) for k in FIELDS) >= 1e-3:
+        return False
+    # The receiver model moves in relative terms: 1 % of a share or of τ.
+    return all(abs(a[k] - b[k]) < 0.01 * abs(b[k]) for k in RECEIVER_FIELDS if k in a)
 
 
 class Keeper:
@@ -144,7 +173,7 @@ class Keeper:
         if learned is None or self._busy or now - self._last_t < self.every_s:
             return False
         old = self._saved
-        if old is not None and max(abs(learned[k] - old[k]) for k in FIELDS) < 1e-3:
+        if old is not None and _same(learned, old):
             return False
         self._busy = True
         self._last_t = now

@@ -80,3 +80,37 @@ def test_status_text_shows_the_learnt_scales_and_where_they_are_kept():
     assert "kept in /var/lib/msd700d/learned.json (started from it, 2 saves)" in text
     st["learned_state"] |= {"loaded": None, "error": "is not JSON"}
     assert "(NOT used: is not JSON)" in _fmt_status(st)
+
+
+def test_status_text_shows_the_receiver_model_consistency_and_a_broken_wheel():
+    est = {
+        "initialised": True,
+        "calibrated": True,
+        "receiver_model": {
+            "learning": True,
+            "fixes": 300,
+            "applied": True,
+            "white_share": 0.05,
+            "wander_share": 1.2,
+            "wander_tau_s": 96.0,
+            "at_bound": ["white"],
+            "white_sigma_m": 0.45,
+            "wander_sigma_m": 2.19,
+        },
+        "consistency": {
+            "fixes": 100,
+            "nis_per_dof": 1.62,
+            "band_95": [0.81, 1.21],
+            "verdict": "optimistic",
+        },
+        "odometry": "odometry side left implausible",
+    }
+    text = _fmt_status({"version": "0.1.0", "uptime_s": 1.0, "estimator": est})
+    assert (
+        "receiver  white 0.050 / wander 1.200 of the fix variance (0.45 m / 2.19 m), "
+        "wander tau 96 s (learnt, 300 fixes, AT BOUND: white)"
+    ) in text
+    assert "fix NIS/dof 1.62 over 100 fixes (95 % band 0.81..1.21): optimistic" in text
+    assert "odometry  odometry side left implausible  (pose from the fixes)" in text
+    est["consistency"] = {"fixes": 3, "nis_per_dof": None, "band_95": None, "verdict": "unknown"}
+    assert "consistency  unknown yet (3 fixes)" in _fmt_status({"estimator": est})

@@ -158,3 +158,38 @@ async def test_the_daemon_runs_on_with_a_refused_file(tmp_path):
         daemon.close()
         bench.close()
     assert path.read_text() == "{broken"  # nothing learnt, nothing overwritten
+
+
+RECEIVER = {"gps_white_share": 0.12, "gps_wander_share": 0.9, "gps_wander_tau_s": 75.0}
+
+
+def test_the_receiver_model_round_trips_and_is_checked(tmp_path):
+    path = tmp_path / "learned.json"
+    learned_state.save(path, GOOD | RECEIVER, 0.325, "t")
+    assert learned_state.load(path, 0.325) == GOOD | RECEIVER
+    body = json.loads(path.read_text())
+    for bad, reason in (
+        ({"gps_wander_tau_s": -3}, "gps_wander_tau_s = -3: expected a finite number > 0"),
+        ({"gps_wander_tau_s": None}, "receiver model is incomplete"),
+    ):
+        full = body | bad
+        if bad.get("gps_wander_tau_s", 0) is None:
+            del full["gps_wander_tau_s"]
+        path.write_text(json.dumps(full))
+        with pytest.raises(learned_state.LearnedStateError, match=reason):
+            learned_state.load(path, 0.325)
+    keeper = learned_state.Keeper(tmp_path / "k.json", 0.325, every_s=0.0)
+    assert keeper.due(GOOD, 0.0)
+    keeper.save(GOOD, "t")
+    assert keeper.due(GOOD | RECEIVER, 1.0)  # the model is learnt: worth a write
+    keeper.save(GOOD | RECEIVER, "t")
+    assert not keeper.due(GOOD | RECEIVER | {"gps_wander_tau_s": 75.3}, 2.0)  # < 1 %
+    assert keeper.due(GOOD | RECEIVER | {"gps_wander_tau_s": 80.0}, 3.0)
+
+
+def test_an_estimator_starts_from_the_learnt_receiver_model():
+    _, est = _run(simulate(presets.nominal(seed=5, duration_s=40)))
+    est.start_from(GOOD | RECEIVER)
+    st = est.status()["receiver_model"]
+    assert (st["white_share"], st["wander_share"], st["wander_tau_s"]) == (0.12, 0.9, 75.0)
+    assert st["applied"]

@@ -45,6 +45,9 @@ from .receiver_model import ReceiverModel
 from .wheel_health import FixVelocity, WheelHealth
 
 _HALF_PI = 0.5 * math.pi
+# Heading variances (rad²) above which it counts as lost, and below which as found again.
+_LOST_YAW_VAR = math.radians(20.0) ** 2
+_FOUND_YAW_VAR = math.radians(8.0) ** 2
 
 
 def heading_to_yaw(deg: float) -> float:
@@ -133,6 +136,7 @@ class Estimator:
         )
         self.fix_velocity = FixVelocity()
         self._wheels_were_ok = True
+        self._heading_lost = False
         self._noise_fallback = AugmentedNoise(
             wh.fallback_sigma_mps, 0.0, wh.fallback_yaw_rate_density, 0.0, 1.0
         )
@@ -219,7 +223,7 @@ class Estimator:
             if ok is not self._wheels_were_ok:
                 self._wheels_switch(ok)
             if not ok:
-                vl = vr = self._wheels_fallback(m.t)
+                vl = vr = self._wheels_fallback(m.t, vr if self.wheels.bad == 0 else vl)
             v = 0.5 * (vr + vl)
             w = (vr - vl) / self._l2
             bp = self._bp
@@ -243,22 +247,36 @@ class Estimator:
     def _wheels_switch(self, ok: bool) -> None:
         """A side became implausible, or plausible again: switch the noise set."""
         self._wheels_were_ok = ok
+        # Back from the fixes alone with the heading lost (no course kept it): trust the
+        # odometry as before a calibration until the heading is known again.
+        self._heading_lost = ok and self.ekf.cov3()[8] > _LOST_YAW_VAR
         if not ok:
             self.stats[f"odometry_implausible:{self.wheels.status().split()[2]}"] += 1
             self.chords.clear()  # its turn came from the wheels
         self.receiver.restart()
         self.ekf.noise = self._noise_now()
 
-    def _wheels_fallback(self, t: float) -> float:
-        """Both wheels' speed while a side is implausible: the fixes' speed along the
+    def _wheels_fallback(self, t: float, v_good: float) -> float:
+        """Both wheels' speed while a side is implausible: the fixes' velocity along the
         heading (so no turn: the course, or the fixes through the heading's correlation
-        with the position, steer the heading)."""
+        with the position, steer the heading). Along a heading half a turn off the
+        motion is the same backwards, so a good wheel driving one way while the fixes
+        go the other turns the heading round."""
         self.stats["odometry_fallback_steps"] += 1
-        return self.fix_velocity.along(t, self.ekf.yaw) / self.ekf.s[IC]
+        ekf = self.ekf
+        speed = self.fix_velocity.along(t, ekf.yaw)
+        if speed * v_good < 0.0 and abs(speed) > 0.3 and abs(v_good) > 0.3:
+            ekf.set_yaw(ekf.yaw + math.pi, ekf.cov3()[8])
+            self.history.clear()
+            self.stats["odometry_fallback_heading_flips"] += 1
+            speed = -speed
+        return speed / ekf.s[IC]
 
     def _noise_now(self) -> AugmentedNoise:
         if not self.wheels.ok:
             return self._noise_fallback
+        if self._heading_lost:
+            return self._noise_before
         return self._noise_after if self.calibrated else self._noise_before
 
     # -- GPS ------------------------------------------------------------------------------
@@ -333,6 +351,9 @@ class Estimator:
                 accepted = ekf.update_position(zx, zy, r_white, g.gate_nis, hfp)
         if accepted:
             self.stats["fixes_used"] += 1
+            if self._heading_lost and ekf.cov3()[8] < _FOUND_YAW_VAR:
+                self._heading_lost = False
+                ekf.noise = self._noise_now()
             if before is not None:
                 self.fix_nis.add(self._fix_nis)
                 if self.wheels.ok:  # no dead reckoning to learn against otherwise
@@ -572,7 +593,7 @@ class Estimator:
             "yaw_rate_scale_sigma": sk,
             "speed_scale": s[IC],
             "speed_scale_sigma": sc,
-        }
+        } | (self.receiver.learned() or {})
 
     def start_from(self, learned: dict[str, float]) -> None:
         """Start the scales from what an earlier run learnt (``learned()`` of that run)
@@ -597,6 +618,8 @@ class Estimator:
         self._c0 = start(
             learned["speed_scale"], learned["speed_scale_sigma"], 1.0, f.speed_scale_sigma
         )
+        if "gps_white_share" in learned:
+            self.receiver.start_from(learned)
         self.stats["started_from_learned"] += 1
 
     def _initialise(self, zx: float, zy: float, var: float, bias_var: float) -> None:

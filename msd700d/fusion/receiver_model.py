@@ -61,7 +61,7 @@ class ReceiverModel:
         enabled: bool = True,
         window_s: float = 900.0,
         min_fixes: int = 120,
-        prior_sd: float = 0.7,
+        prior_sd: float = 1.0,
         drift_frac: float = 0.03,
     ) -> None:
         self.enabled = enabled

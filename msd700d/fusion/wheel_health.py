@@ -90,7 +90,7 @@ class WheelHealth:
                         f"reads {last[side]:g} m/s unchanged for {t - changed[side]:.1f} s "
                         f"while the {SIDES[other]} wheel moves at {last[other]:.2f} m/s"
                     )
-                    self.events.append((t, SIDES[side], "implausible", reason))
+                    self._event(t, SIDES[side], "implausible", reason)
                     return False
             return True
         if changed[bad] == t:  # the bad side moves again
@@ -100,11 +100,16 @@ class WheelHealth:
             self._recovering = None
         rec = self._recovering
         if rec is not None and t - rec >= self.recover_s:
-            self.events.append((t, SIDES[bad], "plausible", f"changing again for {t - rec:.1f} s"))
+            self._event(t, SIDES[bad], "plausible", f"changing again for {t - rec:.1f} s")
             self.bad = None
             self._recovering = None
             return True
         return False
+
+    def _event(self, t: float, side: str, state: str, reason: str) -> None:
+        if len(self.events) >= 100:  # nobody drains them (a replay): keep the latest
+            del self.events[0]
+        self.events.append((t, side, state, reason))
 
     def drain(self) -> list[tuple[float, str, str, str]]:
         """The transitions since the last call (the daemon logs them)."""

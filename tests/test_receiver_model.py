@@ -1,0 +1,135 @@
+"""The receiver's error model is learnt from the fixes (fusion.receiver_model), and the
+fixes' consistency is measured (fusion.consistency)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from msd700d import config
+from msd700d.fusion.consistency import NisMonitor, chi2_quantile, mean_band
+from msd700d.fusion.estimator import Estimator
+from msd700d.fusion.receiver_model import ReceiverModel
+from msd700d.recording.replay import replay_frames
+from msd700d.sim import presets, simulate
+
+
+def _feed(model, white, wander, tau, n=900, sigma=2.0, speed=0.5, seed=1):
+    """Fixes of a robot driving east at ``speed`` whose receiver has the given error
+    model; the filter's antenna follows the true motion with a little odometry noise,
+    and each fix pulls it a part of the way (the corrections the learner must ignore)."""
+    rng = np.random.default_rng(seed)
+    phi = math.exp(-1.0 / tau)
+    b = rng.normal(0.0, wander, 2)
+    pos = np.zeros(2)
+    est = np.zeros(2)
+    for k in range(n):
+        b = phi * b + rng.normal(0.0, wander * math.sqrt(1.0 - phi * phi), 2)
+        z = pos + b + rng.normal(0.0, white, 2)
+        pre = est.copy()
+        post = pre + 0.2 * (z - pre)
+        model.on_fix(
+            float(k), (z[0], z[1]), sigma, (pre[0], pre[1]), (pre[0], pre[1]), (post[0], post[1])
+        )
+        step = np.array([speed, 0.0])
+        pos = pos + step
+        est = post + step + rng.normal(0.0, 0.005, 2)
+    return model
+
+
+@pytest.mark.parametrize(
+    ("white", "wander", "tau"),
+    [(1.2, 1.8, 30.0), (0.3, 0.5, 10.0), (2.5, 0.6, 30.0), (0.5, 2.5, 100.0)],
+)
+def test_the_learner_recovers_a_known_receiver(white, wander, tau):
+    qw, qb, t = _feed(ReceiverModel(0.7, 30.0), white, wander, tau).value
+    assert math.sqrt(qw) * 2.0 == pytest.approx(white, rel=0.2)
+    assert math.sqrt(qb) * 2.0 == pytest.approx(wander, rel=0.3)
+    assert 0.5 < t / tau < 2.0
+
+
+def test_a_short_run_keeps_the_configured_model():
+    m = _feed(ReceiverModel(0.7, 30.0, min_fixes=120), 0.3, 0.5, 10.0, n=100)
+    assert m.value == (pytest.approx(0.3), 0.7, 30.0)
+    assert m.learned() is None and not m.status()["applied"]
+
+
+def test_estimates_stay_in_their_physical_range_and_say_so_at_a_bound():
+    # A receiver far outside the range: white 10 m on a 2 m sigma, no wander at all.
+    m = _feed(ReceiverModel(0.7, 30.0), 10.0, 0.01, 30.0, n=600)
+    qw, qb, tau = m.value
+    lo_w, hi_w = m._axes[0][0], m._axes[0][-1]
+    assert lo_w <= qw <= hi_w and m._axes[1][0] <= qb <= m._axes[1][-1]
+    assert m._axes[2][0] <= tau <= m._axes[2][-1]
+    assert {"white", "wander"} <= set(m.at_bound())
+    assert m.status()["at_bound"] == m.at_bound()
+
+
+def test_the_white_part_is_floored_but_never_the_wander():
+    m = ReceiverModel(0.7, 30.0)
+    white, wander = m.variances(0.01**2, 0.3)  # an RTK sigma of 1 cm
+    assert white == pytest.approx(0.09) and wander == pytest.approx(0.7e-4)
+    white, _ = m.variances(0.01**2, 0.005)  # the floor is the config's: RTK can lower it
+    assert white == pytest.approx(0.3e-4)
+
+
+def test_a_learnt_model_starts_the_next_run():
+    first = _feed(ReceiverModel(0.7, 30.0), 0.5, 2.5, 100.0)
+    learned = first.learned()
+    assert learned is not None and set(learned) == {
+        "gps_white_share",
+        "gps_wander_share",
+        "gps_wander_tau_s",
+    }
+    second = ReceiverModel(0.7, 30.0)
+    second.start_from(learned)
+    assert second.value == pytest.approx(tuple(learned.values()))
+    assert second.status()["applied"]
+
+
+def test_non_finite_input_is_ignored():
+    m = ReceiverModel(0.7, 30.0)
+    m.on_fix(0.0, (math.nan, 0.0), 2.0, (0, 0), (0, 0), (0, 0))
+    m.on_fix(1.0, (0.0, 0.0), 0.0, (0, 0), (0, 0), (0, 0))
+    assert m.fixes == 0 and m.value == (pytest.approx(0.3), 0.7, 30.0)
+
+
+def test_chi_square_band():
+    # Wilson–Hilferty against tabulated quantiles of chi-square(200): 162.73, 241.06.
+    assert chi2_quantile(200, -1.959964) == pytest.approx(162.73, abs=0.3)
+    assert chi2_quantile(200, 1.959964) == pytest.approx(241.06, abs=0.3)
+    lo, hi = mean_band(100, 2)
+    assert lo < 1.0 < hi and hi - lo < 0.5
+
+
+def test_the_nis_monitor_tells_consistent_from_optimistic():
+    rng = np.random.default_rng(3)
+    good, bad = NisMonitor(200), NisMonitor(200)
+    for _ in range(400):
+        good.add(float(rng.chisquare(2)))
+        bad.add(4.0 * float(rng.chisquare(2)))  # innovations twice the filter's sigma
+    assert good.status()["verdict"] == "ok"
+    assert bad.status()["verdict"] == "optimistic" and bad.status()["nis_per_dof"] > 3
+    assert NisMonitor().status()["verdict"] == "unknown"
+
+
+def test_on_the_simulator_the_model_is_learnt_and_the_fixes_are_consistent():
+    sc = presets.preset("nominal", seed=7, duration_s=240)
+    run = simulate(sc)
+    cfg = config.from_dict({"datum": run.datum_section()})
+    st = replay_frames(run.frames, cfg, keep=False).estimator
+    rm = st["receiver_model"]
+    # The simulated receiver: white 1.2 m, wander 1.8 m, tau 30 s.
+    assert rm["applied"] and rm["fixes"] > 150
+    assert rm["white_sigma_m"] == pytest.approx(1.2, rel=0.3)
+    assert rm["wander_sigma_m"] == pytest.approx(1.8, rel=0.35)
+    assert 10.0 < rm["wander_tau_s"] < 90.0
+    c = st["consistency"]
+    assert c["verdict"] == "ok", c
+
+
+def test_learning_off_is_exactly_the_configured_model():
+    cfg = config.from_dict({"receiver_model": {"enabled": False}})
+    est = Estimator(cfg)
+    assert est.receiver.variances(4.0, 0.3) == (pytest.approx(4.0 * 0.3), 4.0 * 0.7)
+    assert est.receiver.tau_s == 30.0 and est.receiver.learned() is None

@@ -1,0 +1,126 @@
+"""A broken encoder is told apart from a pivot and the pose is kept from the fixes
+(fusion.wheel_health and the estimator's fallback)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from msd700d import config
+from msd700d.fusion.estimator import Estimator
+from msd700d.fusion.geodesy import Datum, LocalFrame
+from msd700d.fusion.wheel_health import FixVelocity, WheelHealth
+from msd700d.messages import GpsFix, WheelSpeeds
+
+LAT0, LON0 = -6.8915, 107.6107
+FRAME = LocalFrame(Datum(LAT0, LON0, 0.0))
+
+
+def _drive(h, t0, t1, left, right, dt=0.02):
+    out = []
+    for k in range(round((t1 - t0) / dt)):
+        t = t0 + k * dt
+        out.append(h.on_wheels(t, left(t), right(t)))
+    return out
+
+
+def _noisy(v, seed):
+    rng = np.random.default_rng(seed)
+    return lambda t: v + float(rng.normal(0.0, 0.01))
+
+
+def test_a_side_stuck_at_zero_while_the_other_drives_is_implausible_then_recovers():
+    h = WheelHealth(stuck_s=3.0, recover_s=1.0)
+    assert all(_drive(h, 0.0, 10.0, _noisy(0.8, 1), _noisy(0.8, 2)))
+    ok = _drive(h, 10.0, 20.0, lambda t: 0.0, _noisy(0.8, 3))
+    first_bad = ok.index(False)
+    assert 2.9 <= first_bad * 0.02 <= 3.1  # after the stuck time, not before
+    assert not any(ok[first_bad:])
+    assert h.status() == "odometry side left implausible" and h.onsets == 1
+    ok = _drive(h, 20.0, 25.0, _noisy(0.8, 4), _noisy(0.8, 5))
+    back = ok.index(True)
+    assert 0.9 <= back * 0.02 <= 1.1 and all(ok[back:])
+    assert h.status() == "ok"
+    events = h.drain()
+    assert [e[1:3] for e in events] == [("left", "implausible"), ("left", "plausible")]
+    assert "reads 0 m/s unchanged" in events[0][3] and h.drain() == []
+
+
+def test_a_saturated_side_is_implausible():
+    h = WheelHealth(stuck_s=3.0)
+    ok = _drive(h, 0.0, 6.0, _noisy(0.8, 1), lambda t: 2.55)
+    assert not ok[-1] and h.status() == "odometry side right implausible"
+
+
+@pytest.mark.parametrize(
+    ("left", "right"),
+    [
+        (lambda t: 0.0, lambda t: 0.0),  # standing
+        (lambda t: 0.5, lambda t: 0.5),  # a quantised constant cruise: both constant
+        (lambda t: 0.0, _noisy(0.6, 7)),  # a pivot on the left track...
+    ],
+)
+def test_standing_cruising_and_a_short_pivot_are_plausible(left, right):
+    h = WheelHealth(stuck_s=3.0)
+    assert all(_drive(h, 0.0, 2.5, left, right))  # ...of 2.5 s
+    if left(0.0) == right(0.0):
+        assert all(_drive(h, 2.5, 30.0, left, right))
+
+
+def test_fix_velocity_from_a_line_of_fixes_and_from_the_course():
+    v = FixVelocity(span_s=4.0)
+    assert v.velocity(0.0) == (0.0, 0.0)
+    for k in range(6):
+        v.on_fix(float(k), 1.0 * k, 0.5 * k)
+    assert v.velocity(5.0) == pytest.approx((1.0, 0.5))
+    assert v.along(5.0, 0.0) == pytest.approx(1.0)
+    v.on_course(5.0, 2.0, math.pi / 2)
+    assert v.velocity(6.0) == pytest.approx((0.0, 2.0), abs=1e-12)
+    assert v.velocity(9.5) == (0.0, 0.0)  # the course is stale, the fixes too
+
+
+def _fix(t, x, y):
+    lat, lon = FRAME.to_geodetic_exact(x, y)
+    return GpsFix(t=t, lat=lat, lon=lon, alt=0.0, quality=1, satellites=9, hdop=1.0)
+
+
+def test_the_estimator_falls_back_to_the_fixes_and_never_diverges():
+    """Driving east at 1 m/s, heading known; from 20 s to 80 s the left encoder reads 0.
+    The odometry alone would spin the robot at 3 rad/s; the pose must stay near the
+    fixes, the status must say which side, and the wheels count again afterwards."""
+    cfg = config.from_dict(
+        {
+            "datum": {"lat": LAT0, "lon": LON0, "alt": 0.0},
+            "filter": {"initial_heading_deg": 90.0},
+            "gps": {"delay_s": 0.0},
+        }
+    )
+    est = Estimator(cfg)
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    state = []
+    for k in range(120 * 50):
+        t = k * 0.02
+        x = 1.0 * t
+        if k % 50 == 0:
+            est.handle(_fix(t, x + rng.normal(0, 0.5), rng.normal(0, 0.5)))
+        left = 0.0 if 20.0 <= t < 80.0 else 1.0 + rng.normal(0, 0.01)
+        pose = est.handle(WheelSpeeds(t, left, 1.0 + rng.normal(0, 0.01), None if k == 0 else 0.02))
+        if pose is not None:
+            assert all(math.isfinite(v) for v in (pose.x, pose.y, pose.yaw, *pose.cov))
+            if t > 5.0:
+                worst = max(worst, math.hypot(pose.x - x, pose.y))
+        if k % 500 == 0:
+            state.append((t, est.status()["odometry"]))
+    assert worst < 4.0
+    assert dict(state)[50.0] == "odometry side left implausible"
+    assert dict(state)[110.0] == "ok"
+    assert est.stats["odometry_implausible:left"] == 1
+    assert est.stats["odometry_fallback_steps"] > 50 * 50
+    assert est.ekf.noise is est._noise_after or est.ekf.noise is est._noise_before
+
+
+def test_watching_the_wheels_can_be_switched_off():
+    cfg = config.from_dict({"wheel_health": {"enabled": False}})
+    h = Estimator(cfg).wheels
+    assert all(_drive(h, 0.0, 20.0, lambda t: 0.0, _noisy(0.8, 1)))
