@@ -22,7 +22,8 @@ adaptive filters' idea, done on a residual that the filter's own corrections do 
 colour, so the learnt model does not feed back into what it learns from); the grid
 bounds the parameters physically and says when an estimate sits at a bound.
 
-Pure and cheap: numpy over a few hundred hypotheses, once per fix (~50 µs).
+Pure and cheap: numpy over 729 hypotheses, once per fix (~0.25 ms on the development
+machine; the estimate itself every 5 s).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ _TAU_STEP = 1.6
 _TAU_RANGE = (-4, 4)
 _FLOOR = 1e-6
 _BIG = 1e8  # the dead-reckoned track's unknown start (m²)
+_ESTIMATE_EVERY_S = 5.0  # the model moves over minutes: no need to re-estimate per fix
 _CAP = 25.0  # a residual beyond 5 sigma counts as 5 sigma: one outlier must not decide
 
 
@@ -97,6 +99,7 @@ class ReceiverModel:
         self._pba = np.zeros(n)
         self._paa = np.full(n, _BIG)
         self._t: float | None = None
+        self._estimated_t = -math.inf
         self._jump = (0.0, 0.0)  # the fixes' corrections so far, summed
         self._last_post: tuple[float, float] | None = None
 
@@ -164,7 +167,8 @@ class ReceiverModel:
         st[3] += ka * ey
         bb, ba, aa = pbb - kb * (pbb + pba), pba - kb * (pba + paa), paa - ka * (pba + paa)
         self._pbb, self._pba, self._paa = bb, ba, aa
-        if self.fixes >= self.min_fixes:
+        if self.fixes >= self.min_fixes and t - self._estimated_t >= _ESTIMATE_EVERY_S:
+            self._estimated_t = t
             self.value = self._estimate()
 
     def _make_prior(self, center: tuple[float, ...]) -> np.ndarray:
