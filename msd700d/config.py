@@ -481,7 +481,7 @@ class ReceiverModelConfig:
         _positive,
     )
     min_fixes: int = _key(
-        120,
+        180,
         "Fixes seen before the learnt model replaces the configured one.",
         "",
         _positive,

@@ -133,3 +133,26 @@ def test_learning_off_is_exactly_the_configured_model():
     est = Estimator(cfg)
     assert est.receiver.variances(4.0, 0.3) == (pytest.approx(4.0 * 0.3), 4.0 * 0.7)
     assert est.receiver.tau_s == 30.0 and est.receiver.learned() is None
+
+
+def test_a_wrong_heading_is_not_learnt_as_receiver_wander():
+    """The dead reckoning runs 20° off the fixes' track (a heading calibrated wrong) on a
+    route that turns: the residuals grow like a huge slow wander, but they turn with the
+    robot, so the check says the dead reckoning is off and the model stays configured."""
+    rng = np.random.default_rng(5)
+    m = ReceiverModel(0.7, 30.0, min_fixes=60)
+    pos = np.zeros(2)
+    est = np.zeros(2)
+    off = math.radians(20.0)
+    for k in range(400):
+        heading = 0.02 * k  # a slow circle
+        step = 0.8 * np.array([math.cos(heading), math.sin(heading)])
+        z = pos + rng.normal(0.0, 1.0, 2)
+        m.on_fix(float(k), (z[0], z[1]), 2.0, (est[0], est[1]), (est[0], est[1]), (est[0], est[1]))
+        pos = pos + step
+        c, s = math.cos(off), math.sin(off)
+        est = est + np.array([c * step[0] - s * step[1], s * step[0] + c * step[1]])
+    st = m.status()
+    assert not st["dead_reckoning_ok"]
+    assert st["dead_reckoning_heading_error_deg"] == pytest.approx(-20.0, abs=4.0)
+    assert m.value == (pytest.approx(0.3), 0.7, 30.0)

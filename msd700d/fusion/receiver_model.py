@@ -22,7 +22,11 @@ adaptive filters' idea, done on a residual that the filter's own corrections do 
 colour, so the learnt model does not feed back into what it learns from); the grid
 bounds the parameters physically and says when an estimate sits at a bound.
 
-Pure and cheap: numpy over 729 hypotheses, once per fix (~0.25 ms on the development
+A dead reckoning that is itself wrong (a heading calibrated tens of degrees off) would
+pass for a huge slow wander; :class:`_DeadReckoningCheck` watches the same residuals for
+an error that turns with the robot and, while it sees one, keeps the configured model.
+
+Pure and cheap: numpy over 729 hypotheses, once per fix (~0.3 ms on the development
 machine; the estimate itself every 5 s).
 """
 
@@ -43,6 +47,16 @@ _AMP_RANGE = (-5, 3)
 _TAU_STEP = 1.6
 _TAU_RANGE = (-4, 4)
 _FLOOR = 1e-6
+# The dead reckoning's own errors, watched by a separate filter on the same residuals: a
+# speed-scale and a heading error (start sigma 10 % and 30°, slow random walks). Beyond
+# _DR_*_MAX the dead reckoning is broken (a heading calibrated wrong, a wrong wheel
+# radius) and its difference with the fixes says nothing about the receiver.
+_SCALE_VAR = 0.1**2
+_HEADING_VAR = math.radians(30.0) ** 2
+_SCALE_DENSITY = 1e-5  # 1/s
+_HEADING_DENSITY = math.radians(0.5) ** 2  # rad²/s
+_DR_SCALE_MAX = 0.05
+_DR_HEADING_MAX = math.radians(5.0)
 _BIG = 1e8  # the dead-reckoned track's unknown start (m²)
 _ESTIMATE_EVERY_S = 5.0  # the model moves over minutes: no need to re-estimate per fix
 _CAP = 25.0  # a residual beyond 5 sigma counts as 5 sigma: one outlier must not decide
@@ -50,6 +64,57 @@ _CAP = 25.0  # a residual beyond 5 sigma counts as 5 sigma: one outlier must not
 
 def _grid(center: float, step: float, lo: int, hi: int) -> np.ndarray:
     return center * step ** np.arange(lo, hi + 1, dtype=float)
+
+
+class _DeadReckoningCheck:
+    """One Kalman filter over the residuals with the current receiver model and two
+    more states, the dead reckoning's speed-scale error ε and heading error δ: the
+    residual's offset grows by [ε −δ; δ ε] · (the move), so an error that turns with
+    the robot's direction is told apart from the receiver's wander."""
+
+    __slots__ = ("P", "x")
+
+    def __init__(self) -> None:
+        self.x = np.zeros(6)  # bx, by, ax, ay, ε, δ
+        self.P = np.diag([0.0, 0.0, _BIG, _BIG, _SCALE_VAR, _HEADING_VAR])
+
+    def step(
+        self,
+        dt: float | None,
+        move: tuple[float, float],
+        r: tuple[float, float],
+        model: tuple[float, float, float],
+        var: float,
+        drift_frac: float,
+    ) -> None:
+        qw, qb, tau = model
+        x, P = self.x, self.P
+        if dt is None:
+            P[0, 0] = P[1, 1] = qb * var
+        else:
+            dx, dy = move
+            phi = math.exp(-dt / tau)
+            F = np.eye(6)
+            F[0, 0] = F[1, 1] = phi
+            F[2, 4] = F[3, 5] = dx
+            F[2, 5] = -dy
+            F[3, 4] = dy
+            x = F @ x
+            P = F @ P @ F.T
+            P[0, 0] += qb * var * (1.0 - phi * phi)
+            P[1, 1] += qb * var * (1.0 - phi * phi)
+            qa = (drift_frac * math.hypot(dx, dy)) ** 2 + _FLOOR
+            P[2, 2] += qa
+            P[3, 3] += qa
+            P[4, 4] += _SCALE_DENSITY * dt
+            P[5, 5] += _HEADING_DENSITY * dt
+        H = np.array([[1.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 1.0, 0.0, 0.0]])
+        PHt = P @ H.T
+        S = H @ PHt + qw * var * np.eye(2)
+        K = PHt @ np.linalg.inv(S)
+        x = x + K @ (np.asarray(r) - H @ x)
+        P = P - K @ PHt.T
+        self.x, self.P = x, 0.5 * (P + P.T)
 
 
 class ReceiverModel:
@@ -62,7 +127,7 @@ class ReceiverModel:
         *,
         enabled: bool = True,
         window_s: float = 900.0,
-        min_fixes: int = 120,
+        min_fixes: int = 180,
         prior_sd: float = 1.0,
         drift_frac: float = 0.03,
     ) -> None:
@@ -86,6 +151,8 @@ class ReceiverModel:
         self._prior_sd = prior_sd
         self._log_prior = self._make_prior(self.prior)
         self.value = self.prior
+        self._start = self.prior  # what is used while nothing can be learnt
+        self.dr_error = (0.0, 0.0)  # the dead reckoning's scale and heading error
         self.learnt_from: dict[str, float] | None = None
         self.fixes = 0
         self._loglik = np.zeros_like(self._qw)
@@ -100,6 +167,7 @@ class ReceiverModel:
         self._paa = np.full(n, _BIG)
         self._t: float | None = None
         self._estimated_t = -math.inf
+        self._check = _DeadReckoningCheck()
         self._jump = (0.0, 0.0)  # the fixes' corrections so far, summed
         self._last_post: tuple[float, float] | None = None
 
@@ -130,7 +198,8 @@ class ReceiverModel:
         ry = z[1] - at_epoch[1] + self._jump[1]
         var = sigma * sigma
         last = self._last_post
-        moved = 0.0 if last is None else math.hypot(pre[0] - last[0], pre[1] - last[1])
+        move = (0.0, 0.0) if last is None else (pre[0] - last[0], pre[1] - last[1])
+        moved = math.hypot(*move)
         self._jump = (self._jump[0] + post[0] - pre[0], self._jump[1] + post[1] - pre[1])
         self._last_post = post
         st, pbb, pba, paa = self._st, self._pbb, self._pba, self._paa
@@ -150,6 +219,9 @@ class ReceiverModel:
             self._loglik *= math.exp(-dt / self.window_s)
         else:
             pbb[:] = self._qb * var
+        self._check.step(
+            None if first else t - self._t, move, (rx, ry), self.value, var, self.drift_frac
+        )
         self._t = t
         s = pbb + 2.0 * pba + paa + self._qw * var
         ex = rx - st[0] - st[1]
@@ -169,7 +241,13 @@ class ReceiverModel:
         self._pbb, self._pba, self._paa = bb, ba, aa
         if self.fixes >= self.min_fixes and t - self._estimated_t >= _ESTIMATE_EVERY_S:
             self._estimated_t = t
-            self.value = self._estimate()
+            self.dr_error = (float(self._check.x[4]), float(self._check.x[5]))
+            if self.dead_reckoning_ok:
+                self.value = self._estimate()
+            else:
+                # The odometry's track and the fixes disagree beyond what a receiver
+                # does: what the residuals show is the heading, not the receiver.
+                self.value = self._start
 
     def _make_prior(self, center: tuple[float, ...]) -> np.ndarray:
         """Log prior over the grid: Gaussian in log amplitude (sd ``prior_sd``; the shares
@@ -182,6 +260,13 @@ class ReceiverModel:
         lp = self._loglik + self._log_prior
         w = np.exp(lp - lp.max())
         return w / w.sum()
+
+    @property
+    def dead_reckoning_ok(self) -> bool:
+        """Whether the filter's dead reckoning agrees with the fixes' track closely
+        enough to learn the receiver from their difference."""
+        e = self.dr_error
+        return abs(e[0]) <= _DR_SCALE_MAX and abs(e[1]) <= _DR_HEADING_MAX
 
     def _estimate(self) -> tuple[float, float, float]:
         m = self._ln @ self._posterior()
@@ -219,6 +304,12 @@ class ReceiverModel:
             "wander_share": round(qb, 4),
             "wander_tau_s": round(tau, 2),
             "at_bound": self.at_bound(),
+            # The fixes' track against the filter's dead reckoning: speed-scale error and
+            # heading error (fixes CCW of the dead reckoning). Large means the heading or
+            # the odometry is off, and the receiver model is not learnt meanwhile.
+            "dead_reckoning_scale_error": round(self.dr_error[0], 4),
+            "dead_reckoning_heading_error_deg": round(math.degrees(self.dr_error[1]), 2),
+            "dead_reckoning_ok": self.dead_reckoning_ok,
         }
         if sigma is not None:
             st["white_sigma_m"] = round(math.sqrt(qw) * sigma, 3)
@@ -244,5 +335,5 @@ class ReceiverModel:
         hi = (self._axes[0][-1], self._axes[1][-1], self._axes[2][-1])
         v = tuple(min(max(x, float(a)), float(b)) for x, a, b in zip(v, lo, hi, strict=True))
         self._log_prior = self._make_prior(v)
-        self.value = (float(v[0]), float(v[1]), float(v[2]))
+        self.value = self._start = (float(v[0]), float(v[1]), float(v[2]))
         self.learnt_from = dict(learned)
