@@ -124,3 +124,27 @@ def test_watching_the_wheels_can_be_switched_off():
     cfg = config.from_dict({"wheel_health": {"enabled": False}})
     h = Estimator(cfg).wheels
     assert all(_drive(h, 0.0, 20.0, lambda t: 0.0, _noisy(0.8, 1)))
+
+
+@pytest.mark.parametrize("seed", [4, 5])  # zero (even) and saturated (odd) encoders
+def test_a_broken_encoder_on_the_simulator_is_found_and_the_track_stays_on_gps(seed):
+    from msd700d import evaluation
+    from msd700d.recording.replay import replay_frames
+    from msd700d.sim import presets, simulate
+
+    sc = presets.preset("broken_encoder", seed=seed, duration_s=200)
+    run = simulate(sc)
+    fault = sc.odo.faults[0]
+    res = replay_frames(run.frames, config.from_dict({"datum": run.datum_section()}), keep=True)
+    c = res.estimator["counters"]
+    assert c[f"odometry_implausible:{fault.side}"] == 1
+    assert res.estimator["odometry"] == "ok"  # recovered after the fault
+    c0 = sc.clock_start_s
+    during = [p for p in res.poses if c0 + fault.start_s + 3.5 <= p.t <= c0 + fault.end_s]
+    fused = evaluation.pose_errors("fused", run, during, during[0].t)
+    gps = evaluation.gps_errors(run, run.calibration["finish"] + 1.0)
+    # During the fault: about raw GPS (the course steers the heading, spins are lost);
+    # over the run: better than raw GPS.
+    assert fused.rmse < 1.2 * gps.rmse and fused.max < 3.0 * gps.rmse
+    whole = evaluation.pose_errors("fused", run, res.poses, run.calibration["finish"] + 1.0)
+    assert whole.rmse < gps.rmse
