@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from msd700d import config
+from msd700d.commands.replay import replay_frames
 from msd700d.fusion.consistency import NisMonitor, chi2_quantile, mean_band
 from msd700d.fusion.estimator import Estimator
 from msd700d.fusion.receiver_model import ReceiverModel
-from msd700d.recording.replay import replay_frames
 from msd700d.sim import presets, simulate
 
 

@@ -15,9 +15,16 @@ import numpy as np
 import pynmea2
 import pytest
 
-from msd700d import evaluation
 from msd700d.messages import Pose
-from msd700d.sim import EncoderFault, OdometryModel, RobotModel, Scenario, presets, simulate
+from msd700d.sim import (
+    EncoderFault,
+    OdometryModel,
+    RobotModel,
+    Scenario,
+    evaluation,
+    presets,
+    simulate,
+)
 from msd700d.sim import route as rt
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
@@ -268,6 +275,9 @@ def test_evaluate_scores_a_no_manoeuvre_run_with_the_new_columns() -> None:
 def test_evaluate_options() -> None:
     assert evaluate.parse_seeds(["3000-3002", "7,9"]) == [3000, 3001, 3002, 7, 9]
     assert evaluate.parse_presets(["asymmetry,random", "rtk"]) == ["asymmetry", "random", "rtk"]
+    worlds = evaluate.parse_presets(["worlds"])
+    assert "random" in worlds and "nominal" not in worlds and len(worlds) == 13
+    assert evaluate.parse_presets(["base", "rtk"])[-1] == "rtk"
     with pytest.raises(SystemExit, match="unknown preset"):
         evaluate.parse_presets(["nope"])
     run = simulate(presets.rtk(seed=5, duration_s=60.0))
@@ -277,3 +287,30 @@ def test_evaluate_options() -> None:
     assert cfg.robot.gps_offset_m == 0.3
     assert cfg.gps.delay_s == run.scenario.operator[0][2]
     assert cfg.gps.sigma_floor_m == 0.02 and cfg.gps.uere_m == 3.0  # --set wins
+
+
+def test_sim_command_line_sets_the_new_error_sources() -> None:
+    from msd700d.commands.cli import build_parser
+    from msd700d.commands.sim import _scenario
+
+    args = build_parser().parse_args(
+        [
+            "sim",
+            "--scenario",
+            "random",
+            "--seed",
+            "5",
+            "--wheel-asymmetry",
+            "0.03",
+            "--slip",
+            "0.5",
+            "--yaw-rate-bias",
+            "0.01",
+            "--gps-wander-tau",
+            "90",
+        ]
+    )
+    sc = _scenario(args)
+    assert sc.name == "random" and sc.gps.white_sigma_m == presets.random(5).gps.white_sigma_m
+    assert sc.robot.wheel_asymmetry == 0.03 and sc.robot.slip_probability == 0.5
+    assert sc.odo.yaw_rate_bias_rad_s == 0.01 and sc.gps.wander_tau_s == 90.0

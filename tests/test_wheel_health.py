@@ -128,9 +128,8 @@ def test_watching_the_wheels_can_be_switched_off():
 
 @pytest.mark.parametrize("seed", [4, 5])  # zero (even) and saturated (odd) encoders
 def test_a_broken_encoder_on_the_simulator_is_found_and_the_track_stays_on_gps(seed):
-    from msd700d import evaluation
-    from msd700d.recording.replay import replay_frames
-    from msd700d.sim import presets, simulate
+    from msd700d.commands.replay import replay_frames
+    from msd700d.sim import evaluation, presets, simulate
 
     sc = presets.preset("broken_encoder", seed=seed, duration_s=200)
     run = simulate(sc)

@@ -36,6 +36,7 @@ import os
 import sys
 import time
 import tomllib
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -48,9 +49,9 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 from document_ekf import run_document_ekf  # noqa: E402
 
-from msd700d import config, evaluation  # noqa: E402
-from msd700d.recording.replay import replay_frames  # noqa: E402
-from msd700d.sim import SimRun, presets, simulate  # noqa: E402
+from msd700d import config  # noqa: E402
+from msd700d.commands.replay import replay_frames  # noqa: E402
+from msd700d.sim import SimRun, evaluation, presets, simulate  # noqa: E402
 
 DEFAULT_SEEDS = (101, 202, 303)
 CONFIG_ENV = "MSD700D_EVAL_CONFIG"
@@ -219,6 +220,14 @@ def _fmt(v: float | None, w: int = 6, p: int = 2) -> str:
     return f"{'—':>{w}}" if v is None or not math.isfinite(v) else f"{v:{w}.{p}f}"
 
 
+def _groups(results: list[Result], names: list[str]) -> Iterator[tuple[str, list[Result]]]:
+    """Each preset with its runs, in the order of ``names`` (presets without runs left out)."""
+    for name in names:
+        rs = [r for r in results if r.preset == name]
+        if rs:
+            yield name, rs
+
+
 def _doc(rs: list[Result], f) -> list[float]:
     return [f(r.doc) for r in rs if r.doc is not None]
 
@@ -230,10 +239,7 @@ def table(results: list[Result], names: list[str]) -> str:
         f"{'hdg°':>6} | {'fused/GPS':>9} {'oracle/GPS':>10} | {'extra':<22}"
     )
     lines = [head, "-" * len(head)]
-    for name in names:
-        rs = [r for r in results if r.preset == name]
-        if not rs:
-            continue
+    for name, rs in _groups(results, names):
         f_rmse = _mean([r.fused.rmse for r in rs])
         g_rmse = _mean([r.gps.rmse for r in rs])
         extra = ""
@@ -280,10 +286,7 @@ def robustness_table(results: list[Result], names: list[str]) -> str:
         f"{'NISfix':>7} | {'cal ≤2σ':>8} {'|err|°':>6} {'σ°':>5}"
     )
     lines = [head, "-" * len(head)]
-    for name in names:
-        rs = [r for r in results if r.preset == name]
-        if not rs:
-            continue
+    for name, rs in _groups(results, names):
         f_rmse = _mean([r.fused.rmse for r in rs])
         o_rmse = _mean([r.oracle.rmse for r in rs])
         hdg = [r.fused.heading_rmse_deg for r in rs if r.fused.heading_rmse_deg is not None]
@@ -358,9 +361,12 @@ def parse_seeds(items: list[str]) -> list[int]:
 
 
 def parse_presets(items: list[str]) -> list[str]:
-    names = [n for item in items for n in item.split(",") if n]
-    if names == ["all"]:
-        return list(presets.PRESETS)
+    groups = {
+        "all": list(presets.PRESETS),
+        "base": list(presets.BASE_PRESETS),
+        "worlds": list(presets.WORLD_PRESETS),
+    }
+    names = [g for item in items for n in item.split(",") if n for g in groups.get(n, [n])]
     unknown = [n for n in names if n not in presets.PRESETS]
     if unknown:
         raise SystemExit(
@@ -392,7 +398,8 @@ def main(argv: list[str] | None = None) -> int:
         "--presets",
         nargs="+",
         default=list(presets.BASE_PRESETS),
-        help="names, space- or comma-separated, or 'all' (default: the ten base presets)",
+        help="names, space- or comma-separated; groups: 'base' (the default: the ten the "
+        "defaults were chosen on), 'worlds' (the rest), 'all'",
     )
     ap.add_argument("--per-seed", action="store_true", help="also print one row per run")
     ap.add_argument("--jobs", type=int, default=0, help="worker processes (0: one per CPU)")
