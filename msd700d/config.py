@@ -533,10 +533,11 @@ class ReceiverModelConfig:
         "s",
         _positive,
     )
-    min_fixes: int = _key(
-        180,
-        "Fixes seen before the learnt model replaces the configured one.",
-        "",
+    min_time_s: float = _key(
+        180.0,
+        "Time of fixes seen before the learnt model replaces the configured one (a wander "
+        "of tau 30 s needs minutes to show, whatever the fix rate).",
+        "s",
         _positive,
     )
     prior_sd: float = _key(

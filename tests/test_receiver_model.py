@@ -49,7 +49,7 @@ def test_the_learner_recovers_a_known_receiver(white, wander, tau):
 
 
 def test_a_short_run_keeps_the_configured_model():
-    m = _feed(ReceiverModel(0.7, 30.0, min_fixes=120), 0.3, 0.5, 10.0, n=100)
+    m = _feed(ReceiverModel(0.7, 30.0, min_time_s=180.0), 0.3, 0.5, 10.0, n=100)
     assert m.value == (pytest.approx(0.3), 0.7, 30.0)
     assert m.learned() is None and not m.status()["applied"]
 
@@ -140,7 +140,7 @@ def test_a_wrong_heading_is_not_learnt_as_receiver_wander():
     route that turns: the residuals grow like a huge slow wander, but they turn with the
     robot, so the check says the dead reckoning is off and the model stays configured."""
     rng = np.random.default_rng(5)
-    m = ReceiverModel(0.7, 30.0, min_fixes=60)
+    m = ReceiverModel(0.7, 30.0, min_time_s=60.0)
     pos = np.zeros(2)
     est = np.zeros(2)
     off = math.radians(20.0)

@@ -125,7 +125,7 @@ class Estimator:
             cfg.gps.bias_tau_s,
             enabled=rm.enabled,
             window_s=rm.window_s,
-            min_fixes=rm.min_fixes,
+            min_time_s=rm.min_time_s,
             prior_sd=rm.prior_sd,
             drift_frac=rm.drift_frac,
         )

@@ -16,7 +16,7 @@ per axis — the wander and a random-walk offset whose noise grows with the dist
 (``drift_frac``) — scores how likely the residual sequence is; the log-likelihoods are
 summed with exponential forgetting over ``window_s``. The estimate is the posterior
 mean (in log space) with a Gaussian prior around the configured values, so a short run
-keeps the configured model; it is not applied before ``min_fixes`` fixes. This is
+keeps the configured model; it is not applied before ``min_time_s`` of fixes. This is
 maximum-likelihood estimation of the error model's parameters (the "innovation-based"
 adaptive filters' idea, done on a residual that the filter's own corrections do not
 colour, so the learnt model does not feed back into what it learns from); the grid
@@ -127,13 +127,14 @@ class ReceiverModel:
         *,
         enabled: bool = True,
         window_s: float = 900.0,
-        min_fixes: int = 180,
+        min_time_s: float = 180.0,
         prior_sd: float = 1.0,
         drift_frac: float = 0.03,
     ) -> None:
         self.enabled = enabled
         self.window_s = window_s
-        self.min_fixes = min_fixes
+        self.min_time_s = min_time_s
+        self._learnt_s = 0.0  # fix time seen, summed over restarts
         self.drift_frac = drift_frac
         self.prior = (max(1.0 - bias_fraction, 1e-3), max(bias_fraction, 1e-3), tau_s)
         mw0 = math.sqrt(self.prior[0])
@@ -216,6 +217,7 @@ class ReceiverModel:
             pbb += self._qb * var * (1.0 - phi2)
             pba *= phi
             paa += (self.drift_frac * moved) ** 2 + _FLOOR
+            self._learnt_s += dt
             self._loglik *= math.exp(-dt / self.window_s)
         else:
             pbb[:] = self._qb * var
@@ -239,7 +241,7 @@ class ReceiverModel:
         st[3] += ka * ey
         bb, ba, aa = pbb - kb * (pbb + pba), pba - kb * (pba + paa), paa - ka * (pba + paa)
         self._pbb, self._pba, self._paa = bb, ba, aa
-        if self.fixes >= self.min_fixes and t - self._estimated_t >= _ESTIMATE_EVERY_S:
+        if self.learning_done and t - self._estimated_t >= _ESTIMATE_EVERY_S:
             self._estimated_t = t
             self.dr_error = (float(self._check.x[4]), float(self._check.x[5]))
             if self.dead_reckoning_ok:
@@ -260,6 +262,11 @@ class ReceiverModel:
         lp = self._loglik + self._log_prior
         w = np.exp(lp - lp.max())
         return w / w.sum()
+
+    @property
+    def learning_done(self) -> bool:
+        """Whether enough fix time has been seen for the learnt model to be used."""
+        return self._learnt_s >= self.min_time_s
 
     @property
     def dead_reckoning_ok(self) -> bool:
@@ -299,7 +306,7 @@ class ReceiverModel:
         st: dict[str, Any] = {
             "learning": self.enabled,
             "fixes": self.fixes,
-            "applied": self.fixes >= self.min_fixes or self.learnt_from is not None,
+            "applied": self.learning_done or self.learnt_from is not None,
             "white_share": round(qw, 4),
             "wander_share": round(qb, 4),
             "wander_tau_s": round(tau, 2),
@@ -320,7 +327,7 @@ class ReceiverModel:
 
     def learned(self) -> dict[str, float] | None:
         """The learnt model for the learnt-state file, once it is learnt (else None)."""
-        if not self.enabled or self.fixes < self.min_fixes:
+        if not self.enabled or not self.learning_done:
             return None
         qw, qb, tau = self.value
         return {"gps_white_share": qw, "gps_wander_share": qb, "gps_wander_tau_s": tau}
