@@ -112,6 +112,13 @@ def test_status_text_shows_the_receiver_model_consistency_and_a_broken_wheel():
     ) in text
     assert "fix NIS/dof 1.62 over 100 fixes (95 % band 0.81..1.21): optimistic" in text
     assert "odometry  odometry side left implausible  (pose from the fixes)" in text
+    assert "the odometry's track is" not in text
+    est["receiver_model"] |= {
+        "dead_reckoning_ok": False,
+        "dead_reckoning_heading_error_deg": -21.3,
+        "dead_reckoning_scale_error": 0.012,
+    }
+    assert "track is -21.3° / +1.2 % off the fixes'" in _fmt_status({"estimator": est})
     est["consistency"] = {"fixes": 3, "nis_per_dof": None, "band_95": None, "verdict": "unknown"}
     assert "consistency  unknown yet (3 fixes)" in _fmt_status({"estimator": est})
 

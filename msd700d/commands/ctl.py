@@ -87,6 +87,13 @@ def _fmt_robustness(est: dict[str, Any]) -> list[str]:
             f"fix variance{amps}, wander tau {rm['wander_tau_s']:.0f} s ({state}, "
             f"{rm['fixes']} fixes{bound})"
         )
+        if rm.get("dead_reckoning_ok") is False:
+            lines.append(
+                "          the odometry's track is "
+                f"{rm['dead_reckoning_heading_error_deg']:+.1f}° / "
+                f"{100 * rm['dead_reckoning_scale_error']:+.1f} % off the fixes' "
+                "(heading or wheel radius wrong?): the model is not learnt meanwhile"
+            )
     c = est.get("consistency")
     if c:
         if c.get("nis_per_dof") is None:
