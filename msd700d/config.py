@@ -69,6 +69,24 @@ def _host_port(v: Any) -> str | None:
     return None
 
 
+def _foxglove(v: Any) -> str | None:
+    if v == "":
+        return None
+    bad = _host_port([v])
+    if bad is not None:
+        return '"" (off) or a "host:port" string'
+    import importlib.util
+
+    # The name "foxglove" on PyPI is also an unrelated tool: look for the SDK's core.
+    try:
+        found = importlib.util.find_spec("foxglove._foxglove_py") is not None
+    except (ImportError, ValueError):
+        found = False
+    if not found:
+        return "\"\" here: the Foxglove SDK is not installed (pip install 'msd700d[foxglove]')"
+    return None
+
+
 def _caster(v: Any) -> str | None:
     return None if not v or _host_port([v]) is None else 'empty, or "host:port"'
 
@@ -175,12 +193,38 @@ class FilterConfig:
         "1/s",
         _non_negative,
     )
+    wheel_asymmetry_sigma: float = _key(
+        0.005,
+        "1-sigma of the initial left/right wheel asymmetry a (the right wheel reads "
+        "1 + a/2, the left 1 - a/2 times its true speed, so the odometry's yaw rate is off "
+        "by a x speed / wheel_base_m: a 2 % asymmetry reads a straight at 0.7 m/s as a "
+        "2.5 deg/s turn). Learnt online from the course, chords and fixes; 0 = fixed at 0, "
+        "not learnt.",
+        "",
+        _non_negative,
+    )
+    wheel_asymmetry_density: float = _key(
+        1e-8,
+        "Random walk of the wheel asymmetry (tyre wear and pressure change it slowly).",
+        "1/s",
+        _non_negative,
+    )
+    wheel_asymmetry_max: float = _key(
+        0.06,
+        "Physical bound of |wheel asymmetry|: beyond it the odometry is broken, not "
+        "miscalibrated. An estimate on the bound is held there and reported (status "
+        "at_bound, a warning, counter bound_hit:wheel_asymmetry), as are the yaw-rate and "
+        "speed scales on theirs (0.2..1.5, 0.5..1.5).",
+        "",
+        _positive,
+    )
     learned_state_file: str = _key(
         "auto",
         "Where the daemon keeps what it learnt about the robot (the yaw-rate and speed "
-        "scales) across restarts, so the first turn after a restart does not relearn the "
-        'skid: a path; "auto" = learned.json in the systemd StateDirectory when run as '
-        'the service, else none; "" = off. Replay and sim never use it.',
+        "scales, the wheel asymmetry) across restarts, so the first turn after a restart "
+        'does not relearn the skid: a path; "auto" = learned.json in the systemd '
+        'StateDirectory when run as the service, else none; "" = off. Replay and sim '
+        "never use it.",
     )
     history_s: float = _key(
         2.0,
@@ -304,6 +348,28 @@ class CalibrationConfig:
         "deg",
         _positive,
     )
+    asymmetry_sigma: float = _key(
+        0.012,
+        "Prior 1-sigma of the left/right wheel scale difference (a fraction of the speed); "
+        "what it can turn the odometry by over the baseline enters the turn's sigma.",
+        "",
+        _non_negative,
+    )
+    max_sigma_deg: float = _key(
+        15.0,
+        "When the odometry's turn A->B disagrees with the fix track's, the track's is used; "
+        "a result less certain than this is refused instead.",
+        "deg",
+        _positive,
+    )
+    calibrated_sigma_deg: float = _key(
+        10.0,
+        "The heading counts as calibrated (poses say calibrated, noise.after is used) once "
+        "its 1-sigma is below this, however it got there: the A->B manoeuvre, set_heading, "
+        "the course, chords or the yaw estimator (an A->B baseline of 20 m gives ~7 deg).",
+        "deg",
+        _positive,
+    )
 
 
 @dataclass(frozen=True)
@@ -394,6 +460,104 @@ class HeadingAidingConfig:
         "which the drive counts as straight.",
         "rad/s",
         _positive,
+    )
+
+
+@dataclass(frozen=True)
+class HeadingWatchConfig:
+    """Heading from motion alone (a Gaussian-sum yaw estimator); resets of a wrong heading."""
+
+    window: int = _key(
+        10,
+        "Heading innovations (course, chords, compass) in the one-sided test: this many "
+        "in a row of one sign, beyond one_sided_z together, reset the heading.",
+        "",
+        _positive,
+    )
+    one_sided_z: float = _key(
+        3.5,
+        "Threshold of |sum of normalised innovations| / sqrt(window) for the one-sided "
+        "test (a consistent filter's innovations are white).",
+        "",
+        _positive,
+    )
+    distrust_after: int = _key(
+        1,
+        "After this many resets of a known heading (its course or chords rejected or one-sided) "
+        "the odometry's turns are distrusted: the "
+        "before-calibration noise set stays in use (its heading drifts one way, a wheel "
+        "asymmetry the filter has not learnt).",
+        "",
+        _positive,
+    )
+    lateral_window: int = _key(
+        50,
+        "Fixes (while driving, after calibration) whose innovation across the track is "
+        "watched: a mean leaning to one side says the odometry's turns drift.",
+        "",
+        _positive,
+    )
+    lateral_t: float = _key(
+        4.0,
+        "Standard errors from zero at which that mean distrusts the odometry's turns.",
+        "",
+        _positive,
+    )
+    lateral_min_m: float = _key(
+        0.2,
+        "The lateral test's mean must also be at least this far from zero (a cm-level RTK "
+        "track leaning by millimetres says nothing about the heading).",
+        "m",
+        _non_negative,
+    )
+    trust_hold_s: float = _key(
+        30.0, "Status says heading_trust = reset for this long after a reset.", "s", _positive
+    )
+    gsf_enabled: bool = _key(
+        True,
+        "Run the Gaussian-sum yaw estimator (a bank of EKFs over yaw hypotheses, fed by the "
+        "fixes and the odometry) while no course is fused, and reset the heading to it.",
+    )
+    gsf_models: int = _key(8, "Yaw hypotheses in the estimator's bank.", "", _positive)
+    gsf_yaw_noise_frac: float = _key(
+        0.1,
+        "Estimator: 1-sigma of the odometry turn as a fraction of it (scale, skid).",
+        "",
+        _non_negative,
+    )
+    gsf_yaw_noise_deg_per_sqrt_m: float = _key(
+        1.0,
+        "Estimator: yaw random walk per metre driven (wheel asymmetry, slip).",
+        "deg/sqrt(m)",
+        _non_negative,
+    )
+    gsf_confident_sigma_deg: float = _key(
+        10.0,
+        "The estimator's yaw is used once its composite 1-sigma is below this (on a "
+        "consumer receiver its sigma settles at 6-9 deg while driving).",
+        "deg",
+        _positive,
+    )
+    gsf_handover_ratio: float = _key(
+        2.0,
+        "The heading is reset to the confident estimator's when the filter's heading "
+        "sigma exceeds this many times the estimator's.",
+        "",
+        _positive,
+    )
+    gsf_disagree_s: float = _key(
+        10.0,
+        "The heading is reset to the confident estimator's when the two disagree beyond "
+        "heading_aiding.gate_nis for this long.",
+        "s",
+        _positive,
+    )
+    gsf_min_interval_s: float = _key(
+        0.35,
+        "Shortest time between two estimator updates (faster receivers are decimated: its "
+        "cost is per update).",
+        "s",
+        _non_negative,
     )
 
 
@@ -684,11 +848,20 @@ class OutputConfig:
         _non_negative,
     )
     nmea_udp: list[str] = _key(
-        [], 'Fused NMEA (GGA, RMC, HDT, GST) to these "host:port".', "", _host_port
+        [], 'Fused NMEA (GGA, GBS, PSRFEPE, RMC, HDT, GST) to these "host:port".', "", _host_port
     )
     nmea_serial: str = _key("", "Fused NMEA to this serial device; empty = off.")
     nmea_baud: int = _key(115200, "Baud rate of nmea_serial.", "", _positive)
     nmea_rate_hz: float = _key(10.0, "Fused NMEA rate.", "Hz", _positive)
+    foxglove: str = _key(
+        "",
+        'Serve the live view (Foxglove WebSocket protocol) on this "host:port", e.g. '
+        '"127.0.0.1:8765"; empty = off. Anyone who reaches the port sees the robot\'s '
+        "position, unauthenticated: keep 127.0.0.1 (tunnel over ssh) unless the network "
+        "is trusted. Needs the foxglove extra.",
+        "",
+        _foxglove,
+    )
 
 
 @dataclass(frozen=True)
@@ -793,6 +966,7 @@ class Config:
     bandpass: BandpassConfig = field(default_factory=BandpassConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     heading_aiding: HeadingAidingConfig = field(default_factory=HeadingAidingConfig)
+    heading_watch: HeadingWatchConfig = field(default_factory=HeadingWatchConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
     receiver_model: ReceiverModelConfig = field(default_factory=ReceiverModelConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)

@@ -123,10 +123,34 @@ def _fmt_status(s: dict[str, Any]) -> str:
         + ", heading "
         + ("calibrated" if est.get("calibrated") else "NOT calibrated")
     )
+    watch = est.get("heading_watch")
+    if est.get("initialised") and watch is not None:
+        last = watch.get("last_reset")
+        lines.append(
+            f"heading   trust {est.get('heading_trust', '?')}, {watch.get('resets', 0)} resets"
+            + (f" (last {last})" if last else "")
+            + (", odometry turns distrusted" if watch.get("odometry_turn_distrusted") else "")
+        )
     if est.get("initialised") and "yaw_rate_scale" in est:
         lines.append(
             f"learnt    yaw-rate scale {est['yaw_rate_scale']:.3f} (effective track "
             f"{est['effective_track_m']:.3f} m), speed scale {est['speed_scale']:.3f}"
+            + (
+                f", wheel asymmetry {100 * est['wheel_asymmetry']:+.2f} % "
+                f"(± {100 * est['sigma_wheel_asymmetry']:.2f} %)"
+                if "wheel_asymmetry" in est
+                else ""
+            )
+        )
+        if est.get("at_bound"):
+            lines.append(
+                "          AT BOUND (held there, check the robot): " + ", ".join(est["at_bound"])
+            )
+    turning = est.get("odometry_turning_at_standstill")
+    if turning:
+        lines.append(
+            f"odometry  reports turning at standstill ({turning['windows']} s, last "
+            f"{turning['last_yaw_rate_deg_s']} °/s): a controller or encoder fault, not learnt"
         )
     lines.extend(_fmt_robustness(est))
     learned = s.get("learned_state")

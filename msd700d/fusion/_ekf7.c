@@ -1,11 +1,14 @@
-/* The estimator's 7-state EKF core in C: the same algebra as augmented.PyCore, line for
- * line, so a predict is ~0.3 µs and an update ~0.5 µs instead of ~20 / ~55 µs in Python.
+/* The estimator's EKF core in C: the same algebra as augmented.PyCore, so a predict is
+ * ~0.3 µs and an update ~0.5 µs instead of ~20 / ~55 µs in Python.
  *
- * State s = [x, y, yaw, k, c, bx, by], covariance p (7×7, row-major). See augmented.py for
- * the model; motion.py has it written readably, and the tests hold this file to both and to
- * FilterPy. Pure like the rest of fusion/: no I/O, no clock, no allocation in the hot path
- * (only the Python objects a caller asks for). Built as an optional extension: without a
- * compiler the pure-Python core is used.
+ * The model (prediction, covariance prediction, measurement functions and Jacobians) is
+ * generated from its symbolic derivation (tools/derive_ekf.py) into _ekf_generated.h, the
+ * same expressions the Python core runs from _generated.py; this file holds what is not
+ * the model: the guards, the angle wrap, the scale bounds, the Joseph update and the
+ * Python interface. The tests hold it to FilterPy and to the Python core. Pure like the
+ * rest of fusion/: no I/O, no clock, no allocation in the hot path (only the Python
+ * objects a caller asks for). Built as an optional extension: without a compiler the
+ * pure-Python core is used.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -13,18 +16,19 @@
 #include <math.h>
 #include <string.h>
 
-#define N 7
+#include "_ekf_generated.h"
+
+#define N EKF_N
 /* π as Python's math.pi (M_PI is not standard C). */
 #define PI 3.141592653589793
-enum { IX, IY, IYAW, IK, IC, IBX, IBY };
 
 typedef struct {
     PyObject_HEAD
     double s[N];
     double p[N * N];
-    double l2, l1, tau_b, k_density, c_density, bias_var;
+    double l2, l1, tau_b, k_density, c_density, bias_var, asym_density;
     double wheel_sigma_mps, wheel_sigma_frac, yaw_rate_density, yaw_rate_frac, document_sigma;
-    double k_lo, k_hi, c_lo, c_hi;
+    double k_lo, k_hi, c_lo, c_hi, asym_lo, asym_hi;
     double nis;
     double innov[2];
     int n_innov;
@@ -67,10 +71,8 @@ static void reset_defaults(Core *self)
         self->p[i * N + i] = 1.0;
     self->tau_b = 30.0;
     self->l2 = 0.325;
-    self->k_lo = -INFINITY;
-    self->k_hi = INFINITY;
-    self->c_lo = -INFINITY;
-    self->c_hi = INFINITY;
+    self->k_lo = self->c_lo = self->asym_lo = -INFINITY;
+    self->k_hi = self->c_hi = self->asym_hi = INFINITY;
 }
 
 static PyObject *Core_new(PyTypeObject *type, PyObject *args, PyObject *kw)
@@ -94,112 +96,19 @@ static void predict(Core *self, double v_odo, double w_odo, double dt, double v_
     if (!(dt > 0.0) || !isfinite(dt) || !isfinite(v_odo) || !isfinite(w_odo) ||
         !isfinite(v_left) || !isfinite(v_right))
         return;
-    double *s = self->s;
-    double yaw = s[IYAW], k = s[IK], c = s[IC];
-    double w = k * w_odo;
-    double half = 0.5 * w * dt;
-    double sn_h, sc;
-    if (half != 0.0) {
-        sn_h = sin(half);
-        sc = sn_h / half;
-    } else {
-        sn_h = 0.0;
-        sc = 1.0;
-    }
-    double base = v_odo * dt * sc; /* the chord per unit speed scale */
-    double chord = c * base;
-    double phi = yaw + half;
-    double cp = cos(phi), sp = sin(phi);
-    double dx = chord * cp, dy = chord * sp;
-    s[IX] += dx;
-    s[IY] += dy;
-    yaw += w * dt;
+    double in[3] = {0.0, 0.0, 0.0}, q[3] = {0.0, 0.0, 0.0};
+    if (self->document_noise)
+        ekf_document_noise(self->document_sigma, self->l2, dt, q);
+    else
+        ekf_wheel_input_covariance(v_left, v_right, dt, self->l2, self->wheel_sigma_mps,
+                                   self->wheel_sigma_frac, self->yaw_rate_density,
+                                   self->yaw_rate_frac, in);
+    ekf_predict(self->s, self->p, v_odo, w_odo, dt, self->tau_b, self->l2, in[0], in[1], in[2],
+                q[0], q[1], q[2], self->k_density, self->c_density, self->bias_var,
+                self->asym_density, self->s, self->p);
+    double yaw = self->s[IYAW];
     if (yaw > PI || yaw <= -PI)
-        yaw = wrap_angle(yaw);
-    s[IYAW] = yaw;
-    double fb = exp(-dt / self->tau_b);
-    s[IBX] *= fb;
-    s[IBY] *= fb;
-
-    /* ∂chord/∂ω through sinc, then the Jacobian's yaw, k and c columns. */
-    double dsc;
-    if (-1e-2 < half && half < 1e-2) {
-        double h2 = half * half;
-        dsc = half * (-1.0 / 3.0 + h2 * (1.0 / 30.0 - h2 / 840.0));
-    } else {
-        dsc = (half * cos(half) - sn_h) / (half * half);
-    }
-    double hdt = 0.5 * dt;
-    double dchord_dw = c * v_odo * dt * dsc * hdt;
-    double gw0 = cp * dchord_dw - dy * hdt; /* ∂(x, y)/∂ω */
-    double gw1 = sp * dchord_dw + dx * hdt;
-    double f02 = -dy, f12 = dx;
-    double f03 = gw0 * w_odo, f13 = gw1 * w_odo, f23 = dt * w_odo;
-    double f04 = base * cp, f14 = base * sp;
-
-    /* P ← F P Fᵀ: F is the identity but for those columns and the wander's decay, so
-     * A = F P is three row combinations and two scalings, and A Fᵀ the same on columns. */
-    double *p = self->p;
-    double a[N * N];
-    for (int j = 0; j < N; j++) {
-        double x2 = p[2 * N + j], x3 = p[3 * N + j], x4 = p[4 * N + j];
-        a[0 * N + j] = p[0 * N + j] + f02 * x2 + f03 * x3 + f04 * x4;
-        a[1 * N + j] = p[1 * N + j] + f12 * x2 + f13 * x3 + f14 * x4;
-        a[2 * N + j] = x2 + f23 * x3;
-        a[3 * N + j] = x3;
-        a[4 * N + j] = x4;
-        a[5 * N + j] = fb * p[5 * N + j];
-        a[6 * N + j] = fb * p[6 * N + j];
-    }
-    for (int i = 0; i < N; i++) {
-        const double *b = a + i * N;
-        double *r = p + i * N;
-        r[0] = b[0] + f02 * b[2] + f03 * b[3] + f04 * b[4];
-        r[1] = b[1] + f12 * b[2] + f13 * b[3] + f14 * b[4];
-        r[2] = b[2] + f23 * b[3];
-        r[3] = b[3];
-        r[4] = b[4];
-        r[5] = fb * b[5];
-        r[6] = fb * b[6];
-    }
-
-    if (self->document_noise) {
-        double q = self->document_sigma * dt;
-        double hq = self->document_sigma / self->l2;
-        p[0] += q * q;
-        p[8] += q * q;
-        p[16] += hq * hq;
-    } else {
-        double sl = self->wheel_sigma_mps + self->wheel_sigma_frac * fabs(v_left);
-        double sr = self->wheel_sigma_mps + self->wheel_sigma_frac * fabs(v_right);
-        double inv_dt = 1.0 / dt;
-        double ql = sl * sl * inv_dt, qr = sr * sr * inv_dt;
-        double inv_l2 = 1.0 / self->l2;
-        double sv = 0.25 * (ql + qr);
-        double svw = 0.5 * (qr - ql) * inv_l2;
-        double wk = self->yaw_rate_frac * (v_right - v_left) * inv_l2;
-        double sw = (ql + qr) * inv_l2 * inv_l2 + (self->yaw_rate_density + wk * wk) * inv_dt;
-        /* G = ∂f/∂(v_odo, ω_odo): the (v, ω) columns scaled by c and k. */
-        double g00 = cp * dt * sc * c, g10 = sp * dt * sc * c;
-        double g01 = gw0 * k, g11 = gw1 * k, g21 = dt * k;
-        double m00 = sv * g00 + svw * g01, m01 = svw * g00 + sw * g01;
-        double m10 = sv * g10 + svw * g11, m11 = svw * g10 + sw * g11;
-        double q01 = g10 * m00 + g11 * m01, q02 = g21 * m01, q12 = g21 * m11;
-        p[0] += g00 * m00 + g01 * m01;
-        p[1] += q01;
-        p[7] += q01;
-        p[8] += g10 * m10 + g11 * m11;
-        p[2] += q02;
-        p[14] += q02;
-        p[9] += q12;
-        p[15] += q12;
-        p[16] += g21 * g21 * sw;
-    }
-    double qb = self->bias_var * (1.0 - fb * fb);
-    p[24] += self->k_density * dt;
-    p[32] += self->c_density * dt;
-    p[40] += qb;
-    p[48] += qb;
+        self->s[IYAW] = wrap_angle(yaw);
 }
 
 static PyObject *Core_predict(Core *self, PyObject *const *args, Py_ssize_t nargs)
@@ -273,8 +182,10 @@ static int update(Core *self, int m, const double *y, const double *H, const dou
         s[i] += acc;
     }
     s[IYAW] = wrap_angle(s[IYAW]);
+    /* The bounds are physical; the estimator reports a value that sits on one. */
     s[IK] = fmin(fmax(s[IK], self->k_lo), self->k_hi);
     s[IC] = fmin(fmax(s[IC], self->c_lo), self->c_hi);
+    s[IASYM] = fmin(fmax(s[IASYM], self->asym_lo), self->asym_hi);
 
     /* The Joseph form P ← (I − KH) P (I − KH)ᵀ + K R Kᵀ, grouped so that no N×N×N
      * product is formed (K and H have m ≤ 2 columns / rows): T = P − K (H P),
@@ -376,28 +287,20 @@ static PyObject *Core_update_position(Core *self, PyObject *const *args, Py_ssiz
     int hfp;
     if (update_args(args, nargs, kwnames, 3, a, &gate, &hfp, "update_position") < 0)
         return NULL;
-    const double *s = self->s;
-    double l1 = self->l1, cy = cos(s[IYAW]), sy = sin(s[IYAW]);
-    double y[2] = {a[0] - (s[IX] + l1 * cy + s[IBX]), a[1] - (s[IY] + l1 * sy + s[IBY])};
-    double H[2 * N] = {1.0, 0.0, -l1 * sy, 0.0, 0.0, 1.0, 0.0,
-                       0.0, 1.0, l1 * cy,  0.0, 0.0, 0.0, 1.0};
+    double h[2], H[2 * N];
+    ekf_gps_position(self->s, self->l1, h, H);
+    double y[2] = {a[0] - h[0], a[1] - h[1]};
     double R[4] = {a[2], 0.0, 0.0, a[2]};
-    static const char freeze_heading[N] = {0, 0, 1, 1, 0, 0, 0};
+    /* A Schmidt update leaves what turns the heading alone: yaw, k and the asymmetry. */
+    static const char freeze_heading[N] = {[IYAW] = 1, [IK] = 1, [IASYM] = 1};
     return PyBool_FromLong(update(self, 2, y, H, R, gate, hfp ? NULL : freeze_heading));
 }
 
 static void course_prediction(const Core *self, double v_odo, double w_odo, double *h,
                               double *row)
 {
-    const double *s = self->s;
-    double a = s[IK] * w_odo * self->l1;
-    double b = s[IC] * v_odo;
-    double d = a * a + b * b;
-    *h = wrap_angle(s[IYAW] + atan2(a, b));
-    memset(row, 0, N * sizeof(double));
-    row[IYAW] = 1.0;
-    row[IK] = d > 0 ? (w_odo * self->l1 * b) / d : 0.0;
-    row[IC] = d > 0 ? (-a * v_odo) / d : 0.0;
+    ekf_course(self->s, self->l1, self->l2, v_odo, w_odo, h, row);
+    *h = wrap_angle(*h);
 }
 
 /* The antenna's speed over ground |(c·v, k·ω·L1)| and its H row: GPS measures it from
@@ -405,13 +308,7 @@ static void course_prediction(const Core *self, double v_odo, double w_odo, doub
 static void speed_prediction(const Core *self, double v_odo, double w_odo, double *h,
                              double *row)
 {
-    const double *s = self->s;
-    double a = s[IK] * w_odo * self->l1;
-    double b = s[IC] * v_odo;
-    *h = hypot(a, b);
-    memset(row, 0, N * sizeof(double));
-    row[IK] = *h > 0 ? (a * w_odo * self->l1) / *h : 0.0;
-    row[IC] = *h > 0 ? (b * v_odo) / *h : 0.0;
+    ekf_speed(self->s, self->l1, self->l2, v_odo, w_odo, h, row);
 }
 
 /* The Python side of a 1-D measurement of the motion (course or speed over ground):
@@ -474,8 +371,9 @@ static PyObject *Core_update_yaw(Core *self, PyObject *const *args, Py_ssize_t n
     double a[2], gate;
     if (update_args(args, nargs, kwnames, 2, a, &gate, NULL, "update_yaw") < 0)
         return NULL;
-    double y = wrap_angle(a[0] - self->s[IYAW]);
-    double row[N] = {0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0};
+    double h, row[N];
+    ekf_heading(self->s, &h, row);
+    double y = wrap_angle(a[0] - h);
     return PyBool_FromLong(update(self, 1, &y, row, &a[1], gate, NULL));
 }
 
@@ -585,6 +483,8 @@ static int set_range(PyObject *value, double *lo, double *hi, const char *what)
 
 static PyObject *Core_get_k_range(Core *self, void *c) { (void)c; return get_range(self->k_lo, self->k_hi); }
 static int Core_set_k_range(Core *self, PyObject *v, void *c) { (void)c; return set_range(v, &self->k_lo, &self->k_hi, "k_range"); }
+static PyObject *Core_get_asym_range(Core *self, void *c) { (void)c; return get_range(self->asym_lo, self->asym_hi); }
+static int Core_set_asym_range(Core *self, PyObject *v, void *c) { (void)c; return set_range(v, &self->asym_lo, &self->asym_hi, "asym_range"); }
 static PyObject *Core_get_c_range(Core *self, void *c) { (void)c; return get_range(self->c_lo, self->c_hi); }
 static int Core_set_c_range(Core *self, PyObject *v, void *c) { (void)c; return set_range(v, &self->c_lo, &self->c_hi, "c_range"); }
 
@@ -592,8 +492,8 @@ static PyObject *Core_cov3(Core *self, PyObject *unused)
 {
     (void)unused;
     const double *p = self->p;
-    return Py_BuildValue("(ddddddddd)", p[0], p[1], p[2], p[7], p[8], p[9], p[14], p[15],
-                         p[16]);
+    return Py_BuildValue("(ddddddddd)", p[0], p[1], p[2], p[N], p[N + 1], p[N + 2], p[2 * N],
+                         p[2 * N + 1], p[2 * N + 2]);
 }
 
 /* A snapshot is the raw state and covariance as bytes: cheap to take per odometry
@@ -693,6 +593,7 @@ static PyMemberDef Core_members[] = {
     {"tau_b", T_DOUBLE, offsetof(Core, tau_b), 0, "wander time constant, s"},
     {"k_density", T_DOUBLE, offsetof(Core, k_density), 0, "yaw-rate scale random walk, 1/s"},
     {"c_density", T_DOUBLE, offsetof(Core, c_density), 0, "speed scale random walk, 1/s"},
+    {"asym_density", T_DOUBLE, offsetof(Core, asym_density), 0, "asymmetry random walk, 1/s"},
     {"bias_var", T_DOUBLE, offsetof(Core, bias_var), 0, "wander stationary variance, m²"},
     {"document_noise", T_BOOL, offsetof(Core, document_noise), 0, "the document's Q"},
     {"nis", T_DOUBLE, offsetof(Core, nis), READONLY, "the last update's NIS"},
@@ -707,6 +608,8 @@ static PyGetSetDef Core_getset[] = {
     {"yaw", (getter)Core_get_yaw, NULL, "yaw, rad CCW from east", NULL},
     {"innovation", (getter)Core_get_innovation, NULL, "the last update's innovation", NULL},
     {"k_range", (getter)Core_get_k_range, (setter)Core_set_k_range, "clamp of k", NULL},
+    {"asym_range", (getter)Core_get_asym_range, (setter)Core_set_asym_range, "clamp of asym",
+     NULL},
     {"c_range", (getter)Core_get_c_range, (setter)Core_set_c_range, "clamp of c", NULL},
     {NULL, NULL, NULL, NULL, NULL},
 };
@@ -716,7 +619,7 @@ static PyTypeObject CoreType = {
     .tp_name = "msd700d.fusion._ekf7.Core",
     .tp_basicsize = sizeof(Core),
     .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_BASETYPE,
-    .tp_doc = "The 7-state EKF core (see msd700d.fusion.augmented).",
+    .tp_doc = "The EKF core (see msd700d.fusion.augmented).",
     .tp_new = Core_new,
     .tp_methods = Core_methods,
     .tp_members = Core_members,
@@ -724,7 +627,7 @@ static PyTypeObject CoreType = {
 };
 
 static struct PyModuleDef module = {
-    PyModuleDef_HEAD_INIT, "_ekf7", "The estimator's 7-state EKF core, compiled.", -1,
+    PyModuleDef_HEAD_INIT, "_ekf7", "The estimator's EKF core, compiled.", -1,
     NULL, NULL, NULL, NULL, NULL,
 };
 

@@ -33,16 +33,34 @@ from typing import Any
 
 from ..config import Config, NoiseConfig
 from ..messages import Command, GpsEpoch, GpsFix, Heading, Message, Pose, WheelSpeeds
-from .augmented import IBX, IBY, IC, IK, IX, IY, IYAW, AugmentedEkf, AugmentedNoise, N
+from ._generated import body_rates
+from .augmented import (
+    C_RANGE,
+    IASYM,
+    IBX,
+    IBY,
+    IC,
+    IK,
+    IX,
+    IY,
+    IYAW,
+    K_RANGE,
+    AugmentedEkf,
+    AugmentedNoise,
+    N,
+)
 from .autocal import AutoCalibration
 from .calibration import Calibration, CalibrationError, CalState
 from .chord import Chord, ChordTracker
 from .consistency import NisMonitor
 from .geodesy import Datum, LocalFrame
+from .heading_watch import HeadingWatch, WatchParams
 from .history import Event, History
 from .motion import wrap_angle
+from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
 from .wheel_health import FixVelocity, WheelHealth
+from .yaw_gsf import GsfParams, MotionYaw
 
 _HALF_PI = 0.5 * math.pi
 # Heading variances (rad²) above which it counts as lost, and below which as found again.
@@ -82,6 +100,8 @@ class Estimator:
             tau_b=cfg.gps.bias_tau_s,
             k_density=f.yaw_rate_scale_density if f.yaw_rate_scale_sigma > 0 else 0.0,
             c_density=f.speed_scale_density if f.speed_scale_sigma > 0 else 0.0,
+            asym_density=f.wheel_asymmetry_density if f.wheel_asymmetry_sigma > 0 else 0.0,
+            asym_max=f.wheel_asymmetry_max,
         )
         self.history = History(f.history_s)
         d = cfg.datum
@@ -94,6 +114,20 @@ class Estimator:
         # The scales' start (value, sigma): the config's, or an earlier run's (start_from).
         self._k0 = (cfg.filter.yaw_rate_scale, cfg.filter.yaw_rate_scale_sigma)
         self._c0 = (1.0, cfg.filter.speed_scale_sigma)
+        self._a0 = (0.0, cfg.filter.wheel_asymmetry_sigma)
+        # The learnt states' physical bounds: one sitting on its bound is reported.
+        self._bounded = [
+            (name, i, lo, hi)
+            for name, i, (lo, hi), sigma in (
+                ("yaw_rate_scale", IK, K_RANGE, f.yaw_rate_scale_sigma),
+                ("speed_scale", IC, C_RANGE, f.speed_scale_sigma),
+                ("wheel_asymmetry", IASYM, self.ekf.asym_range, f.wheel_asymmetry_sigma),
+            )
+            if sigma > 0
+        ]
+        self.at_bound: set[str] = set()
+        self.standstill = StandstillTurn()
+        self.warnings: list[tuple[str, dict[str, Any]]] = []  # for the daemon's log
         self._apply = self._apply_event
         self._chords_were_live = False
         self.stats: Counter[str] = Counter()
@@ -108,7 +142,6 @@ class Estimator:
         self._regime_q: int | None = None  # the last used fix's regime (4, 5 or 1)
         self._rejects = 0
         self._reject_since: float | None = None
-        self._course_rejects = 0
         self._last_course_t: float | None = None
         h = cfg.heading_aiding
         self.chords = ChordTracker(
@@ -118,7 +151,35 @@ class Estimator:
             h.chord_max_yaw_rate_rad_s,
             cfg.gps.bias_tau_s,
         )
-        self._chord_rejects = 0
+        hw = cfg.heading_watch
+        self.watch = HeadingWatch(
+            WatchParams(
+                window=hw.window,
+                one_sided_z=hw.one_sided_z,
+                gate=h.gate_nis,
+                hold_s=hw.trust_hold_s,
+                gsf_confident=math.radians(hw.gsf_confident_sigma_deg),
+                gsf_handover=hw.gsf_handover_ratio,
+                gsf_disagree_s=hw.gsf_disagree_s,
+                lateral_window=hw.lateral_window,
+                lateral_t=hw.lateral_t,
+                lateral_min_m=hw.lateral_min_m,
+            ),
+            {"course": h.reject_limit, "chord": h.chord_reject_limit},
+        )
+        gsf = GsfParams(
+            n_models=hw.gsf_models,
+            yaw_noise_frac=hw.gsf_yaw_noise_frac,
+            yaw_noise_per_m=math.radians(hw.gsf_yaw_noise_deg_per_sqrt_m),
+            lever_arm=r.gps_offset_m,
+        )
+        self.motion_yaw = (
+            MotionYaw(gsf, hw.gsf_min_interval_s, cfg.gps.bias_tau_s) if hw.gsf_enabled else None
+        )
+        self.heading_events: list[str] = []  # the latest few, for status and the log
+        self.heading_events_total = 0
+        self.implied_asymmetry: tuple[float, float | None] | None = None
+        self.odometry_turn_distrusted = False
         rm = cfg.receiver_model
         self.receiver = ReceiverModel(
             cfg.gps.bias_fraction,
@@ -150,6 +211,9 @@ class Estimator:
             gps_offset_m=self.cfg.robot.gps_offset_m,
             gps_sigma_m=self.cfg.noise.after.gps_sigma_m,
             odo_dyaw_frac=c.dyaw_sigma_frac,
+            wheel_base_m=self.cfg.robot.wheel_base_m,
+            asymmetry_sigma=c.asymmetry_sigma,
+            max_sigma_deg=c.max_sigma_deg,
         )
         self.auto = AutoCalibration(
             self.cal,
@@ -181,6 +245,8 @@ class Estimator:
             self.on_command(msg)
         elif isinstance(msg, Heading):
             self.on_heading(msg)
+        if self.initialised:
+            self._check_bounds(msg.t)
         return None
 
     # -- history events -------------------------------------------------------------------
@@ -238,9 +304,13 @@ class Estimator:
             self.history.append(self.ekf, m.t, "odo", (v, w, dt, vl, vr))
             if self._chords_live(m.t):
                 s = self.ekf.s
-                self.chords.on_odometry(m.t, s[IC] * v, s[IK] * w, dt)
+                self.chords.on_odometry(
+                    m.t, *body_rates(s[IK], s[IC], s[IASYM], v, w, self._l2), dt
+                )
             self.ekf.predict(v, w, dt, vl, vr)
             self.stats["odometry_integrated"] += 1
+            if self.standstill.on_wheels(vl, vr, dt, self._l2):
+                self._standstill_turn(m.t)
             if self.cal.state is not CalState.IDLE:
                 self.cal.on_motion(w * dt, abs(v) * dt)
         self._last_odo_t = m.t
@@ -279,7 +349,7 @@ class Estimator:
     def _noise_now(self) -> AugmentedNoise:
         if not self.wheels.ok:
             return self._noise_fallback
-        if self._heading_lost:
+        if self._heading_lost or self.odometry_turn_distrusted:
             return self._noise_before
         return self._noise_after if self.calibrated else self._noise_before
 
@@ -363,6 +433,7 @@ class Estimator:
         ekf.bias_var = bias_var
         ekf.tau_b = self.chords.tau_s = tau
         before = self._antennas(t_meas) if regime == 1 else None
+        live = self._chords_live(m.t)
         if not self.initialised:
             self._initialise(zx, zy, var, bias_var)
             accepted = True
@@ -401,13 +472,11 @@ class Estimator:
             self.last_fix = m
             self.cal.on_fix(zx, zy)
             self.fix_velocity.on_fix(t_meas, zx, zy)
-            chord = (
-                self.chords.on_fix(t_meas, zx, zy, r_white, bias_var)
-                if self._chords_live(m.t)
-                else None
-            )
+            chord = self.chords.on_fix(t_meas, zx, zy, r_white, bias_var) if live else None
             if chord is not None:
                 self._chord(m.t, chord)
+            self._watch_lateral(t_meas)
+            self._motion_yaw(live, t_meas, zx, zy, r_white, bias_var)
             return
         self.stats["fixes_rejected"] += 1
         self.stats["fixes_rejected:innovation"] += 1
@@ -430,6 +499,7 @@ class Estimator:
             self._reject_since = None
             self.last_fix_t = m.t
             self.last_fix = m
+        self._motion_yaw(live, t_meas, zx, zy, r_white, bias_var)
 
     def _antennas(
         self, t_meas: float | None
@@ -524,35 +594,35 @@ class Estimator:
         # and a yaw correction fused now instead of then moves the position by
         # (speed × period × correction), ~3 cm for a 2° correction at 1 m/s.
         turn = 0.0  # predicted by the odometry alone, not by updates since then
+        snap = self.ekf.snapshot_value
         for e in self.history.events_after(t_meas):
             if e[1] == "odo":
-                turn += self.ekf.snapshot_value(e[3], IK) * e[2][1] * e[2][2]
+                ev, ew, edt = e[2][0], e[2][1], e[2][2]
+                k, a = snap(e[3], IK), snap(e[3], IASYM)
+                turn += body_rates(k, 1.0, a, ev, ew, self._l2)[1] * edt
         z = wrap_angle(heading_to_yaw(course_deg) + turn)
         t_now = self._last_odo_t if self._last_odo_t is not None else t
         ok = self._fuse_at(t_now, "crs", (z, sigma * sigma, v, w, h.gate_nis), "course")
         if ok is None:
             return
         if ok:
-            self._course_rejects = 0
             self._last_course_t = t
-            return
-        self._course_rejects += 1
-        if self._course_rejects >= h.reject_limit:
+        reason = self._watch("course", ok)
+        if reason is not None:
             hp, _row = self.ekf.course_prediction(v, w)
             # Course and heading disagree for good: take the course (the heading may have
             # been set wrong by hand, or a spin with an unlearnt yaw-rate scale).
-            self.ekf.set_yaw(self.ekf.yaw + wrap_angle(z - hp), sigma * sigma)
-            self.history.clear()
-            self.stats["heading_resets"] += 1
-            self._course_rejects = 0
+            yaw = self.ekf.yaw + wrap_angle(z - hp)
+            self._reset_heading(t_now, "course", reason, yaw, sigma * sigma)
 
     def _chords_live(self, t: float) -> bool:
-        """Whether the chord tracker follows the drive: only while a chord could be used
-        (no course fused for ``course_recent_s``), so a receiver with a course pays
-        nothing for it. It starts afresh each time it comes on."""
+        """Whether the chord tracker follows the drive: only while a chord or the yaw
+        estimator could be used (no course fused for ``course_recent_s``), so a receiver
+        with a course pays nothing for it. It starts afresh each time it comes on."""
         h = self.cfg.heading_aiding
         last = self._last_course_t
-        live = h.enabled and h.chord_enabled and (last is None or t - last > h.course_recent_s)
+        used = h.chord_enabled or self.motion_yaw is not None
+        live = h.enabled and used and (last is None or t - last > h.course_recent_s)
         if live and not self._chords_were_live:
             self.chords.clear()
         self._chords_were_live = live
@@ -577,16 +647,109 @@ class Estimator:
         ok = self._fuse_at(t_now, "yaw", (z, var, h.gate_nis), "chord")
         if ok is None:  # pragma: no cover - t_now is the latest event
             return
-        if ok:
-            self._chord_rejects = 0
+        reason = self._watch("chord", ok)
+        if reason is not None:
+            self._reset_heading(t_now, "chord", reason, z, var)
+
+    # -- heading from motion, heading trust -------------------------------------------------
+
+    def _watch(self, source: str, ok: bool) -> str | None:
+        """Show the heading watch the innovation just fused (or refused) from ``source``;
+        returns its reason to reset the heading, if any."""
+        innov = self.ekf.innovation
+        reason = self.watch.on_innovation(source, innov[0] if innov else 0.0, self.ekf.nis, ok)
+        self._check_calibrated()
+        return reason
+
+    def _reset_heading(self, t: float, source: str, reason: str, yaw: float, var: float) -> None:
+        """Replace a heading that is wrong (as PX4's EKF2 resets its yaw): to ``yaw`` with
+        the variance of the measurement it comes from; counted and kept in the events."""
+        old = self.ekf.yaw
+        self.ekf.set_yaw(yaw, var)
+        self.history.clear()
+        self.watch.reset_done(t, source, reason)
+        self.stats["heading_resets"] += 1
+        self.stats[f"heading_resets:{source}"] += 1
+        self._heading_event(
+            f"t={t:.1f} heading reset from {source} ({reason}): "
+            f"{yaw_to_heading(old):.1f}° → {yaw_to_heading(yaw):.1f}° "
+            f"± {math.degrees(math.sqrt(var)):.1f}°"
+        )
+        wrong = reason in ("one-sided", "rejected") and source != "gsf"
+        if wrong:
+            self.stats["heading_resets:wrong"] += 1
+        if wrong and self.stats["heading_resets:wrong"] >= self.cfg.heading_watch.distrust_after:
+            self._distrust_odometry(t, f"the {source} reset a known heading")
+        self._check_calibrated()
+
+    def _distrust_odometry(self, t: float, why: str) -> None:
+        """The odometry's turns drift (a wheel asymmetry the filter has not learnt, a skid
+        it has not caught up with): they are not trusted as the after-calibration noise
+        set would, so the before set stays in use."""
+        if not self.odometry_turn_distrusted:
+            self._heading_event(f"t={t:.1f} odometry turns distrusted: {why}")
+            self.stats["odometry_turn_distrusted"] += 1
+        self.odometry_turn_distrusted = True
+        self.ekf.noise = self._noise_now()
+
+    def _watch_lateral(self, t: float) -> None:
+        """Show the heading watch the fix just fused, across the track, while driving
+        on the after-calibration noise set (the fixes keep the before set's honest)."""
+        if not self.calibrated or self.odometry_turn_distrusted:
             return
-        self._chord_rejects += 1
-        if self._chord_rejects >= h.chord_reject_limit:
-            # Chord and heading disagree for good (a heading set wrong by hand).
-            self.ekf.set_yaw(z, var)
-            self.history.clear()
-            self.stats["heading_resets"] += 1
-            self._chord_rejects = 0
+        odo = self.history.event_before(t, "odo")
+        innov = self.ekf.innovation
+        if odo is None or abs(odo[2][0]) < self.cfg.heading_aiding.min_speed_mps or len(innov) != 2:
+            return
+        yaw = self.ekf.yaw
+        if self.watch.on_lateral(-math.sin(yaw) * innov[0] + math.cos(yaw) * innov[1]):
+            self._distrust_odometry(t, "the fixes drift to one side of the track")
+
+    def _heading_event(self, text: str) -> None:
+        self.heading_events.append(text)
+        del self.heading_events[:-10]
+        self.heading_events_total += 1
+
+    def _motion_yaw(
+        self, live: bool, t: float, zx: float, zy: float, white_var: float, bias_var: float
+    ) -> None:
+        """Feed the Gaussian-sum yaw estimator a fix while no course is fused (it shares
+        the chord tracker's dead reckoning); reset the heading to it when it is sure and
+        the filter is not, or when the two disagree for good."""
+        my = self.motion_yaw
+        if my is None:
+            return
+        if not live:
+            my.stop()
+            return
+        ekf = self.ekf
+        p = ekf.p_flat
+        k = ekf.s[IK]
+        my.tau_s = self.chords.tau_s  # the wander's, of this fix's regime
+        yaw = my.on_fix(t, self.chords, zx, zy, white_var, bias_var, p[IK * (N + 1)] / (k * k))
+        if yaw is None:
+            return
+        self.stats["gsf_updates"] += 1
+        if self.odometry_turn_distrusted:
+            return  # its hypotheses turn with the odometry: no better than the filter's
+        gvar = my.bank.var
+        t_now = self._last_odo_t if self._last_odo_t is not None else t
+        reason = self.watch.on_gsf(t_now, ekf.yaw, p[IYAW * (N + 1)], yaw, gvar)
+        if reason is not None:
+            self._reset_heading(t_now, "gsf", reason, yaw, gvar)
+        else:
+            self._check_calibrated()
+
+    def _check_calibrated(self) -> None:
+        """Calibrated once the heading sigma is below ``calibration.calibrated_sigma_deg``,
+        whichever measurement brought it there."""
+        if self.calibrated or not self.initialised:
+            return
+        p = self.ekf.p_flat
+        if p[IYAW * (N + 1)] >= math.radians(self.cfg.calibration.calibrated_sigma_deg) ** 2:
+            return
+        self.stats["calibrated_by_sigma"] += 1
+        self._mark_calibrated()
 
     # -- compass ---------------------------------------------------------------------------
 
@@ -608,7 +771,9 @@ class Estimator:
         gate = self.cfg.heading_aiding.gate_nis
         # Through the history, so a late fix fused before it does not drop its effect.
         t = max(m.t, self._last_odo_t) if self._last_odo_t is not None else m.t
-        self._fuse_at(t, "yaw", (z, var, gate), "compass")
+        ok = self._fuse_at(t, "yaw", (z, var, gate), "compass")
+        if ok is not None:
+            self._watch("compass", ok)
 
     # -- what outlives a restart --------------------------------------------------------
 
@@ -623,6 +788,7 @@ class Estimator:
         P = self.ekf.P
         sk = math.sqrt(max(float(P[IK, IK]), 0.0))
         sc = math.sqrt(max(float(P[IC, IC]), 0.0))
+        sa = math.sqrt(max(float(P[IASYM, IASYM]), 0.0))
         if f.yaw_rate_scale_sigma > 0 and sk > 0.5 * f.yaw_rate_scale_sigma:
             return None
         return {
@@ -630,6 +796,8 @@ class Estimator:
             "yaw_rate_scale_sigma": sk,
             "speed_scale": s[IC],
             "speed_scale_sigma": sc,
+            "wheel_asymmetry": s[IASYM],
+            "wheel_asymmetry_sigma": sa,
         } | (self.receiver.learned() or {})
 
     def start_from(self, learned: dict[str, float]) -> None:
@@ -640,11 +808,11 @@ class Estimator:
         f = self.cfg.filter
 
         def start(
-            value: float, sigma: float, cfg_value: float, cfg_sigma: float
+            value: float, sigma: float, cfg_value: float, cfg_sigma: float, floor: float = 0.05
         ) -> tuple[float, float]:
             if cfg_sigma <= 0:
                 return cfg_value, 0.0
-            return value, min(cfg_sigma, max(2.0 * sigma, 0.05))
+            return value, min(cfg_sigma, max(2.0 * sigma, floor))
 
         self._k0 = start(
             learned["yaw_rate_scale"],
@@ -655,6 +823,15 @@ class Estimator:
         self._c0 = start(
             learned["speed_scale"], learned["speed_scale_sigma"], 1.0, f.speed_scale_sigma
         )
+        if "wheel_asymmetry" in learned:  # files from before it was learnt lack it
+            # Its floor is a fifth of the configured sigma, not 0.05: that is the bound.
+            self._a0 = start(
+                learned["wheel_asymmetry"],
+                learned["wheel_asymmetry_sigma"],
+                0.0,
+                f.wheel_asymmetry_sigma,
+                0.2 * f.wheel_asymmetry_sigma,
+            )
         if "gps_white_share" in learned:
             self.receiver.start_from(learned)
         self.stats["started_from_learned"] += 1
@@ -664,9 +841,9 @@ class Estimator:
         yaw = heading_to_yaw(f.initial_heading_deg)
         l1 = self.cfg.robot.gps_offset_m
         ekf = self.ekf
-        (k0, sk0), (c0, sc0) = self._k0, self._c0
+        (k0, sk0), (c0, sc0), (a0, sa0) = self._k0, self._c0, self._a0
         ekf.reset(
-            [zx - l1 * math.cos(yaw), zy - l1 * math.sin(yaw), yaw, k0, c0, 0, 0],
+            [zx - l1 * math.cos(yaw), zy - l1 * math.sin(yaw), yaw, k0, c0, 0, 0, a0],
             [
                 var,
                 var,
@@ -675,8 +852,10 @@ class Estimator:
                 sc0**2,
                 bias_var,
                 bias_var,
+                sa0**2,
             ],
         )
+        self.at_bound.clear()
         # One fix pins position + wander, not each alone: they are anti-correlated.
         P = ekf.P
         P[IX, IBX] = P[IBX, IX] = -bias_var
@@ -686,6 +865,44 @@ class Estimator:
         self.receiver.restart()
         self.fix_nis.clear()
         self.initialised = True
+
+    # -- what the filter must not hide ---------------------------------------------------
+
+    def _check_bounds(self, t: float) -> None:
+        """Report a learnt state that sits on its physical bound (the core holds it there):
+        counted once per arrival (``bound_hit:<name>``), listed in status ``at_bound`` while
+        it stays, and a warning for the log."""
+        s = self.ekf.s
+        for name, i, lo, hi in self._bounded:
+            v = s[i]
+            # Within 1 % of the range of a bound is on it; it has left beyond 5 %: an
+            # estimate pressing on its bound moves by a hair between clamps, and that is
+            # one arrival, not one per fix.
+            margin = (hi - lo) * (0.01 if name not in self.at_bound else 0.05)
+            on = v <= lo + margin or v >= hi - margin
+            if on and name not in self.at_bound:
+                self.at_bound.add(name)
+                self.stats[f"bound_hit:{name}"] += 1
+                self.warnings.append(
+                    (f"{name} reached its bound", {"t": t, "value": v, "bound": [lo, hi]})
+                )
+                del self.warnings[:-20]  # nobody drains them in a replay
+            elif not on and name in self.at_bound:
+                self.at_bound.discard(name)
+
+    def _standstill_turn(self, t: float) -> None:
+        """The odometry turns a standing robot: a broken sensor, counted, warned once."""
+        self.stats["odometry_turning_at_standstill"] += 1
+        if self.stats["odometry_turning_at_standstill"] == 1:
+            w = self.standstill.last_yaw_rate
+            self.warnings.append(
+                ("odometry reports turning at standstill", {"t": t, "yaw_rate_rad_s": w})
+            )
+
+    def take_warnings(self) -> list[tuple[str, dict[str, Any]]]:
+        """The warnings since the last call (message, fields), for the daemon to log."""
+        out, self.warnings = self.warnings, []
+        return out
 
     # -- commands -------------------------------------------------------------------------
 
@@ -704,6 +921,7 @@ class Estimator:
                     raise CalibrationError("no fix yet: the position is unknown")
                 self.ekf.set_yaw(heading_to_yaw(deg), sigma * sigma)
                 self.history.clear()
+                self.watch.clear()
                 self._mark_calibrated()
                 return {"ok": True, "heading": round(yaw_to_heading(self.ekf.yaw), 3)}
             if cmd == "reset":
@@ -738,12 +956,33 @@ class Estimator:
         result = cal.finish()
         # Fused, not imposed: if GPS course aiding already knows the heading better, the
         # calibration refines it; if the heading was a guess, this replaces it.
+        if result.implied_asymmetry is not None:
+            # The odometry's turn disagreed with the fix track: kept to seed the filter's
+            # wheel asymmetry (value, sigma; fraction of the speed).
+            self.implied_asymmetry = (result.implied_asymmetry, result.implied_asymmetry_sigma)
+            self.stats["calibration_odometry_disagrees"] += 1
+            self._seed_asymmetry(result.implied_asymmetry, result.implied_asymmetry_sigma)
         yaw = result.yaw + cal.dyaw_since_b
         ekf = self.ekf
         if not ekf.update_yaw(yaw, result.sigma_yaw**2):  # pragma: no cover - gate is inf
             ekf.set_yaw(yaw, result.sigma_yaw**2)
         self.history.clear()
+        self.watch.clear()
         self._mark_calibrated()
+
+    def _seed_asymmetry(self, value: float, sigma: float | None) -> None:
+        """Fuse the asymmetry the calibration's disagreement implies as a measurement of
+        the state (it is learnt: the course and the fixes go on refining it); held in its
+        bound like any update."""
+        if sigma is None or not sigma > 0 or self.cfg.filter.wheel_asymmetry_sigma <= 0:
+            return
+        ekf = self.ekf
+        ekf.update_state(IASYM, value, sigma * sigma)
+        lo, hi = ekf.asym_range
+        s = ekf.s
+        s[IASYM] = min(max(s[IASYM], lo), hi)
+        ekf.s = s
+        self.stats["asymmetry_from_calibration"] += 1
 
     def _mark_calibrated(self) -> None:
         if not self.calibrated:
@@ -754,6 +993,7 @@ class Estimator:
         """Forget the state: wait for a fix, heading uncalibrated (the datum is kept)."""
         self.initialised = False
         self.calibrated = False
+        self.odometry_turn_distrusted = False
         self.ekf.noise = self._noise_now()
         self.auto.stop()
         self._new_calibration()
@@ -763,8 +1003,9 @@ class Estimator:
         self.last_pose = None
         self._rejects = 0
         self._reject_since = None
-        self._course_rejects = 0
-        self._chord_rejects = 0
+        self.watch.clear()
+        if self.motion_yaw is not None:
+            self.motion_yaw.stop()
         self.chords.clear()
 
     # -- output ---------------------------------------------------------------------------
@@ -800,6 +1041,30 @@ class Estimator:
         st["auto"] = self.auto.status()
         return st
 
+    def _standstill_status(self) -> dict[str, Any] | None:
+        n = self.stats["odometry_turning_at_standstill"]
+        if not n:
+            return None
+        w = self.standstill.last_yaw_rate
+        return {
+            "windows": n,
+            "last_yaw_rate_deg_s": None if w is None else round(math.degrees(w), 2),
+        }
+
+    def _heading_status(self) -> dict[str, Any]:
+        my = self.motion_yaw
+        w = self.watch.status(self._last_odo_t if self._last_odo_t is not None else self.last_fix_t)
+        return {
+            "heading_trust": w.pop("heading_trust"),
+            "heading_watch": {
+                **w,
+                "resets": self.stats["heading_resets"],
+                "odometry_turn_distrusted": self.odometry_turn_distrusted,
+                "yaw_estimator": None if my is None else my.bank.status(),
+                "events": list(self.heading_events[-5:]),
+            },
+        }
+
     def status(self) -> dict[str, Any]:
         e = self.ekf
         P = e.P
@@ -817,10 +1082,15 @@ class Estimator:
             "yaw_rate_scale": round(s[IK], 4),
             "effective_track_m": round(self._l2 / s[IK], 4),
             "speed_scale": round(s[IC], 4),
+            "wheel_asymmetry": round(s[IASYM], 5),
+            "sigma_wheel_asymmetry": round(sd(IASYM), 5),
+            "at_bound": sorted(self.at_bound),
+            "odometry_turning_at_standstill": self._standstill_status(),
             "gps_wander_m": [round(s[IBX], 3), round(s[IBY], 3)],
             "odometry": self.wheels.status(),
             "receiver_model": self.receiver.status(self._sigma_now()),
             "consistency": self.fix_nis.status(),
             "calibration": self._cal_status(),
+            **self._heading_status(),
             "counters": dict(sorted(self.stats.items())),
         }
