@@ -147,3 +147,16 @@ def test_a_broken_encoder_on_the_simulator_is_found_and_the_track_stays_on_gps(s
     assert fused.rmse < 1.2 * gps.rmse and fused.max < 3.0 * gps.rmse
     whole = evaluation.pose_errors("fused", run, res.poses, run.calibration["finish"] + 1.0)
     assert whole.rmse < gps.rmse
+
+
+def test_the_transitions_are_warnings_for_the_daemons_log():
+    cfg = config.from_dict({"datum": {"lat": LAT0, "lon": LON0, "alt": 0.0}})
+    est = Estimator(cfg)
+    est.handle(_fix(0.0, 0.0, 0.0))
+    rng = np.random.default_rng(2)
+    for k in range(1, 500):
+        t = 0.02 * k
+        left = 0.0 if t < 6.0 else 0.5 + rng.normal(0, 0.01)
+        est.handle(WheelSpeeds(t, left, 0.5 + rng.normal(0, 0.01), 0.02))
+    msgs = [m for m, _ in est.take_warnings()]
+    assert msgs == ["odometry side left implausible", "odometry side left plausible"]

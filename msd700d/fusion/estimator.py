@@ -329,6 +329,8 @@ class Estimator:
             self.chords.clear()  # its turn came from the wheels
         self.receiver.restart()
         self.ekf.noise = self._noise_now()
+        for t, side, state, reason in self.wheels.drain():  # for the daemon's log
+            self.warnings.append((f"odometry side {side} {state}", {"t": t, "reason": reason}))
 
     def _wheels_fallback(self, t: float, v_good: float) -> float:
         """Both wheels' speed while a side is implausible: the fixes' velocity along the

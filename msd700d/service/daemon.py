@@ -215,10 +215,6 @@ class Daemon:
             item = await get()
             cls = type(item)
             if cls is _Tick:
-                for t, side, state, reason in est.wheels.drain():
-                    getattr(self.log, "warning" if state == "implausible" else "info")(
-                        f"odometry side {side} {state}", t=t, reason=reason
-                    )
                 self.notifier.watchdog()
                 self.notifier.status(self.status_line())
                 self._keep_learned()
