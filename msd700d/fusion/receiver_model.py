@@ -26,8 +26,8 @@ A dead reckoning that is itself wrong (a heading calibrated tens of degrees off)
 pass for a huge slow wander; :class:`_DeadReckoningCheck` watches the same residuals for
 an error that turns with the robot and, while it sees one, keeps the configured model.
 
-Pure and cheap: numpy over 729 hypotheses, once per fix (~0.3 ms on the development
-machine; the estimate itself every 5 s).
+Pure and cheap: numpy over 729 hypotheses, at most once a second of fixes (~0.3 ms on
+the development machine; the estimate itself every 5 s).
 """
 
 from __future__ import annotations
@@ -58,6 +58,7 @@ _HEADING_DENSITY = math.radians(0.5) ** 2  # rad²/s
 _DR_SCALE_MAX = 0.05
 _DR_HEADING_MAX = math.radians(5.0)
 _BIG = 1e8  # the dead-reckoned track's unknown start (m²)
+_MIN_INTERVAL_S = 0.9  # fixes closer than this to the last one learnt from only move D
 _ESTIMATE_EVERY_S = 5.0  # the model moves over minutes: no need to re-estimate per fix
 _CAP = 25.0  # a residual beyond 5 sigma counts as 5 sigma: one outlier must not decide
 
@@ -170,7 +171,7 @@ class ReceiverModel:
         self._estimated_t = -math.inf
         self._check = _DeadReckoningCheck()
         self._jump = (0.0, 0.0)  # the fixes' corrections so far, summed
-        self._last_post: tuple[float, float] | None = None
+        self._last_dr: tuple[float, float] | None = None  # at the last fix learnt from
 
     def restart(self) -> None:
         """The filter's position jumped (a reset): the dead-reckoned track starts anew."""
@@ -195,14 +196,18 @@ class ReceiverModel:
             return
         if not (sigma > 0 and math.isfinite(sigma + z[0] + z[1] + post[0] + post[1])):
             return
-        rx = z[0] - at_epoch[0] + self._jump[0]
-        ry = z[1] - at_epoch[1] + self._jump[1]
+        jx, jy = self._jump
+        rx = z[0] - at_epoch[0] + jx
+        ry = z[1] - at_epoch[1] + jy
+        dr = (pre[0] - jx, pre[1] - jy)  # the dead-reckoned antenna now
+        self._jump = (jx + post[0] - pre[0], jy + post[1] - pre[1])
+        if self._t is not None and t - self._t < _MIN_INTERVAL_S:
+            return  # a fast receiver: its wander shows as well at 1 Hz, at a tenth the cost
         var = sigma * sigma
-        last = self._last_post
-        move = (0.0, 0.0) if last is None else (pre[0] - last[0], pre[1] - last[1])
+        last = self._last_dr
+        move = (0.0, 0.0) if last is None else (dr[0] - last[0], dr[1] - last[1])
         moved = math.hypot(*move)
-        self._jump = (self._jump[0] + post[0] - pre[0], self._jump[1] + post[1] - pre[1])
-        self._last_post = post
+        self._last_dr = dr
         st, pbb, pba, paa = self._st, self._pbb, self._pba, self._paa
         first = self._t is None
         if not first:
