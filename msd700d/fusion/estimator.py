@@ -52,14 +52,20 @@ from .augmented import (
 from .autocal import AutoCalibration
 from .calibration import Calibration, CalibrationError, CalState
 from .chord import Chord, ChordTracker
+from .consistency import NisMonitor
 from .geodesy import Datum, LocalFrame
 from .heading_watch import HeadingWatch, WatchParams
 from .history import Event, History
 from .motion import wrap_angle
 from .odometry_check import StandstillTurn
+from .receiver_model import ReceiverModel
+from .wheel_health import FixVelocity, WheelHealth
 from .yaw_gsf import GsfParams, MotionYaw
 
 _HALF_PI = 0.5 * math.pi
+# Heading variances (rad²) above which it counts as lost, and below which as found again.
+_LOST_YAW_VAR = math.radians(20.0) ** 2
+_FOUND_YAW_VAR = math.radians(8.0) ** 2
 
 
 def heading_to_yaw(deg: float) -> float:
@@ -174,6 +180,28 @@ class Estimator:
         self.heading_events_total = 0
         self.implied_asymmetry: tuple[float, float | None] | None = None
         self.odometry_turn_distrusted = False
+        rm = cfg.receiver_model
+        self.receiver = ReceiverModel(
+            cfg.gps.bias_fraction,
+            cfg.gps.bias_tau_s,
+            enabled=rm.enabled,
+            window_s=rm.window_s,
+            min_time_s=rm.min_time_s,
+            prior_sd=rm.prior_sd,
+            drift_frac=rm.drift_frac,
+        )
+        self.fix_nis = NisMonitor(rm.nis_window)
+        self._fix_nis = math.nan
+        wh = cfg.wheel_health
+        self.wheels = WheelHealth(
+            wh.stuck_s if wh.enabled else math.inf, wh.min_speed_mps, wh.recover_s
+        )
+        self.fix_velocity = FixVelocity()
+        self._wheels_were_ok = True
+        self._heading_lost = False
+        self._noise_fallback = AugmentedNoise(
+            wh.fallback_sigma_mps, 0.0, wh.fallback_yaw_rate_density, 0.0, 1.0
+        )
 
     def _new_calibration(self) -> None:
         c = self.cfg.calibration
@@ -231,7 +259,10 @@ class Estimator:
             ekf.predict(d[0], d[1], d[2], d[3], d[4])
             return None
         if kind == "pos":
-            return ekf.update_position(d[0], d[1], d[2], d[3], d[4])
+            ok = ekf.update_position(d[0], d[1], d[2], d[3], d[4])
+            if first:  # later events re-applied after it overwrite ekf.nis
+                self._fix_nis = ekf.nis
+            return ok
         if kind == "crs":
             return ekf.update_course(d[0], d[1], d[2], d[3], d[4])
         if kind == "yaw":
@@ -261,6 +292,11 @@ class Estimator:
         else:
             vl = m.v_left
             vr = m.v_right
+            ok = self.wheels.on_wheels(t, vl, vr)
+            if ok is not self._wheels_were_ok:
+                self._wheels_switch(ok)
+            if not ok:
+                vl = vr = self._wheels_fallback(t, vr if self.wheels.bad == 0 else vl)
             v = 0.5 * (vr + vl)
             w = (vr - vl) / self._l2
             bp = self._bp
@@ -283,6 +319,43 @@ class Estimator:
         if self.auto.active:
             self.auto.on_odometry(t, m.v_left, m.v_right)
         return self._pose(t)
+
+    def _wheels_switch(self, ok: bool) -> None:
+        """A side became implausible, or plausible again: switch the noise set."""
+        self._wheels_were_ok = ok
+        # Back from the fixes alone with the heading lost (no course kept it): trust the
+        # odometry as before a calibration until the heading is known again.
+        self._heading_lost = ok and self.ekf.cov3()[8] > _LOST_YAW_VAR
+        if not ok:
+            self.stats[f"odometry_implausible:{self.wheels.status().split()[2]}"] += 1
+            self.chords.clear()  # its turn came from the wheels
+        self.receiver.restart()
+        self.ekf.noise = self._noise_now()
+        for t, side, state, reason in self.wheels.drain():  # for the daemon's log
+            self.warnings.append((f"odometry side {side} {state}", {"t": t, "reason": reason}))
+
+    def _wheels_fallback(self, t: float, v_good: float) -> float:
+        """Both wheels' speed while a side is implausible: the fixes' velocity along the
+        heading (so no turn: the course, or the fixes through the heading's correlation
+        with the position, steer the heading). Along a heading half a turn off the
+        motion is the same backwards, so a good wheel driving one way while the fixes
+        go the other turns the heading round."""
+        self.stats["odometry_fallback_steps"] += 1
+        ekf = self.ekf
+        speed = self.fix_velocity.along(t, ekf.yaw)
+        if speed * v_good < 0.0 and abs(speed) > 0.3 and abs(v_good) > 0.3:
+            ekf.set_yaw(ekf.yaw + math.pi, ekf.cov3()[8])
+            self.history.clear()
+            self.stats["odometry_fallback_heading_flips"] += 1
+            speed = -speed
+        return speed / ekf.s[IC]
+
+    def _noise_now(self) -> AugmentedNoise:
+        if not self.wheels.ok:
+            return self._noise_fallback
+        if self._heading_lost or self.odometry_turn_distrusted:
+            return self._noise_before
+        return self._noise_after if self.calibrated else self._noise_before
 
     # -- GPS ------------------------------------------------------------------------------
 
@@ -340,6 +413,7 @@ class Estimator:
             self.stats["fixes_rejected"] += 1
             self.stats[f"fixes_rejected:{problem}"] += 1
             return
+        t_meas = m.t - self.cfg.gps.delay_s
         frame = self.frame
         if frame is None:
             frame = self.frame = LocalFrame(
@@ -352,14 +426,18 @@ class Estimator:
         g = self.cfg.gps
         floor, fraction, tau = self._regime(m)
         var = sigma * sigma
-        bias_var = fraction * var
-        r_white = max((1.0 - fraction) * var, floor**2)
+        regime = m.quality if m.quality in (4, 5) else 1
+        if regime == 1:  # the learnt receiver model; RTK's regimes keep their configured
+            r_white, bias_var = self.receiver.variances(var, floor)
+            tau = self.receiver.tau_s
+        else:
+            bias_var = fraction * var
+            r_white = max((1.0 - fraction) * var, floor**2)
         ekf = self.ekf
         ekf.bias_var = bias_var
         ekf.tau_b = self.chords.tau_s = tau
-        t_meas = m.t - g.delay_s
+        before = self._antennas(t_meas) if regime == 1 else None
         live = self._chords_live(m.t)
-        regime = m.quality if m.quality in (4, 5) else 1
         if not self.initialised:
             self._initialise(zx, zy, var, bias_var)
             accepted: bool | None = True
@@ -374,6 +452,7 @@ class Estimator:
                 if self.history.insert(ekf, t_meas, "wdr", bias_var, self._apply) is None:
                     ekf.restart_wander(bias_var)
                 self.chords.clear()  # a chord across the change would mix two errors
+                self.receiver.restart()  # its dead-reckoned track missed the RTK fixes
             hfp = self._heading_from_position(m.t)
             accepted = self.history.insert(
                 ekf, t_meas, "pos", (zx, zy, r_white, g.gate_nis, hfp), self._apply
@@ -384,11 +463,19 @@ class Estimator:
         self._regime_q = regime
         if accepted:
             self.stats["fixes_used"] += 1
+            if self._heading_lost and ekf.cov3()[8] < _FOUND_YAW_VAR:
+                self._heading_lost = False
+                ekf.noise = self._noise_now()
+            if before is not None:
+                self.fix_nis.add(self._fix_nis)
+                if self.wheels.ok:  # no dead reckoning to learn against otherwise
+                    self.receiver.on_fix(t_meas, (zx, zy), sigma, *before, self._antennas(None)[1])
             self._rejects = 0
             self._reject_since = None
             self.last_fix_t = m.t
             self.last_fix = m
             self.cal.on_fix(zx, zy)
+            self.fix_velocity.on_fix(t_meas, zx, zy)
             chord = self.chords.on_fix(t_meas, zx, zy, r_white, bias_var) if live else None
             if chord is not None:
                 self._chord(m.t, chord)
@@ -410,12 +497,30 @@ class Estimator:
             # The chords' fixes are kept: they were accepted, and the reset says the filter,
             # not GPS, was wrong (a heading far off spends its fixes on resets like this).
             self.history.clear()
+            self.receiver.restart()
             self.stats["position_resets"] += 1
             self._rejects = 0
             self._reject_since = None
             self.last_fix_t = m.t
             self.last_fix = m
         self._motion_yaw(live, t_meas, zx, zy, r_white, bias_var)
+
+    def _antennas(
+        self, t_meas: float | None
+    ) -> tuple[tuple[float, float], tuple[float, float]] | None:
+        """The antenna position at ``t_meas`` and now, by the filter (None: no history
+        there); ``t_meas`` None gives now twice."""
+        l1 = self.cfg.robot.gps_offset_m
+        s = self.ekf.s
+        now = (s[IX] + l1 * math.cos(s[IYAW]), s[IY] + l1 * math.sin(s[IYAW]))
+        if t_meas is None:
+            return now, now
+        e = self.history.event_before(t_meas, "odo") if self.initialised else None
+        if e is None:
+            return None
+        v = self.ekf.snapshot_value
+        x, y, yaw = v(e[3], IX), v(e[3], IY), v(e[3], IYAW)
+        return (x + l1 * math.cos(yaw), y + l1 * math.sin(yaw)), now
 
     def _heading_from_position(self, t: float) -> bool:
         """Whether a fix may correct the heading (through its correlation with position).
@@ -455,9 +560,10 @@ class Estimator:
         v, w = odo[2][0], odo[2][1]
         if abs(v) < h.min_speed_mps or abs(w) > h.max_yaw_rate_rad_s:
             return
-        if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0:
+        if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0 and self.wheels.ok:
             self._speed(speed, v, w)
         if course_deg is not None and math.isfinite(course_deg):
+            self.fix_velocity.on_course(t_meas, speed, heading_to_yaw(course_deg))
             self._course(t, t_meas, speed, course_deg, v, w)
 
     def _speed(self, speed: float, v: float, w: float) -> None:
@@ -588,7 +694,7 @@ class Estimator:
             self._heading_event(f"t={t:.1f} odometry turns distrusted: {why}")
             self.stats["odometry_turn_distrusted"] += 1
         self.odometry_turn_distrusted = True
-        self.ekf.noise = self._noise_before
+        self.ekf.noise = self._noise_now()
 
     def _watch_lateral(self, t: float) -> None:
         """Show the heading watch the fix just fused, across the track, while driving
@@ -696,7 +802,7 @@ class Estimator:
             "speed_scale_sigma": sc,
             "wheel_asymmetry": s[IASYM],
             "wheel_asymmetry_sigma": sa,
-        }
+        } | (self.receiver.learned() or {})
 
     def start_from(self, learned: dict[str, float]) -> None:
         """Start the scales from what an earlier run learnt (``learned()`` of that run)
@@ -730,6 +836,8 @@ class Estimator:
                 f.wheel_asymmetry_sigma,
                 0.2 * f.wheel_asymmetry_sigma,
             )
+        if "gps_white_share" in learned:
+            self.receiver.start_from(learned)
         self.stats["started_from_learned"] += 1
 
     def _initialise(self, zx: float, zy: float, var: float, bias_var: float) -> None:
@@ -758,6 +866,8 @@ class Estimator:
         P[IY, IBY] = P[IBY, IY] = -bias_var
         ekf.P = P
         self.history.clear()
+        self.receiver.restart()
+        self.fix_nis.clear()
         self.initialised = True
 
     # -- what the filter must not hide ---------------------------------------------------
@@ -881,15 +991,14 @@ class Estimator:
     def _mark_calibrated(self) -> None:
         if not self.calibrated:
             self.calibrated = True
-            if not self.odometry_turn_distrusted:
-                self.ekf.noise = self._noise_after
+            self.ekf.noise = self._noise_now()
 
     def reset(self) -> None:
         """Forget the state: wait for a fix, heading uncalibrated (the datum is kept)."""
         self.initialised = False
         self.calibrated = False
         self.odometry_turn_distrusted = False
-        self.ekf.noise = self._noise_before
+        self.ekf.noise = self._noise_now()
         self.auto.stop()
         self._new_calibration()
         self.history.clear()
@@ -931,6 +1040,9 @@ class Estimator:
         )
         self.last_pose = pose
         return pose
+
+    def _sigma_now(self) -> float | None:
+        return None if self.last_fix is None else self.fix_sigma(self.last_fix)[0]
 
     def _cal_status(self) -> dict[str, Any]:
         st = self.cal.status()
@@ -983,6 +1095,9 @@ class Estimator:
             "at_bound": sorted(self.at_bound),
             "odometry_turning_at_standstill": self._standstill_status(),
             "gps_wander_m": [round(s[IBX], 3), round(s[IBY], 3)],
+            "odometry": self.wheels.status(),
+            "receiver_model": self.receiver.status(self._sigma_now()),
+            "consistency": self.fix_nis.status(),
             "calibration": self._cal_status(),
             **self._heading_status(),
             "counters": dict(sorted(self.stats.items())),

@@ -13,13 +13,17 @@ renamed over the old one), 0644::
     {"msd700d_learned": 1, "wheel_base_m": 0.325, "yaw_rate_scale": 0.667,
      "yaw_rate_scale_sigma": 0.012, "speed_scale": 1.0, "speed_scale_sigma": 0.0,
      "wheel_asymmetry": 0.0183, "wheel_asymmetry_sigma": 0.0011,
+     "gps_white_share": 0.31, "gps_wander_share": 0.74, "gps_wander_tau_s": 41.2,
      "saved_utc": "2026-12-13T16:20:00Z"}
 
 The left/right wheel asymmetry was added later: a file without it is still read (the
-asymmetry then starts from the config). A file for another wheel base (the robot's
-geometry changed), of an unknown version, or with values outside the filter's physical
-ranges is refused with the reason; the daemon logs it and starts from the config. No
-clock is read here: the caller passes the time.
+asymmetry then starts from the config). The ``gps_*`` fields are the receiver's learnt
+error model (``fusion.receiver_model``: white and wander shares of the fix variance, the
+wander's time constant), present once it is learnt; a file without them starts the
+receiver model from the config. A file for another wheel base (the robot's geometry
+changed), of an unknown version, or with values outside the filter's physical ranges is
+refused with the reason; the daemon logs it and starts from the config. No clock is read
+here: the caller passes the time.
 """
 
 from __future__ import annotations
@@ -37,6 +41,10 @@ from .durable import fsync_dir
 VERSION = 1
 FIELDS = ("yaw_rate_scale", "yaw_rate_scale_sigma", "speed_scale", "speed_scale_sigma")
 OPTIONAL = ("wheel_asymmetry", "wheel_asymmetry_sigma")
+# The receiver's learnt error model (fusion.receiver_model): present once it is learnt.
+# They describe the receiver, not the robot's geometry, but live here so one file says
+# what the daemon has learnt; a file without them is still version 1.
+RECEIVER_FIELDS = ("gps_white_share", "gps_wander_share", "gps_wander_tau_s")
 
 
 class LearnedStateError(ValueError):
@@ -74,6 +82,15 @@ def check(data: Any, wheel_base_m: float, asym_max: float = ASYM_MAX) -> dict[st
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise LearnedStateError(f"{key} = {v!r}: expected a finite number")
         out[key] = float(v)
+    present = [k for k in RECEIVER_FIELDS if k in data]
+    if present and len(present) != len(RECEIVER_FIELDS):
+        missing = ", ".join(k for k in RECEIVER_FIELDS if k not in data)
+        raise LearnedStateError(f"the receiver model is incomplete: {missing} missing")
+    for key in present:
+        v = data[key]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+            raise LearnedStateError(f"{key} = {v!r}: expected a finite number > 0")
+        out[key] = float(v)
     ranges = [("yaw_rate_scale", K_RANGE), ("speed_scale", C_RANGE)]
     if optional:
         ranges.append(("wheel_asymmetry", (-asym_max, asym_max)))
@@ -105,6 +122,7 @@ def save(path: Path, learned: dict[str, float], wheel_base_m: float, saved_utc: 
     """Write ``learned`` atomically; OSError propagates (the caller logs and goes on)."""
     body: dict[str, float | int | str] = {"msd700d_learned": VERSION, "wheel_base_m": wheel_base_m}
     body |= {k: round(float(learned[k]), 6) for k in FIELDS + OPTIONAL if k in learned}
+    body |= {k: round(float(learned[k]), 6) for k in RECEIVER_FIELDS if k in learned}
     body["saved_utc"] = saved_utc
     tmp = path.with_name(f".{path.name}.tmp")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
@@ -120,6 +138,17 @@ def save(path: Path, learned: dict[str, float], wheel_base_m: float, saved_utc: 
             os.unlink(tmp)
         raise
     fsync_dir(path.parent)  # the new name survives a power cut
+
+
+def _same(a: dict[str, float], b: dict[str, float]) -> bool:
+    """Whether two learnt states differ too little to be worth a write."""
+    if any((k in a) != (k in b) for k in RECEIVER_FIELDS):
+        return False
+    keys = [k for k in FIELDS + OPTIONAL if k in a]
+    if max(abs(a[k] - b.get(k, math.inf)) for k in keys) >= 1e-3:
+        return False
+    # The receiver model moves in relative terms: 1 % of a share or of τ.
+    return all(abs(a[k] - b[k]) < 0.01 * abs(b[k]) for k in RECEIVER_FIELDS if k in a)
 
 
 class Keeper:
@@ -156,8 +185,7 @@ class Keeper:
         if learned is None or self._busy or now - self._last_t < self.every_s:
             return False
         old = self._saved
-        keys = [k for k in FIELDS + OPTIONAL if k in learned]
-        if old is not None and max(abs(learned[k] - old.get(k, math.inf)) for k in keys) < 1e-3:
+        if old is not None and _same(learned, old):
             return False
         self._busy = True
         self._last_t = now
