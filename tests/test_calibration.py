@@ -10,12 +10,23 @@ from msd700d.fusion.motion import wrap_angle
 
 
 def _drive(
-    cal, yaw_a, dyaw, length, l1=0.0, noise=0.0, n=10, seed=0, odo_dyaw=None, moving_noise=None
+    cal,
+    yaw_a,
+    dyaw,
+    length,
+    l1=0.0,
+    noise=0.0,
+    n=10,
+    seed=0,
+    odo_dyaw=None,
+    moving_noise=None,
+    sigma=None,
 ):
     """Robot at A with heading yaw_a drives an arc turning dyaw over `length` m to B.
 
     ``odo_dyaw``: the turn the odometry reports (default: the true one);
-    ``moving_noise``: send a fix (with this noise) at each step of the drive, else none.
+    ``moving_noise``: send a fix (with this noise) at each step of the drive, else none;
+    ``sigma``: the sigma every fix comes with (an RTK receiver's GST), else none.
     """
     rng = np.random.default_rng(seed)
     ax, ay = 100.0, -50.0
@@ -29,6 +40,7 @@ def _drive(
         cal.on_fix(
             ax + l1 * math.cos(yaw_a) + rng.normal(0, noise),
             ay + l1 * math.sin(yaw_a) + rng.normal(0, noise),
+            sigma,
         )
     cal.step("move")
     odo = dyaw if odo_dyaw is None else odo_dyaw
@@ -41,12 +53,14 @@ def _drive(
             cal.on_fix(
                 ax + c * math.cos(yaw_a + psi / 2) + rng.normal(0, moving_noise),
                 ay + c * math.sin(yaw_a + psi / 2) + rng.normal(0, moving_noise),
+                sigma,
             )
     cal.step("b")
     for _ in range(n):
         cal.on_fix(
             bx + l1 * math.cos(yaw_b) + rng.normal(0, noise),
             by + l1 * math.sin(yaw_b) + rng.normal(0, noise),
+            sigma,
         )
     return yaw_b
 
@@ -166,3 +180,42 @@ def test_disagreement_with_a_track_too_noisy_to_use_is_refused():
     with pytest.raises(CalibrationError, match="disagrees with the fix track"):
         cal.finish()
     assert cal.state is CalState.AT_B  # refused: nothing changed
+
+
+def test_rtk_fixes_give_a_centimetre_grade_sigma_that_covers_the_error():
+    """Fixes that come with a centimetre sigma give a heading to a fraction of a degree,
+    and that sigma still covers the true error."""
+    covered, sigmas = 0, []
+    for seed in range(40):
+        cal = Calibration(gps_sigma_m=2.5, gps_offset_m=0.3)
+        yaw_b = _drive(
+            cal,
+            0.7,
+            math.radians(3.0),
+            20.0,
+            l1=0.3,
+            noise=0.015,
+            n=25,
+            seed=seed,
+            moving_noise=0.015,
+            sigma=0.015,
+        )
+        res = cal.finish()
+        sigmas.append(math.degrees(res.sigma_yaw))
+        covered += abs(wrap_angle(res.yaw - yaw_b)) <= 2.0 * res.sigma_yaw
+    assert max(sigmas) < 0.5  # against ±15° with the consumer receiver's 2.5 m
+    assert covered >= 36  # ≥ 90 % within 2 sigma
+
+
+def test_one_fix_without_a_sigma_keeps_the_configured_one():
+    cal = Calibration(gps_sigma_m=2.5)
+    cal.step("a")
+    cal.on_fix(0.0, 0.0)  # no GST
+    for _ in range(9):
+        cal.on_fix(0.0, 0.0, 0.015)
+    cal.step("move")
+    cal.on_motion(0.0, 20.0)
+    cal.step("b")
+    for _ in range(10):
+        cal.on_fix(20.0, 0.0, 0.015)
+    assert math.degrees(cal.finish().sigma_yaw) > 5.0

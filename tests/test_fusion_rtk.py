@@ -67,3 +67,32 @@ def test_consumer_fixes_never_restart_the_wander():
         est.handle(make_fix(t, 0.1 * (k % 3), 0.0, quality=2 if k % 2 else 1))
     assert est.stats["gps_regime_changes"] == 0 and est.stats["gps_wander_restarts"] == 0
     assert est.ekf.tau_b == 30.0
+
+
+def test_lever_arm_course_keeps_the_yaw_rate_scale_on_the_simulated_rtk_robot():
+    """With the antenna ahead of the axle, one odometry sample's yaw-rate noise in the
+    predicted course (ω·l sideways) dragged the yaw-rate scale towards 0 once the course
+    was believed to a degree (errors in variables): ~12° heading RMSE. The averaged ω
+    keeps the heading to the degree the course gives."""
+    import math
+
+    import numpy as np
+
+    from msd700d import config
+    from msd700d.sim import evaluation, presets, simulate
+
+    run = simulate(presets.preset("rtk", seed=2, duration_s=200.0))
+    cfg = config.from_dict(
+        {
+            "datum": run.datum_section(),
+            "robot": {"gps_offset_m": run.scenario.robot.gps_offset_m},
+            "gps": dict((k, v) for s, k, v in run.scenario.operator if s == "gps"),
+            "heading_aiding": {"speed_sigma_mps": 0.02},
+        }
+    )
+    fr = evaluation.run_filter(run.frames, cfg)
+    t_from = evaluation.scoring_start(run)
+    err = evaluation.pose_errors("fused", run, fr.poses, t_from)
+    assert err.heading_rmse_deg < 3.0
+    assert math.isfinite(err.rmse) and err.rmse < 0.1
+    assert np.isfinite(err.heading_rmse_deg)

@@ -142,6 +142,9 @@ class Calibration:
     b: _Points = field(default_factory=_Points)
     moving: list[tuple[float, float]] = field(default_factory=list)
     result: CalibrationResult | None = None
+    # The largest sigma of the fixes collected, when every one came with its own (an
+    # RTK receiver's GST); None once one came without.
+    fix_sigma_m: float | None = 0.0
 
     # -- commands -------------------------------------------------------------------------
 
@@ -191,7 +194,7 @@ class Calibration:
         sb = max(self.b.spread(), 0.0)
         # The fixes' spread underestimates a wandering GPS error (it is correlated over
         # tens of seconds), so a mean is never trusted beyond gps_sigma_m/√2.
-        floor = self.gps_sigma_m / math.sqrt(2.0)
+        floor = self._gps_sigma() / math.sqrt(2.0)
         var_a = max(sa * sa / self.a.n, floor * floor)
         var_b = max(sb * sb / self.b.n, floor * floor)
         var_chord = (var_a + var_b) / (chord_len * chord_len)
@@ -282,12 +285,21 @@ class Calibration:
         # metre or two over the drive, does not: it bends the track as a whole, taken
         # here as a common lateral error of half gps_sigma_m (so a 20 m baseline knows
         # its turn to ~±35° on a consumer receiver, and only a large disagreement counts).
-        corr = 0.5 * self.gps_sigma_m * sg / sgg
-        return sge / sgg, self.gps_sigma_m**2 / sgg + corr * corr
+        gps_sigma = self._gps_sigma()
+        corr = 0.5 * gps_sigma * sg / sgg
+        return sge / sgg, gps_sigma**2 / sgg + corr * corr
 
     # -- inputs ---------------------------------------------------------------------------
 
-    def on_fix(self, x: float, y: float) -> None:
+    def on_fix(self, x: float, y: float, sigma_m: float | None = None) -> None:
+        """A fix, with its own per-axis sigma when the receiver says it trustworthily
+        (RTK: GST); without one the fixes count as ``gps_sigma_m``."""
+        if self.state is CalState.IDLE:
+            return
+        if sigma_m is None or not math.isfinite(sigma_m) or self.fix_sigma_m is None:
+            self.fix_sigma_m = None
+        else:
+            self.fix_sigma_m = max(self.fix_sigma_m, sigma_m)
         if self.state is CalState.AT_A:
             self.a.add(x, y)
         elif self.state is CalState.AT_B:
@@ -315,6 +327,14 @@ class Calibration:
 
     # -- helpers --------------------------------------------------------------------------
 
+    def _gps_sigma(self) -> float:
+        """The fixes' error scale: ``gps_sigma_m``, or the largest sigma the fixes came
+        with if every one did and it is smaller, so that centimetre fixes give a
+        calibration of their own precision (a mean of RTK fixes is good to the
+        centimetre, wander included) rather than a consumer receiver's."""
+        s = self.fix_sigma_m
+        return min(s, self.gps_sigma_m) if s is not None and s > 0 else self.gps_sigma_m
+
     def _need_fixes(self, pts: _Points, name: str) -> None:
         if pts.n < self.min_fixes:
             raise CalibrationError(
@@ -327,6 +347,7 @@ class Calibration:
         self.a = _Points()
         self.b = _Points()
         self.moving = []
+        self.fix_sigma_m = 0.0
         self.dyaw = 0.0
         self.dyaw_since_b = 0.0
         self.distance_m = 0.0

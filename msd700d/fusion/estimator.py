@@ -63,6 +63,11 @@ def _noise(n: NoiseConfig) -> AugmentedNoise:
     )
 
 
+# How long the odometry's yaw rate is averaged for the antenna's sideways speed in the
+# course and speed over ground: a few GPS periods, short against a turn's onset.
+_LEVER_RATE_SPAN_S = 0.5
+
+
 class Estimator:
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
@@ -348,7 +353,8 @@ class Estimator:
             self._reject_since = None
             self.last_fix_t = m.t
             self.last_fix = m
-            self.cal.on_fix(zx, zy)
+            # RTK fixes carry a sigma the calibration may scale with; others do not.
+            self.cal.on_fix(zx, zy, sigma if regime != 1 and src == "gst" else None)
             chord = self.chords.on_fix(t_meas, zx, zy, r_white, bias_var) if live else None
             if chord is not None:
                 self._chord(m.t, chord)
@@ -415,10 +421,30 @@ class Estimator:
         v, w = odo[2][0], odo[2][1]
         if abs(v) < h.min_speed_mps or abs(w) > h.max_yaw_rate_rad_s:
             return
+        if self.cfg.robot.gps_offset_m:
+            w = self._mean_yaw_rate(t_meas, w)
         if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0:
             self._speed(speed, v, w)
         if course_deg is not None and math.isfinite(course_deg):
             self._course(t, t_meas, speed, course_deg, v, w)
+
+    def _mean_yaw_rate(self, t_meas: float, w: float) -> float:
+        """The odometry's yaw rate averaged over :data:`_LEVER_RATE_SPAN_S` up to
+        ``t_meas`` (``w``, the last sample's, without history).
+
+        With the antenna off the axle, the course and speed over ground see the turn
+        as the antenna's sideways speed ω·l. One odometry sample's ω carries the wheels'
+        noise (at 50 Hz, ~0.04 rad/s: 0.7° of predicted course at 1 m/s with the antenna
+        0.3 m ahead), which the true course does not have; against a course of a degree
+        that noise in the regressor drags the yaw-rate scale towards 0 (errors in
+        variables) and puts degrees into the heading. The receiver's Doppler velocity is
+        itself smoothed; so is the predicted ω·l."""
+        num = den = 0.0
+        for e in self.history.events_between(t_meas - _LEVER_RATE_SPAN_S, t_meas):
+            if e[1] == "odo":
+                num += e[2][1] * e[2][2]
+                den += e[2][2]
+        return num / den if den > 0 else w
 
     def _speed(self, speed: float, v: float, w: float) -> None:
         """The speed over ground (from Doppler: free of the position's wander) against

@@ -61,6 +61,10 @@ class History:
                 return e
         return None
 
+    def events_between(self, t0: float, t1: float) -> list[Event]:
+        """The events later than ``t0`` and at or before ``t1``, oldest first."""
+        return self._events[bisect_right(self._times, t0) : bisect_right(self._times, t1)]
+
     def events_after(self, t: float) -> list[Event]:
         """The events later than ``t``, oldest first."""
         return self._events[bisect_right(self._times, t) :]
