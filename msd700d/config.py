@@ -646,16 +646,19 @@ class GpsConfig:
         60.0, "Correlation time of an RTK fixed fix's wander.", "s", _positive
     )
     rtk_float_sigma_floor_m: float = _key(
-        0.05,
-        "Smallest per-axis fix sigma believed for an RTK float fix (GGA quality 5).",
+        0.5,
+        "Smallest per-axis fix sigma believed for an RTK float fix (GGA quality 5). Far "
+        "above what a float GST says on purpose: a float solution jumps and drifts by "
+        "decimetres, and the odometry carries a fixed position through a float spell "
+        "better (docs/rtk.md).",
         "m",
         _positive,
     )
     rtk_float_bias_fraction: float = _key(
-        0.5,
+        0.8,
         "Share of an RTK float fix's error variance that wanders (the unresolved "
         "ambiguities drift the solution by decimetres, and it jumps as they change: "
-        "0.5 did best on the simulated rtk receiver, docs/rtk.md).",
+        "0.8 did best on the simulated rtk receiver, docs/rtk.md).",
         "",
         _unit_interval,
     )

@@ -22,7 +22,7 @@ def test_each_regime_has_its_floor():
     est = Estimator(make_cfg())
     assert est.fix_sigma(_rtk(0, 0, 0, 4, 0.012)) == (0.012, "gst")
     assert est.fix_sigma(_rtk(0, 0, 0, 4, 0.004)) == (0.01, "gst")  # rtk_fixed floor
-    assert est.fix_sigma(_rtk(0, 0, 0, 5, 0.02)) == (0.05, "gst")  # rtk_float floor
+    assert est.fix_sigma(_rtk(0, 0, 0, 5, 0.02)) == (0.5, "gst")  # rtk_float floor
     assert est.fix_sigma(_rtk(0, 0, 0, 1, 0.05)) == (0.3, "gst")  # sigma_floor_m
     cfg = make_cfg(gps={"rtk_fixed_sigma_floor_m": 0.02, "rtk_float_bias_tau_s": 7.0})
     assert Estimator(cfg).fix_sigma(_rtk(0, 0, 0, 4, 0.012)) == (0.02, "gst")
