@@ -80,8 +80,10 @@ def _noise(n: NoiseConfig) -> AugmentedNoise:
 
 
 # How long the odometry's yaw rate is averaged for the antenna's sideways speed in the
-# course and speed over ground: a few GPS periods, short against a turn's onset.
-_LEVER_RATE_SPAN_S = 0.5
+# course and speed over ground: ten 50 Hz samples, a 5 Hz receiver's period, short
+# against a turn's onset (0.1 s, 0.5 s and 1 s did worse on the rtk, latency and
+# random presets, docs/rtk.md).
+_LEVER_RATE_SPAN_S = 0.2
 
 
 class Estimator:
