@@ -81,7 +81,7 @@ def replay_frames(
         for pose in poses:
             res.n_poses += 1
             if write is not None:
-                write(encode_pose(pose) + b"\n")
+                write(encode_pose(pose, True))  # newline: a JSON-lines file
             if keep:
                 res.poses.append(pose)
         if observer is not None:

@@ -23,13 +23,15 @@ _FORMAT = (
     '"heading": %.4f, "cov": [%.6g, %.6g, %.6g, %.6g, %.6g, %.6g, %.6g, %.6g, %.6g], '
     '"calibrated": %s, "fix_age": %s}'
 )
+_FORMAT_LINE = _FORMAT + "\n"
 
 
-def encode_pose(p: Pose) -> bytes:
+def encode_pose_py(p: Pose, newline: bool = False) -> bytes:
+    """The pose object; with ``newline`` the line of a JSON-lines file (one format call)."""
     fix_age = "null" if p.fix_age is None else "%.3f" % p.fix_age  # noqa: UP031
     # One %-format call: this runs once per odometry sample.
     return (
-        _FORMAT
+        (_FORMAT_LINE if newline else _FORMAT)
         % (
             p.t,
             p.lat,
@@ -43,6 +45,12 @@ def encode_pose(p: Pose) -> bytes:
             fix_age,
         )
     ).encode()
+
+
+try:  # the same in C (protocol/_fastcodec.c), held byte for byte to this one by the tests
+    from ._fastcodec import encode_pose
+except ImportError:  # pragma: no cover - built wherever a C compiler is
+    encode_pose = encode_pose_py
 
 
 def decode_pose(data: bytes | str) -> dict[str, Any]:
