@@ -23,7 +23,7 @@ FORBIDDEN = {
     "io",
     "pathlib",
 }
-PURE = ["fusion", "protocol"]
+PURE = ["fusion", "protocol", "tuning"]
 CLOCK_CALLS = {
     "monotonic",
     "monotonic_ns",
@@ -48,6 +48,7 @@ ALLOWED_INTERNAL = {
     "protocol": {"protocol", "messages", "config"},
     "recording": {"recording", "protocol", "messages", "service"},
     "transport": {"transport", "messages", "protocol"},
+    "tuning": {"tuning", "fusion", "protocol", "messages", "config", "pipeline"},
 }
 MAX_TOP_LEVEL_MODULES = 8
 
