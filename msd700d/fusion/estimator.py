@@ -475,8 +475,9 @@ class Estimator:
                 ekf.noise = self._noise_now()
             if before is not None:
                 self.fix_nis.add(self._fix_nis)
-                if self.wheels.ok:  # no dead reckoning to learn against otherwise
-                    self.receiver.on_fix(t_meas, (zx, zy), sigma, *before, self._antennas(None)[1])
+                now = self._antennas(None)
+                if self.wheels.ok and now is not None:  # no dead reckoning to learn against
+                    self.receiver.on_fix(t_meas, (zx, zy), sigma, *before, now[1])
             self._rejects = 0
             self._reject_since = None
             self.last_fix_t = m.t

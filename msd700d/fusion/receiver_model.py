@@ -209,9 +209,10 @@ class ReceiverModel:
         moved = math.hypot(*move)
         self._last_dr = dr
         st, pbb, pba, paa = self._st, self._pbb, self._pba, self._paa
-        first = self._t is None
-        if not first:
-            dt = t - self._t
+        prev_t = self._t
+        first = prev_t is None
+        if prev_t is not None:
+            dt = t - prev_t
             if not dt > 0:
                 return
             phi = np.exp(-dt / self._tau)
@@ -227,7 +228,12 @@ class ReceiverModel:
         else:
             pbb[:] = self._qb * var
         self._check.step(
-            None if first else t - self._t, move, (rx, ry), self.value, var, self.drift_frac
+            None if prev_t is None else t - prev_t,
+            move,
+            (rx, ry),
+            self.value,
+            var,
+            self.drift_frac,
         )
         self._t = t
         s = pbb + 2.0 * pba + paa + self._qw * var
@@ -261,12 +267,14 @@ class ReceiverModel:
         are squared amplitudes, hence twice that in log share) and in log τ."""
         ln0 = np.log(np.array(center))[:, None]
         sd = np.array([2.0, 2.0, 1.0])[:, None] * self._prior_sd
-        return -0.5 * (((self._ln - ln0) / sd) ** 2).sum(axis=0)
+        prior: np.ndarray = -0.5 * (((self._ln - ln0) / sd) ** 2).sum(axis=0)
+        return prior
 
     def _posterior(self) -> np.ndarray:
         lp = self._loglik + self._log_prior
-        w = np.exp(lp - lp.max())
-        return w / w.sum()
+        w: np.ndarray = np.exp(lp - lp.max())
+        posterior: np.ndarray = w / w.sum()
+        return posterior
 
     @property
     def learning_done(self) -> bool:
@@ -342,7 +350,11 @@ class ReceiverModel:
         (with the same width), so the new run refines it rather than starting over."""
         if not self.enabled:
             return
-        v = (learned["gps_white_share"], learned["gps_wander_share"], learned["gps_wander_tau_s"])
+        v: tuple[float, ...] = (
+            learned["gps_white_share"],
+            learned["gps_wander_share"],
+            learned["gps_wander_tau_s"],
+        )
         lo = (self._axes[0][0], self._axes[1][0], self._axes[2][0])
         hi = (self._axes[0][-1], self._axes[1][-1], self._axes[2][-1])
         v = tuple(min(max(x, float(a)), float(b)) for x, a, b in zip(v, lo, hi, strict=True))
