@@ -13,6 +13,13 @@ from collections.abc import Mapping
 from typing import Any, Protocol
 
 
+class MessageSink(Protocol):
+    """Where a source puts its messages: the EKF queue, or the daemon's inbox in front of
+    it. Raises ``asyncio.QueueFull`` when full (the source counts the loss)."""
+
+    def put_nowait(self, item: Any) -> None: ...
+
+
 class Source(Protocol):
     """An input port feeding the EKF queue."""
 

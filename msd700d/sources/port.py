@@ -14,7 +14,7 @@ from typing import Any
 from ..messages import Frame, Message, Stream
 from ..protocol.framing import LineFramer
 from ..transport.clock import stamp
-from .base import source_status
+from .base import MessageSink, source_status
 
 
 class PortSource:
@@ -27,7 +27,7 @@ class PortSource:
         port: Any,
         decode: Callable[[float, bytes], Sequence[Message]],
         record: Callable[[Frame], Any],
-        queue: asyncio.Queue[Any],
+        queue: MessageSink,
         max_line: int = 4096,
     ) -> None:
         self.stream = stream

@@ -24,7 +24,7 @@ from ..protocol.rosserial import RosserialDecoder
 from ..protocol.rosserial_host import HostOutput, RosserialHost
 from ..service import logs
 from ..transport.clock import stamp
-from .base import source_status
+from .base import MessageSink, source_status
 
 __all__ = ["RosserialSource"]
 
@@ -46,7 +46,7 @@ class RosserialSource:
         port: Any,
         decoder: RosserialDecoder,
         record: Callable[[Frame], Any],
-        queue: asyncio.Queue[Any],
+        queue: MessageSink,
         *,
         wall: Callable[[], float],
         host: RosserialHost | None = None,
