@@ -33,6 +33,20 @@ def wrap_angle(a: float) -> float:
     return math.pi if r == -math.pi else r
 
 
+_HALF_PI = 0.5 * math.pi
+
+
+def heading_to_yaw(deg: float) -> float:
+    """Degrees clockwise from north → radians CCW from east, in (−π, π]."""
+    return wrap_angle(_HALF_PI - math.radians(deg))
+
+
+def yaw_to_heading(yaw: float) -> float:
+    """Radians CCW from east → degrees clockwise from north, in [0, 360)."""
+    h = (90.0 - math.degrees(yaw)) % 360.0
+    return 0.0 if h >= 360.0 else h
+
+
 def body_rates(v_left: float, v_right: float, wheel_base: float) -> tuple[float, float]:
     """(v, ω): forward speed m/s and yaw rate rad/s (CCW positive) from wheel speeds."""
     return 0.5 * (v_right + v_left), (v_right - v_left) / wheel_base

@@ -1,0 +1,193 @@
+"""The aiding measurements: the course and speed over ground of a GPS epoch, the chord
+between two fixes when a receiver sends no course, and the compass.
+
+Each is fused as an event through the history (``_fuse_at``), so a late fix rewound to
+before it re-applies it; the heading measurements are shown to the heading watch
+(``fusion.heading_trust``), which may reset the heading to them.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from ..messages import GpsEpoch, Heading
+from ._generated import body_rates
+from .augmented import IASYM, IK
+from .chord import Chord
+from .estimator_state import EstimatorState
+from .motion import heading_to_yaw, wrap_angle
+
+# How long the odometry's yaw rate is averaged for the antenna's sideways speed in the
+# course and speed over ground: ten 50 Hz samples, a 5 Hz receiver's period, short
+# against a turn's onset (0.1 s, 0.5 s and 1 s did worse on the rtk, latency and
+# random presets, docs/rtk.md).
+_LEVER_RATE_SPAN_S = 0.2
+
+
+class AidingMixin(EstimatorState):
+    """The estimator's course, speed, chord and compass measurements."""
+
+    def on_epoch(self, m: GpsEpoch) -> None:
+        self.stats["epochs"] += 1
+        if m.sigma_lat is not None and m.sigma_lon is not None:
+            s = math.sqrt(0.5 * (m.sigma_lat**2 + m.sigma_lon**2))
+            if math.isfinite(s) and s > 0:
+                self._gst = (m.t, s)
+        if m.lat is None or m.quality == 0 or m.status == "V":
+            return
+        self._gps_motion(m.t, m.speed_mps, m.course_deg)
+
+    def _gps_motion(self, t: float, speed: float | None, course_deg: float | None) -> None:
+        """Fuse the epoch's speed and course over ground when they mean something: the
+        robot drives straight (|ω| ≤ ``max_yaw_rate_rad_s``) faster than ``min_speed_mps``
+        by the odometry at the epoch's time."""
+        h = self.cfg.heading_aiding
+        if not h.enabled or not self.initialised or speed is None:
+            return
+        if not math.isfinite(speed) or speed < h.min_speed_mps:
+            return
+        t_meas = t - self.cfg.gps.delay_s
+        odo = self.history.event_before(t_meas, "odo")
+        if odo is None:
+            self.stats["course_late"] += 1
+            return
+        v, w = odo[2][0], odo[2][1]
+        if abs(v) < h.min_speed_mps or abs(w) > h.max_yaw_rate_rad_s:
+            return
+        if self.cfg.robot.gps_offset_m:
+            w = self._mean_yaw_rate(t_meas, w)
+        if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0 and self.wheels.ok:
+            self._speed(speed, v, w)
+        if course_deg is not None and math.isfinite(course_deg):
+            self.fix_velocity.on_course(t_meas, speed, heading_to_yaw(course_deg))
+            self._course(t, t_meas, speed, course_deg, v, w)
+
+    def _mean_yaw_rate(self, t_meas: float, w: float) -> float:
+        """The odometry's yaw rate averaged over :data:`_LEVER_RATE_SPAN_S` up to
+        ``t_meas`` (``w``, the last sample's, without history).
+
+        With the antenna off the axle, the course and speed over ground see the turn
+        as the antenna's sideways speed ω·l. One odometry sample's ω carries the wheels'
+        noise (at 50 Hz, ~0.04 rad/s: 0.7° of predicted course at 1 m/s with the antenna
+        0.3 m ahead), which the true course does not have; against a course of a degree
+        that noise in the regressor drags the yaw-rate scale towards 0 (errors in
+        variables) and puts degrees into the heading. The receiver's Doppler velocity is
+        itself smoothed; so is the predicted ω·l."""
+        num = den = 0.0
+        for e in self.history.events_between(t_meas - _LEVER_RATE_SPAN_S, t_meas):
+            if e[1] == "odo":
+                num += e[2][1] * e[2][2]
+                den += e[2][2]
+        return num / den if den > 0 else w
+
+    def _speed(self, speed: float, v: float, w: float) -> None:
+        """The speed over ground (from Doppler: free of the position's wander) against
+        the odometry's: the speed scale c. The scale changes slowly, so it is fused now."""
+        h = self.cfg.heading_aiding
+        t_now = self._last_odo_t
+        assert t_now is not None  # an odometry event exists
+        var = h.speed_sigma_mps**2
+        self._fuse_at(t_now, "spd", (speed, var, v, w, h.gate_nis), "speed")
+
+    def _fuse_at(self, t: float, kind: str, data: tuple[Any, ...], name: str) -> bool | None:
+        """Fuse a measurement event at ``t`` (now, in practice) through the history, so a
+        late fix rewound to before it re-applies it; counts ``{name}_used``,
+        ``{name}_rejected`` (the gate) or ``{name}_late`` (older than the history)."""
+        ok = self.history.insert(self.ekf, t, kind, data, self._apply)
+        self.stats[
+            f"{name}_late" if ok is None else f"{name}_used" if ok else f"{name}_rejected"
+        ] += 1
+        return ok
+
+    def _course(
+        self, t: float, t_meas: float, speed: float, course_deg: float, v: float, w: float
+    ) -> None:
+        """Fuse the epoch's course over ground as a heading measurement."""
+        h = self.cfg.heading_aiding
+        sigma = max(math.atan2(h.speed_sigma_mps, speed), math.radians(h.sigma_floor_deg))
+        # The course is ~one GPS period old when its epoch closes. Rather than rewinding a
+        # whole period (~50 re-predictions, most of a replay's cost), carry it to now by
+        # the heading change the filter itself predicted since then: the odometry turn
+        # over a second of straight driving is known to a small fraction of a degree,
+        # and a yaw correction fused now instead of then moves the position by
+        # (speed × period × correction), ~3 cm for a 2° correction at 1 m/s.
+        turn = 0.0  # predicted by the odometry alone, not by updates since then
+        snap = self.ekf.snapshot_value
+        for e in self.history.events_after(t_meas):
+            if e[1] == "odo":
+                ev, ew, edt = e[2][0], e[2][1], e[2][2]
+                k, a = snap(e[3], IK), snap(e[3], IASYM)
+                turn += body_rates(k, 1.0, a, ev, ew, self._l2)[1] * edt
+        z = wrap_angle(heading_to_yaw(course_deg) + turn)
+        t_now = self._last_odo_t if self._last_odo_t is not None else t
+        ok = self._fuse_at(t_now, "crs", (z, sigma * sigma, v, w, h.gate_nis), "course")
+        if ok is None:
+            return
+        if ok:
+            self._last_course_t = t
+        reason = self._watch("course", ok)
+        if reason is not None:
+            hp, _row = self.ekf.course_prediction(v, w)
+            # Course and heading disagree for good: take the course (the heading may have
+            # been set wrong by hand, or a spin with an unlearnt yaw-rate scale).
+            yaw = self.ekf.yaw + wrap_angle(z - hp)
+            self._reset_heading(t_now, "course", reason, yaw, sigma * sigma)
+
+    def _chords_live(self, t: float) -> bool:
+        """Whether the chord tracker follows the drive: only while a chord or the yaw
+        estimator could be used (no course fused for ``course_recent_s``), so a receiver
+        with a course pays nothing for it. It starts afresh each time it comes on."""
+        h = self.cfg.heading_aiding
+        last = self._last_course_t
+        used = h.chord_enabled or self.motion_yaw is not None
+        live = h.enabled and used and (last is None or t - last > h.course_recent_s)
+        if live and not self._chords_were_live:
+            self.chords.clear()
+        self._chords_were_live = live
+        return live
+
+    def _chord(self, t: float, c: Chord) -> None:
+        """Fuse a fix-to-fix chord as a heading measurement, unless the course is in use.
+
+        The chord gives the yaw at its first fix; the odometry's turn since then carries
+        it to now (the same turn the filter predicted, so the innovation is the one at
+        the first fix), where it is fused as a plain yaw measurement.
+        """
+        h = self.cfg.heading_aiding
+        if not h.enabled or not h.chord_enabled:
+            return
+        last = self._last_course_t
+        if last is not None and t - last <= h.course_recent_s:
+            return  # a course was fused recently: it says the same, better
+        var = max(c.var, math.radians(h.sigma_floor_deg) ** 2)
+        z = wrap_angle(c.yaw_a + c.turn_since_a)
+        t_now = self._last_odo_t if self._last_odo_t is not None else t
+        ok = self._fuse_at(t_now, "yaw", (z, var, h.gate_nis), "chord")
+        if ok is None:  # pragma: no cover - t_now is the latest event
+            return
+        reason = self._watch("chord", ok)
+        if reason is not None:
+            self._reset_heading(t_now, "chord", reason, z, var)
+
+    def on_heading(self, m: Heading) -> None:
+        """Fuse a compass heading as a yaw measurement (innovation-gated like the course).
+
+        Unlike the course it needs no motion, and unlike the course it is never imposed
+        after repeated rejections: a magnetometer next to motors and steel can be off for
+        good, and a rejected compass is only counted (``compass_rejected``).
+        """
+        if not self.initialised:
+            self.stats["compass_before_first_fix"] += 1
+            return
+        if not (math.isfinite(m.heading_deg) and math.isfinite(m.sigma_deg) and m.sigma_deg > 0):
+            self.stats["compass_rejected:not_finite"] += 1
+            return
+        var = math.radians(m.sigma_deg) ** 2
+        z = heading_to_yaw(m.heading_deg)
+        gate = self.cfg.heading_aiding.gate_nis
+        # Through the history, so a late fix fused before it does not drop its effect.
+        t = max(m.t, self._last_odo_t) if self._last_odo_t is not None else m.t
+        ok = self._fuse_at(t, "yaw", (z, var, gate), "compass")
+        if ok is not None:
+            self._watch("compass", ok)
