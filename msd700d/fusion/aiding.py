@@ -134,14 +134,19 @@ class AidingMixin(EstimatorState):
             yaw = self.ekf.yaw + wrap_angle(z - hp)
             self._reset_heading(t_now, "course", reason, yaw, sigma * sigma)
 
+    def _course_recent(self, t: float) -> bool:
+        """Whether a course over ground was fused within ``course_recent_s`` before ``t``:
+        it then observes the heading, and the weaker heading sources stand aside."""
+        last = self._last_course_t
+        return last is not None and t - last <= self.cfg.heading_aiding.course_recent_s
+
     def _chords_live(self, t: float) -> bool:
         """Whether the chord tracker follows the drive: only while a chord or the yaw
         estimator could be used (no course fused for ``course_recent_s``), so a receiver
         with a course pays nothing for it. It starts afresh each time it comes on."""
         h = self.cfg.heading_aiding
-        last = self._last_course_t
         used = h.chord_enabled or self.motion_yaw is not None
-        live = h.enabled and used and (last is None or t - last > h.course_recent_s)
+        live = h.enabled and used and not self._course_recent(t)
         if live and not self._chords_were_live:
             self.chords.clear()
         self._chords_were_live = live
@@ -157,8 +162,7 @@ class AidingMixin(EstimatorState):
         h = self.cfg.heading_aiding
         if not h.enabled or not h.chord_enabled:
             return
-        last = self._last_course_t
-        if last is not None and t - last <= h.course_recent_s:
+        if self._course_recent(t):
             return  # a course was fused recently: it says the same, better
         var = max(c.var, math.radians(h.sigma_floor_deg) ** 2)
         z = wrap_angle(c.yaw_a + c.turn_since_a)

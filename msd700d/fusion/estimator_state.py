@@ -92,6 +92,7 @@ class EstimatorState:
     _new_calibration: Callable[[], None]
     _initialise: Callable[[float, float, float, float], None]
     fix_sigma: Callable[[GpsFix], tuple[float, str]]
+    _course_recent: Callable[[float], bool]
     _chords_live: Callable[[float], bool]
     _chord: Callable[[float, Chord], None]
     _watch: Callable[[str, bool], str | None]

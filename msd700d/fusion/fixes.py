@@ -199,5 +199,4 @@ class FixesMixin(EstimatorState):
         slow error, showing up as a position innovation after an outage or a long stop,
         would otherwise be read as a heading error and yank the heading by degrees.
         """
-        last = self._last_course_t
-        return last is None or t - last > self.cfg.heading_aiding.course_recent_s
+        return not self._course_recent(t)
