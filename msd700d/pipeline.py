@@ -12,6 +12,7 @@ byte-identical poses.
 from __future__ import annotations
 
 from .config import Config
+from .fusion.augmented import PyAugmentedEkf as Filter  # the static type of either core
 from .fusion.estimator import Estimator
 from .messages import Frame, GpsFix, Message, Pose, WheelSpeeds
 from .protocol.control import ControlDecoder
@@ -68,9 +69,9 @@ class Decoders:
 
 
 class Pipeline:
-    def __init__(self, cfg: Config) -> None:
+    def __init__(self, cfg: Config, core: type[Filter] | None = None) -> None:
         self.decoders = Decoders(cfg)
-        self.estimator = Estimator(cfg)
+        self.estimator = Estimator(cfg, core)
 
     def feed(
         self,

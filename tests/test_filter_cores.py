@@ -5,7 +5,7 @@ import pytest
 
 from msd700d import config
 from msd700d.commands.replay import replay_file
-from msd700d.fusion import augmented, estimator
+from msd700d.fusion import augmented
 from msd700d.sim import presets, simulate, write_log
 
 pytestmark = pytest.mark.skipif(
@@ -13,15 +13,8 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def _replay(path, cfg, core, monkeypatch):
-    with monkeypatch.context() as m:
-        m.setattr(estimator, "AugmentedEkf", core)
-        res = replay_file(str(path), cfg, keep=True)
-    return res
-
-
 @pytest.mark.parametrize("preset", ["latency", "outages"])
-def test_replay_on_both_cores_agrees(preset, tmp_path, monkeypatch):
+def test_replay_on_both_cores_agrees(preset, tmp_path):
     # latency: the history rewinds every fix (snapshots, restore); outages: resets, gating.
     run = simulate(getattr(presets, preset)(seed=21, duration_s=240))
     path = tmp_path / "run.log"
@@ -30,8 +23,10 @@ def test_replay_on_both_cores_agrees(preset, tmp_path, monkeypatch):
     if preset == "latency":
         keys |= {"robot": {"gps_offset_m": 0.35}, "gps": {"delay_s": 0.35}}
     cfg = config.from_dict(keys)
-    fast = _replay(path, cfg, augmented.CAugmentedEkf, monkeypatch)
-    slow = _replay(path, cfg, augmented.PyAugmentedEkf, monkeypatch)
+    fast = replay_file(str(path), cfg, keep=True, core=augmented.CAugmentedEkf)
+    slow = replay_file(str(path), cfg, keep=True, core=augmented.PyAugmentedEkf)
+    assert type(fast.pipeline.estimator.ekf) is augmented.CAugmentedEkf
+    assert type(slow.pipeline.estimator.ekf) is augmented.PyAugmentedEkf
     assert len(fast.poses) == len(slow.poses) > 5000
     worst = max(
         max(abs(a.x - b.x), abs(a.y - b.y), abs(a.yaw - b.yaw))

@@ -43,12 +43,7 @@ steps = st.lists(st.sampled_from([0.02, 0.02, 0.02, 0.0, -0.05, 7.0]), min_size=
 
 def _run(seq, core, dts=None):
     cfg = config.from_dict({"datum": {"lat": LAT, "lon": LON, "alt": 0.0}, "gps": {"delay_s": 0.2}})
-    chosen = estimator.AugmentedEkf
-    estimator.AugmentedEkf = core  # the estimator builds its filter on this core
-    try:
-        est = estimator.Estimator(cfg)
-    finally:
-        estimator.AugmentedEkf = chosen
+    est = estimator.Estimator(cfg, core)
     assert type(est.ekf) is core
     t = 100.0
     poses = []

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import IO, Any
 
 from ..config import Config
+from ..fusion.augmented import PyAugmentedEkf as Filter  # the static type of either core
 from ..messages import Frame, GpsFix, Message, Pose
 from ..pipeline import Pipeline
 from ..protocol.pose_json import encode_pose
@@ -62,9 +63,11 @@ def replay_frames(
     keep: bool = False,
     pacer: Any = None,
     observer: Observer | None = None,
+    core: type[Filter] | None = None,
 ) -> ReplayResult:
-    """Run frames through a fresh pipeline; write pose lines to ``out``, keep them if asked."""
-    pipe = Pipeline(cfg)
+    """Run frames through a fresh pipeline; write pose lines to ``out``, keep them if asked
+    (``core``: the estimator's filter class, see ``Estimator``)."""
+    pipe = Pipeline(cfg, core)
     res = ReplayResult(pipeline=pipe)
     feed = pipe.feed
     fixes: list[GpsFix] | None = [] if keep else None
@@ -107,6 +110,7 @@ def replay_file(
     err: IO[str] = sys.stderr,
     observer: Observer | None = None,
     label: str = "replay",
+    core: type[Filter] | None = None,
 ) -> ReplayResult:
     stats = LogStats()
     with open(path, "rb") as f:
@@ -122,7 +126,7 @@ def replay_file(
         lines: Iterator[bytes] | IO[bytes] = f
         if progress:
             lines = _lines_with_progress(f, os.fstat(f.fileno()).st_size, err, label)
-        res = replay_frames(parse_lines(lines, stats), cfg, out, keep, pacer, observer)
+        res = replay_frames(parse_lines(lines, stats), cfg, out, keep, pacer, observer, core)
     res.log = stats
     return res
 

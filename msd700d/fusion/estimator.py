@@ -46,6 +46,7 @@ from .augmented import (
     AugmentedEkf,
     AugmentedNoise,
 )
+from .augmented import PyAugmentedEkf as Filter  # the static type of either core
 from .autocal import AutoCalibration
 from .calibration import Calibration, CalState
 from .chord import ChordTracker
@@ -77,13 +78,15 @@ def _noise(n: NoiseConfig) -> AugmentedNoise:
 class Estimator(
     FixesMixin, AidingMixin, HeadingTrustMixin, LearningMixin, CommandsMixin, StatusMixin
 ):
-    def __init__(self, cfg: Config) -> None:
+    def __init__(self, cfg: Config, core: type[Filter] | None = None) -> None:
+        """``core``: the filter class (default ``AugmentedEkf``, the compiled core when
+        there is one; tests pass ``PyAugmentedEkf`` to hold the cores to each other)."""
         self.cfg = cfg
         r = cfg.robot
         f = cfg.filter
         self._noise_before = _noise(cfg.noise.before)
         self._noise_after = _noise(cfg.noise.after)
-        self.ekf = AugmentedEkf(
+        self.ekf = (AugmentedEkf if core is None else core)(
             r.wheel_base_m,
             r.gps_offset_m,
             self._noise_before,
