@@ -52,7 +52,7 @@ class AidingMixin(EstimatorState):
         if odo is None:
             self.stats["course_late"] += 1
             return
-        v, w = odo[2][0], odo[2][1]
+        v, w = odo.data[0], odo.data[1]
         if abs(v) < h.min_speed_mps or abs(w) > h.max_yaw_rate_rad_s:
             return
         if self.cfg.robot.gps_offset_m:
@@ -76,9 +76,9 @@ class AidingMixin(EstimatorState):
         itself smoothed; so is the predicted ω·l."""
         num = den = 0.0
         for e in self.history.events_between(t_meas - _LEVER_RATE_SPAN_S, t_meas):
-            if e[1] == "odo":
-                num += e[2][1] * e[2][2]
-                den += e[2][2]
+            if e.kind == "odo":
+                num += e.data[1] * e.data[2]
+                den += e.data[2]
         return num / den if den > 0 else w
 
     def _speed(self, speed: float, v: float, w: float) -> None:
@@ -115,9 +115,9 @@ class AidingMixin(EstimatorState):
         turn = 0.0  # predicted by the odometry alone, not by updates since then
         snap = self.ekf.snapshot_value
         for e in self.history.events_after(t_meas):
-            if e[1] == "odo":
-                ev, ew, edt = e[2][0], e[2][1], e[2][2]
-                k, a = snap(e[3], IK), snap(e[3], IASYM)
+            if e.kind == "odo":
+                ev, ew, edt = e.data[0], e.data[1], e.data[2]
+                k, a = snap(e.snapshot, IK), snap(e.snapshot, IASYM)
                 turn += body_rates(k, 1.0, a, ev, ew, self._l2)[1] * edt
         z = wrap_angle(heading_to_yaw(course_deg) + turn)
         t_now = self._last_odo_t if self._last_odo_t is not None else t

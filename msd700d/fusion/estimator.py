@@ -240,9 +240,9 @@ class Estimator(
     # -- history events -------------------------------------------------------------------
 
     def _apply_event(self, e: Event, first: bool) -> Any:
-        kind = e[1]
+        kind = e.kind
         ekf = self.ekf
-        d = e[2]
+        d = e.data
         if kind == "odo":
             ekf.predict(d[0], d[1], d[2], d[3], d[4])
             return None

@@ -188,7 +188,8 @@ class FixesMixin(EstimatorState):
         if e is None:
             return None
         v = self.ekf.snapshot_value
-        x, y, yaw = v(e[3], IX), v(e[3], IY), v(e[3], IYAW)
+        snap = e.snapshot
+        x, y, yaw = v(snap, IX), v(snap, IY), v(snap, IYAW)
         return (x + l1 * math.cos(yaw), y + l1 * math.sin(yaw)), now
 
     def _heading_from_position(self, t: float) -> bool:

@@ -64,7 +64,8 @@ class HeadingTrustMixin(EstimatorState):
             return
         odo = self.history.event_before(t, "odo")
         innov = self.ekf.innovation
-        if odo is None or abs(odo[2][0]) < self.cfg.heading_aiding.min_speed_mps or len(innov) != 2:
+        min_speed = self.cfg.heading_aiding.min_speed_mps
+        if odo is None or abs(odo.data[0]) < min_speed or len(innov) != 2:
             return
         yaw = self.ekf.yaw
         if self.watch.on_lateral(-math.sin(yaw) * innov[0] + math.cos(yaw) * innov[1]):

@@ -13,12 +13,22 @@ from __future__ import annotations
 
 from bisect import bisect_right
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from .augmented import PyAugmentedEkf as Filter  # the static type of either core
 
-# An event: [t, kind, data, snapshot before it]; kinds are applied by the caller.
-Event = list[Any]
+
+@dataclass(slots=True)
+class Event:
+    """One filter input: its time, its kind (the caller's apply reads it), its data and
+    the filter state before it (``copy_state``; rewritten when an earlier event is
+    inserted, since what follows is re-applied on top)."""
+
+    t: float
+    kind: str
+    data: Any
+    snapshot: Any
 
 
 class History:
@@ -45,7 +55,7 @@ class History:
         times = self._times
         if times and t < times[-1]:
             t = times[-1]  # keep the list sorted even if a clock steps back
-        self._events.append([t, kind, data, ekf.copy_state()])
+        self._events.append(Event(t, kind, data, ekf.copy_state()))
         times.append(t)
         cut = t - self.span_s
         if times[0] < cut:
@@ -57,7 +67,7 @@ class History:
         """The latest event of ``kind`` at or before ``t``."""
         i = bisect_right(self._times, t)
         for e in reversed(self._events[:i]):
-            if e[1] == kind:
+            if e.kind == kind:
                 return e
         return None
 
@@ -92,12 +102,12 @@ class History:
         if i == 0:
             return None
         events = self._events
-        ekf.restore(events[i][3])
-        new: Event = [t, kind, data, ekf.copy_state()]
+        ekf.restore(events[i].snapshot)
+        new = Event(t, kind, data, ekf.copy_state())
         events.insert(i, new)
         times.insert(i, t)
         result: bool | None = apply(new, True)
         for e in events[i + 1 :]:
-            e[3] = ekf.copy_state()
+            e.snapshot = ekf.copy_state()
             apply(e, False)
         return result

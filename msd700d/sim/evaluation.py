@@ -228,9 +228,9 @@ def run_filter(frames: Iterable[Frame], cfg: Config) -> FilterRun:
         def observed(e: Any, first: bool) -> Any:
             result = apply(e, first)
             if first:
-                if e[1] == "pos":
+                if e.kind == "pos":
                     out.fix_nis.append((now[0], float(est.ekf.nis)))
-                elif e[1] in _HEADING_EVENTS:
+                elif e.kind in _HEADING_EVENTS:
                     out.heading_nis.append((now[0], float(est.ekf.nis)))
             return result
 

@@ -109,8 +109,8 @@ class _Probe(Estimator):
         self.innovation_terms: list[tuple[float, float]] = []  # (NIS, log det S)
 
     def _apply_event(self, e, first):  # type: ignore[no-untyped-def]
-        if first and e[1] == "pos" and self.calibrated:
-            d = e[2]
+        if first and e.kind == "pos" and self.calibrated:
+            d = e.data
             self.innovation_terms.append(fix_likelihood(self, d[0], d[1], d[2]))
         return super()._apply_event(e, first)
 
@@ -205,7 +205,7 @@ def _predict_withheld(est: Estimator, m: GpsFix, delay_s: float) -> tuple[float,
     now = None
     if later:  # the state just before the first odometry step after the epoch
         now = ekf.copy_state()
-        ekf.restore(later[0][3])
+        ekf.restore(later[0].snapshot)
     nis, logdet = fix_likelihood(est, zx, zy, r_white)
     s = ekf.s
     l1 = ekf.l1
