@@ -281,7 +281,7 @@ def robustness_table(results: list[Result], names: list[str]) -> str:
     with their 95 % band for a mean over the seeds, and the calibration's honesty."""
     runs = max((sum(r.preset == n for r in results) for n in names), default=1)
     head = (
-        f"{'scenario':<15} | {'fused':>6} {'oracle':>6} {'f/orac':>6} | {'hdg°':>6} "
+        f"{'scenario':<15} | {'fused':>6} {'oracle':>6} {'f/orac':>6} {'worst':>6} | {'hdg°':>6} "
         f"{'worst':>6} | {'>GPS':>5} {'w30 max':>7} | {'NEESpos':>7} {'NEEShdg':>7} "
         f"{'NISfix':>7} | {'cal ≤2σ':>8} {'|err|°':>6} {'σ°':>5}"
     )
@@ -300,7 +300,8 @@ def robustness_table(results: list[Result], names: list[str]) -> str:
                 f" r{refused}" if refused else ""
             )
         lines.append(
-            f"{name:<15} | {f_rmse:6.3f} {o_rmse:6.3f} {_fmt(f_rmse / o_rmse)} | "
+            f"{name:<15} | {f_rmse:6.3f} {o_rmse:6.3f} {_fmt(f_rmse / o_rmse)} "
+            f"{_fmt(max(r.fused.rmse / r.oracle.rmse for r in rs))} | "
             f"{_fmt(_mean(hdg) if hdg else None)} {_fmt(max(hdg) if hdg else None)} | "
             f"{sum(r.worse_than_gps for r in rs):>2}/{len(rs):<2} "
             f"{_fmt(max(w30) if w30 else None, 7)} | "
@@ -311,7 +312,8 @@ def robustness_table(results: list[Result], names: list[str]) -> str:
             f"{_fmt(_opt_mean([c.sigma_deg for c in cals]), 5)}"
         )
     lines.append(
-        f"# 95 % band of a mean over {runs} runs: NEES pos / NIS fix (2 dof) {_band(2, runs)}, "
+        f"# f/orac = mean fused / mean oracle RMSE, its worst = the worst run's ratio; "
+        f"95 % band of a mean over {runs} runs: NEES pos / NIS fix (2 dof) {_band(2, runs)}, "
         f"NEES hdg (1 dof) {_band(1, runs)}; >GPS = runs with fused RMSE above raw GPS; "
         f"w30 = worst 30 s window of fused / GPS RMSE from 60 s after the first motion; "
         f"cal = calibrations with |error| ≤ 2σ (r: refused)"
