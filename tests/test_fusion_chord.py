@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import FRAME
 from conftest import make_cfg as _cfg
 
 from msd700d import config
@@ -13,12 +14,9 @@ from msd700d.commands.replay import replay_frames
 from msd700d.fusion import motion
 from msd700d.fusion.chord import ChordTracker
 from msd700d.fusion.estimator import Estimator, heading_to_yaw, yaw_to_heading
-from msd700d.fusion.geodesy import Datum, LocalFrame
 from msd700d.messages import Command, GpsEpoch, GpsFix, WheelSpeeds
 from msd700d.sim import Segment, presets, simulate
 
-LAT0, LON0 = -6.8915, 107.6107
-FRAME = LocalFrame(Datum(LAT0, LON0, 0.0))
 L2 = 0.325
 RATE = 50
 DELAY = 0.15  # the default gps.delay_s: fixes below are taken at arrival − DELAY

@@ -3,15 +3,13 @@
 import math
 
 import pytest
+from conftest import LAT0, LON0, make_fix
 from conftest import make_cfg as _cfg
-from conftest import make_fix
 
 from msd700d.fusion.estimator import Estimator, yaw_to_heading
 from msd700d.messages import Command, Frame, Heading, WheelSpeeds
 from msd700d.pipeline import Pipeline
 from msd700d.protocol import nmea_encode as ne
-
-LAT0, LON0 = -6.8915, 107.6107
 
 
 def _fix(t):

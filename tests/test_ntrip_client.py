@@ -10,6 +10,7 @@ import socket
 import stat
 
 import pytest
+from conftest import eventually
 
 from msd700d.commands import cli
 from msd700d.config import ConfigError, NtripConfig, from_dict, ntrip_password
@@ -88,9 +89,7 @@ async def _running(cfg: NtripConfig, gga=lambda: None, accept=True):
 
 
 async def _until(pred, timeout: float = 5.0) -> None:
-    async with asyncio.timeout(timeout):
-        while not pred():
-            await asyncio.sleep(0.01)
+    await eventually(pred, timeout, "ntrip client state")
 
 
 @pytest.fixture

@@ -5,15 +5,12 @@ import math
 
 import numpy as np
 import pytest
+from conftest import LAT0, LON0, make_fix
 
 from msd700d import config
 from msd700d.fusion.estimator import Estimator
-from msd700d.fusion.geodesy import Datum, LocalFrame
 from msd700d.fusion.wheel_health import FixVelocity, WheelHealth
-from msd700d.messages import GpsFix, WheelSpeeds
-
-LAT0, LON0 = -6.8915, 107.6107
-FRAME = LocalFrame(Datum(LAT0, LON0, 0.0))
+from msd700d.messages import WheelSpeeds
 
 
 def _drive(h, t0, t1, left, right, dt=0.02):
@@ -80,8 +77,7 @@ def test_fix_velocity_from_a_line_of_fixes_and_from_the_course():
 
 
 def _fix(t, x, y):
-    lat, lon = FRAME.to_geodetic_exact(x, y)
-    return GpsFix(t=t, lat=lat, lon=lon, alt=0.0, quality=1, satellites=9, hdop=1.0)
+    return make_fix(t, x, y)
 
 
 def test_the_estimator_falls_back_to_the_fixes_and_never_diverges():
