@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import IO, Any
 
@@ -17,9 +17,18 @@ from ..config import Config
 from ..fusion.augmented import PyAugmentedEkf as Filter  # the static type of either core
 from ..messages import Frame, GpsFix, Message, Pose
 from ..pipeline import Pipeline
+from ..protocol.odom import OdomDecoder
 from ..protocol.pose_json import encode_pose
 from ..protocol.tally import Tally
-from ..recording.rawlog import HEADER, LogFormatError, LogStats, looks_like_log, parse_lines
+from ..recording.rawlog import (
+    HEADER,
+    LineReader,
+    LogFormatError,
+    LogStats,
+    looks_like_log,
+    odo_log_line,
+    parse_lines,
+)
 
 # Called once per frame with the pipeline, the frame, the messages decoded from it and
 # the poses they gave (``msd700d export`` builds its channels from them).
@@ -89,14 +98,99 @@ def replay_frames(
                 res.poses.append(pose)
         if observer is not None:
             observer(pipe, frame, seen, poses)  # type: ignore[arg-type]
+    return _finish(pipe, res, n, last_t, fixes)
+
+
+def _finish(
+    pipe: Pipeline, res: ReplayResult, frames: int, last_t: float, fixes: list[GpsFix] | None
+) -> ReplayResult:
     pipe.finish(last_t)
     frame_local = pipe.estimator.frame
     if fixes and frame_local is not None:
         res.fixes = [(f.t, *frame_local.to_local(f.lat, f.lon, f.alt)) for f in fixes]
-    res.frames = n
+    res.frames = frames
     res.tallies = pipe.decoders.tallies()
     res.estimator = pipe.estimator.status()
     return res
+
+
+OdoLine = Callable[[bytes], "tuple[float, int, float, float] | None"]
+
+
+def replay_lines(
+    lines: Iterable[bytes],
+    cfg: Config,
+    out: IO[bytes] | None = None,
+    keep: bool = False,
+    pacer: Any = None,
+    core: type[Filter] | None = None,
+    stats: LogStats | None = None,
+    odo_line: OdoLine = odo_log_line,
+) -> ReplayResult:
+    """:func:`replay_frames` of the log ``lines``, with the odometry's common case taken
+    straight from the line: ``odo_line`` frames and decodes a canonical ``$ODOM`` line in
+    one call, so most lines never become a ``Frame`` or a message list. Everything else
+    (GPS, control, any other odometry line) goes through the log reader and the pipeline
+    as in :func:`replay_frames`, and the output is the same, byte for byte."""
+    pipe = Pipeline(cfg, core)
+    res = ReplayResult(pipeline=pipe)
+    odo = pipe.decoders.odo
+    if type(odo) is not OdomDecoder:  # another protocol: no fast path
+        return replay_frames(parse_lines(lines, stats), cfg, out, keep, pacer, None, core)
+    reader = LineReader(stats)
+    read_line = reader.feed
+    feed = pipe.feed
+    sample = odo.canonical
+    on_wheels = pipe.estimator.on_wheels
+    fixes: list[GpsFix] | None = [] if keep else None
+    write = out.write if out is not None else None
+    kept = res.poses if keep else None
+    last_t = 0.0
+    n_poses = 0
+    fast = 0  # lines taken by the fast path, handed to the reader's counts in batches
+    try:
+        for line in lines:
+            r = odo_line(line)
+            if r is not None:
+                t, t_ms, v_left, v_right = r
+                ws = sample(t, t_ms, v_left, v_right)
+                if ws is not None:
+                    if reader.pending is not None:  # the line before was bad, not torn
+                        reader.took(0)
+                    fast += 1
+                    if pacer is not None:
+                        pacer.wait_until(t)
+                    last_t = t
+                    pose = on_wheels(ws)
+                    if pose is not None:
+                        n_poses += 1
+                        if write is not None:
+                            write(encode_pose(pose, True))
+                        if kept is not None:
+                            kept.append(pose)
+                    continue
+            if fast:  # the reader numbers the lines it diagnoses
+                reader.took(fast)
+                fast = 0
+            frame = read_line(line)  # the decoder decides (and counts) the odd sample
+            if frame is None:
+                continue
+            if pacer is not None:
+                pacer.wait_until(frame.t)
+            last_t = frame.t
+            for pose in feed(frame, fixes):
+                n_poses += 1
+                if write is not None:
+                    write(encode_pose(pose, True))
+                if kept is not None:
+                    kept.append(pose)
+        reader.took(fast)
+        reader.end()
+        n_frames = reader.frames
+    finally:
+        reader.close()
+    res.n_poses = n_poses
+    return _finish(pipe, res, n_frames, last_t, fixes)
 
 
 def replay_file(
@@ -126,7 +220,10 @@ def replay_file(
         lines: Iterator[bytes] | IO[bytes] = f
         if progress:
             lines = _lines_with_progress(f, os.fstat(f.fileno()).st_size, err, label)
-        res = replay_frames(parse_lines(lines, stats), cfg, out, keep, pacer, observer, core)
+        if observer is None:
+            res = replay_lines(lines, cfg, out, keep, pacer, core, stats)
+        else:
+            res = replay_frames(parse_lines(lines, stats), cfg, out, keep, pacer, observer, core)
     res.log = stats
     return res
 

@@ -74,6 +74,47 @@ static int parse_double(const char *s, Py_ssize_t a, Py_ssize_t b, double *out)
     return ok;
 }
 
+/* The canonical $ODOM line s[0:n] with a right checksum: 1 and its numbers, 0 when it is
+ * not one, -1 on an error (memory). */
+static int parse_odom(const char *s, Py_ssize_t n, unsigned long long *t_ms, double *vl,
+                      double *vr)
+{
+    /* Shortest: "$ODOM,0,0,0*hh" (14 bytes). */
+    if (n < 14 || memcmp(s, "$ODOM,", 6) != 0 || s[n - 3] != '*')
+        return 0;
+    Py_ssize_t i = 6, t0 = 6;
+    while (i < n && s[i] >= '0' && s[i] <= '9')
+        i++;
+    if (i == t0 || i - t0 > 10 || i >= n || s[i] != ',')
+        return 0;
+    Py_ssize_t t1 = i;
+    Py_ssize_t l0 = i + 1, l1 = scan_number(s, l0, n);
+    if (l1 < 0 || l1 >= n || s[l1] != ',')
+        return 0;
+    Py_ssize_t r0 = l1 + 1, r1 = scan_number(s, r0, n);
+    if (r1 != n - 3)
+        return 0;
+    int hi = hex_value(s[n - 2]), lo = hex_value(s[n - 1]);
+    if (hi < 0 || lo < 0)
+        return 0;
+    unsigned char x = 0;
+    for (Py_ssize_t k = 1; k < n - 3; k++)
+        x ^= (unsigned char)s[k];
+    if (x != (unsigned char)(hi * 16 + lo))
+        return 0;
+    unsigned long long ms = 0;
+    for (Py_ssize_t k = t0; k < t1; k++)
+        ms = ms * 10 + (unsigned long long)(s[k] - '0');
+    int ok = parse_double(s, l0, l1, vl);
+    if (ok <= 0)
+        return ok;
+    ok = parse_double(s, r0, r1, vr);
+    if (ok <= 0)
+        return ok;
+    *t_ms = ms;
+    return 1;
+}
+
 static PyObject *canonical_odom(PyObject *module, PyObject *arg)
 {
     (void)module;
@@ -81,45 +122,65 @@ static PyObject *canonical_odom(PyObject *module, PyObject *arg)
     Py_ssize_t n;
     if (PyBytes_AsStringAndSize(arg, &s, &n) < 0)
         return NULL;
-    /* Shortest: "$ODOM,0,0,0*hh" (14 bytes). */
-    if (n < 14 || memcmp(s, "$ODOM,", 6) != 0 || s[n - 3] != '*')
-        Py_RETURN_NONE;
-    Py_ssize_t i = 6, t0 = 6;
-    while (i < n && s[i] >= '0' && s[i] <= '9')
-        i++;
-    if (i == t0 || i - t0 > 10 || i >= n || s[i] != ',')
-        Py_RETURN_NONE;
-    Py_ssize_t t1 = i;
-    Py_ssize_t l0 = i + 1, l1 = scan_number(s, l0, n);
-    if (l1 < 0 || l1 >= n || s[l1] != ',')
-        Py_RETURN_NONE;
-    Py_ssize_t r0 = l1 + 1, r1 = scan_number(s, r0, n);
-    if (r1 != n - 3)
-        Py_RETURN_NONE;
-    int hi = hex_value(s[n - 2]), lo = hex_value(s[n - 1]);
-    if (hi < 0 || lo < 0)
-        Py_RETURN_NONE;
-    unsigned char x = 0;
-    for (Py_ssize_t k = 1; k < n - 3; k++)
-        x ^= (unsigned char)s[k];
-    if (x != (unsigned char)(hi * 16 + lo))
-        Py_RETURN_NONE;
-    unsigned long long t_ms = 0;
-    for (Py_ssize_t k = t0; k < t1; k++)
-        t_ms = t_ms * 10 + (unsigned long long)(s[k] - '0');
+    unsigned long long t_ms;
     double vl, vr;
-    int okl = parse_double(s, l0, l1, &vl);
-    if (okl < 0)
+    int ok = parse_odom(s, n, &t_ms, &vl, &vr);
+    if (ok < 0)
         return NULL;
-    int okr = okl ? parse_double(s, r0, r1, &vr) : 0;
-    if (okr < 0)
-        return NULL;
-    if (!okl || !okr)
+    if (!ok)
         Py_RETURN_NONE;
     PyObject *t = PyLong_FromUnsignedLongLong(t_ms);
     if (!t)
         return NULL;
     return Py_BuildValue("(Ndd)", t, vl, vr);
+}
+
+/* ---- a raw-log line of a canonical $ODOM frame ------------------------------------ */
+
+/* "<t> odo <payload>\n" (or \r\n) as recording/rawlog.py's _LINE reads it, with t
+ * \d{1,16}(\.\d*)? and a payload that is a canonical $ODOM line: the frame and its
+ * decoded numbers in one call. Anything else (another stream, an escape, a torn line)
+ * gives None and goes the general way. */
+static PyObject *odo_log_line(PyObject *module, PyObject *arg)
+{
+    (void)module;
+    char *s;
+    Py_ssize_t n;
+    if (PyBytes_AsStringAndSize(arg, &s, &n) < 0)
+        return NULL;
+    if (n < 1 || s[n - 1] != '\n')
+        Py_RETURN_NONE;
+    Py_ssize_t end = n - 1;
+    if (end > 0 && s[end - 1] == '\r')
+        end--;
+    Py_ssize_t i = 0;
+    while (i < end && s[i] >= '0' && s[i] <= '9')
+        i++;
+    if (i == 0 || i > 16)
+        Py_RETURN_NONE;
+    if (i < end && s[i] == '.') {
+        i++;
+        while (i < end && s[i] >= '0' && s[i] <= '9')
+            i++;
+    }
+    Py_ssize_t ts_end = i;
+    if (end - i < 5 || memcmp(s + i, " odo ", 5) != 0)
+        Py_RETURN_NONE;
+    const char *payload = s + i + 5;
+    unsigned long long t_ms;
+    double t, vl, vr;
+    /* The canonical form admits only printable bytes and no backslash (no escapes). */
+    int ok = parse_odom(payload, end - (i + 5), &t_ms, &vl, &vr);
+    if (ok > 0)
+        ok = parse_double(s, 0, ts_end, &t);
+    if (ok < 0)
+        return NULL;
+    if (!ok)
+        Py_RETURN_NONE;
+    PyObject *ms = PyLong_FromUnsignedLongLong(t_ms);
+    if (!ms)
+        return NULL;
+    return Py_BuildValue("(dNdd)", t, ms, vl, vr);
 }
 
 /* ---- the pose object -------------------------------------------------------------- */
@@ -232,6 +293,9 @@ static PyObject *encode_pose(PyObject *module, PyObject *const *args, Py_ssize_t
 static PyMethodDef methods[] = {
     {"canonical_odom", (PyCFunction)canonical_odom, METH_O,
      "(t_ms, v_left, v_right) of a canonical $ODOM line with a right checksum, else None."},
+    {"odo_log_line", (PyCFunction)odo_log_line, METH_O,
+     "(t, t_ms, v_left, v_right) of a raw-log line holding a canonical $ODOM frame, else "
+     "None."},
     {"encode_pose", (PyCFunction)(void (*)(void))encode_pose, METH_FASTCALL,
      "The pose object as bytes; with newline, the line of a JSON-lines file."},
     {NULL, NULL, 0, NULL},

@@ -1,6 +1,8 @@
 # Type stub for the optional compiled codecs (_fastcodec.c); the pure-Python fallbacks
-# (pose_json.encode_pose_py, odom.canonical_odom_py) have the same signatures.
+# (pose_json.encode_pose_py, odom.canonical_odom_py, rawlog.odo_log_line_py) have the same
+# signatures.
 from msd700d.messages import Pose
 
 def encode_pose(p: Pose, newline: bool = False) -> bytes: ...
 def canonical_odom(line: bytes) -> tuple[int, float, float] | None: ...
+def odo_log_line(line: bytes) -> tuple[float, int, float, float] | None: ...

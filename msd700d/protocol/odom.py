@@ -161,23 +161,32 @@ class OdomDecoder(_LineDecoder):
         """Decode one framed line received at ``t`` (seconds, monotonic)."""
         parsed = canonical_odom(line)
         if parsed is not None:
-            t_ms, v_left, v_right = parsed
-            limit = self.max_wheel_speed
-            # inf fails these comparisons and goes to the general path, as do a
-            # duplicate and a counter beyond 32 bits.
-            if -limit <= v_left <= limit and -limit <= v_right <= limit and t_ms < _U32:
-                last = self._last_ms
-                if last is None:
-                    self._last_ms = t_ms
-                    self.tally.used()
-                    return [WheelSpeeds(t, v_left, v_right, None)]
-                diff = (t_ms - last) % _U32
-                if diff:
-                    self._last_ms = t_ms
-                    self.tally.used()
-                    dt = diff / 1000.0 if diff <= self._max_ms else None
-                    return [WheelSpeeds(t, v_left, v_right, dt)]
+            ws = self.canonical(t, *parsed)
+            if ws is not None:
+                return [ws]
         return self._decode_general(t, line)
+
+    def canonical(self, t: float, t_ms: int, v_left: float, v_right: float) -> WheelSpeeds | None:
+        """The sample of a canonical line's numbers (``canonical_odom``), counted as used;
+        None, counting nothing, when the general path must decide (and count): a speed
+        beyond the limit or not finite, a duplicate, a counter beyond 32 bits."""
+        limit = self.max_wheel_speed
+        # inf fails these comparisons and goes to the general path, as do a
+        # duplicate and a counter beyond 32 bits.
+        if -limit <= v_left <= limit and -limit <= v_right <= limit and t_ms < _U32:
+            last = self._last_ms
+            if last is None:
+                self._last_ms = t_ms
+                self.tally.used()
+                return WheelSpeeds(t, v_left, v_right, None)
+            diff = (t_ms - last) % _U32
+            if diff:
+                self._last_ms = t_ms
+                self.tally.used()
+                return WheelSpeeds(
+                    t, v_left, v_right, diff / 1000.0 if diff <= self._max_ms else None
+                )
+        return None
 
     def _decode_general(self, t: float, line: bytes) -> list[WheelSpeeds]:
         """Every line the canonical form does not cover, with its tally reason."""

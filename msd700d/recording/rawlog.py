@@ -38,16 +38,20 @@ from pathlib import Path
 from typing import BinaryIO
 
 from msd700d.messages import STREAMS, Frame, Stream
+from msd700d.protocol.odom import canonical_odom_py
 from msd700d.service.durable import fsync_dir
 
 __all__ = [
     "HEADER",
+    "LineReader",
     "LogFormatError",
     "LogStats",
     "LogWriter",
     "escape",
     "format_line",
     "looks_like_log",
+    "odo_log_line",
+    "odo_log_line_py",
     "parse_lines",
     "read_log",
     "unescape",
@@ -176,6 +180,68 @@ def _diagnose(line: bytes) -> str:
     return "fields"
 
 
+class LineReader:
+    """The reader's state, one line at a time: :func:`parse_lines` is a loop over
+    :meth:`feed`, and a caller with a faster parser for some lines (``msd700d replay``'s
+    odometry fast path, :func:`odo_log_line`) hands it the rest and calls :meth:`took`
+    for each line it parsed itself, so the counts and the bad-line verdicts are the same
+    either way."""
+
+    __slots__ = ("frames", "lineno", "pending", "stats")
+
+    def __init__(self, stats: LogStats | None = None) -> None:
+        self.stats = stats if stats is not None else LogStats()
+        # An unparsable line is only "bad" once we know it was not the last one.
+        self.pending: tuple[int, str] | None = None
+        self.lineno = 0
+        self.frames = 0
+
+    def feed(self, line: bytes) -> Frame | None:
+        """The frame of the next line, or None (a comment, a bad or a torn line)."""
+        self.lineno += 1
+        m = _LINE.fullmatch(line)
+        if self.pending is not None:
+            self.stats._bad(*self.pending)
+            self.pending = None
+        if m is not None:
+            ts, sname, payload = m.groups()
+            if b"\\" in payload:
+                try:
+                    payload = unescape(payload)
+                except ValueError:
+                    self.pending = (self.lineno, "escape")
+                    return None
+            self.frames += 1
+            return Frame(float(ts), _BYTES_STREAM[sname], payload)
+        if line[-1:] != b"\n":
+            self.stats.torn += 1
+        elif line[:1] == b"#":
+            _comment(line, self.lineno, self.stats)
+        else:
+            self.pending = (self.lineno, _diagnose(line))
+        return None
+
+    def took(self, n: int = 1) -> None:
+        """``n`` more lines were good frames, parsed by the caller."""
+        if self.pending is not None:
+            self.stats._bad(*self.pending)
+            self.pending = None
+        self.lineno += n
+        self.frames += n
+
+    def end(self) -> None:
+        """The input ended: an unparsable last line was a torn one."""
+        if self.pending is not None:
+            self.stats.torn += 1
+            self.pending = None
+
+    def close(self) -> None:
+        """Add the counts to the stats (once; also when reading stopped on an error)."""
+        self.stats.lines += self.lineno
+        self.stats.frames += self.frames
+        self.lineno = self.frames = 0
+
+
 def parse_lines(lines: Iterable[bytes], stats: LogStats | None = None) -> Iterator[Frame]:
     """Frames from log lines as iterating a binary file yields them (with ``\\n``).
 
@@ -185,45 +251,35 @@ def parse_lines(lines: Iterable[bytes], stats: LogStats | None = None) -> Iterat
     (``fields``, ``blank``, ``stream``, ``time``, ``raw_byte``, ``escape``).
     Raises :class:`LogFormatError` on a version header other than 1.
     """
-    st = stats if stats is not None else LogStats()
-    match = _LINE.fullmatch
-    streams = _BYTES_STREAM
-    # An unparsable line is only "bad" once we know it was not the last one.
-    pending: tuple[int, str] | None = None
-    lineno = 0
-    frames = 0
+    reader = LineReader(stats)
+    feed = reader.feed
     try:
         for line in lines:
-            lineno += 1
-            m = match(line)
-            if m is not None:
-                if pending is not None:
-                    st._bad(*pending)
-                    pending = None
-                ts, sname, payload = m.groups()
-                if b"\\" in payload:
-                    try:
-                        payload = unescape(payload)
-                    except ValueError:
-                        pending = (lineno, "escape")
-                        continue
-                frames += 1
-                yield Frame(float(ts), streams[sname], payload)
-                continue
-            if pending is not None:
-                st._bad(*pending)
-                pending = None
-            if line[-1:] != b"\n":
-                st.torn += 1
-            elif line[:1] == b"#":
-                _comment(line, lineno, st)
-            else:
-                pending = (lineno, _diagnose(line))
+            frame = feed(line)
+            if frame is not None:
+                yield frame
+        reader.end()
     finally:
-        st.lines += lineno
-        st.frames += frames
-    if pending is not None:
-        st.torn += 1
+        reader.close()
+
+
+def odo_log_line_py(line: bytes) -> tuple[float, int, float, float] | None:
+    """(t, t_ms, v_left, v_right) of a log line whose frame is a canonical ``$ODOM`` line
+    (protocol/odom.py), else None: what :class:`LineReader` and the decoder's fast path
+    give for it, in one call (the compiled version is ``odo_log_line``)."""
+    m = _LINE.fullmatch(line)
+    if m is None or m[2] != b"odo":
+        return None
+    parsed = canonical_odom_py(m[3])  # no escapes: a backslash is not canonical
+    if parsed is None:
+        return None
+    return (float(m[1]), *parsed)
+
+
+try:  # the same in C (protocol/_fastcodec.c), held to this one by the tests
+    from msd700d.protocol._fastcodec import odo_log_line
+except ImportError:  # pragma: no cover - built wherever a C compiler is
+    odo_log_line = odo_log_line_py
 
 
 def read_log(path: str | os.PathLike[str], stats: LogStats | None = None) -> Iterator[Frame]:
