@@ -20,6 +20,7 @@ setup(
             "msd700d.protocol._fastcodec",
             ["msd700d/protocol/_fastcodec.c"],
             extra_compile_args=["-O2", "-Wall", "-Wextra"],
+            libraries=["m"],  # frexp, ldexp, log10 of the exact number printer
             optional=True,
         ),
     ]

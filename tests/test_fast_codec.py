@@ -4,6 +4,10 @@ byte for byte: the canonical $ODOM line and the pose JSON."""
 from __future__ import annotations
 
 import contextlib
+import math
+import random
+import struct
+from collections.abc import Iterator
 
 import pytest
 from conftest import memory_growth
@@ -75,6 +79,38 @@ def test_encode_pose_matches_python(v, cov, calibrated, fix_age, newline) -> Non
     assert fast.encode_pose(p, newline) == pose_json.encode_pose_py(p, newline)
     if not newline:
         assert fast.encode_pose(p) == pose_json.encode_pose_py(p)
+
+
+def _edge_numbers(rng: random.Random) -> Iterator[float]:
+    """Where an exact printer can go wrong: ties (k/2^n, x.5 at the last printed digit),
+    both sides of powers of ten, the 2^63 and 25-decimal edges, subnormals, any bits."""
+    while True:
+        k = rng.randrange(6)
+        if k == 0:
+            x = rng.randrange(-(10**7), 10**7) / 2 ** rng.randrange(0, 40)
+        elif k == 1:
+            x = 10.0 ** rng.randrange(-26, 14)
+            for _ in range(rng.randrange(4)):
+                x = math.nextafter(x, math.inf if rng.random() < 0.5 else -math.inf)
+        elif k == 2:
+            x = struct.unpack("d", struct.pack("Q", rng.getrandbits(64)))[0]
+        elif k == 3:
+            x = (rng.randrange(10**7) + 0.5) / 10 ** rng.randrange(0, 12)
+        elif k == 4:
+            x = rng.choice([0.0, 5e-324, 1e300, 2.0**63, 9.2e9, 9.3e9, 999999.5, 0.5, 2.5])
+        else:
+            x = rng.uniform(-1, 1) * 10 ** rng.uniform(-22, 13)
+        yield x if rng.random() < 0.5 else -x
+
+
+def test_encode_pose_matches_python_at_the_printer_edges() -> None:
+    # The compiled encoder prints most numbers exactly by integer arithmetic and the rest
+    # through Python's own printer: both must give Python's bytes.
+    numbers = _edge_numbers(random.Random(12))
+    for _ in range(3000):
+        v = [next(numbers) for _ in range(17)]
+        p = Pose(*v[:7], tuple(v[7:16]), True, v[16])
+        assert fast.encode_pose(p) == pose_json.encode_pose_py(p), p
 
 
 def test_encode_pose_refuses_a_bad_cov_like_python() -> None:

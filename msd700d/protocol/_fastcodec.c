@@ -9,6 +9,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <math.h>
 #include <string.h>
 
 /* ---- $ODOM,<t_ms>,<v_left>,<v_right>*hh ------------------------------------------ */
@@ -205,12 +206,168 @@ static int put(Out *o, const char *text)
     return 0;
 }
 
-/* '%.<prec><code>' % value, through the function Python's %-format calls. */
+/* Exact decimal printing without dtoa, for the numbers a pose holds. A finite double is
+ * m·2^e exactly (m < 2^53), so |v|·10^p = m·5^p·2^(e+p), and m·5^p fits in 128 bits for
+ * p ≤ 25: the integer nearest to it, ties to even, is computed exactly, which is what
+ * dtoa's correctly rounded result is. Outside that range (non-finite, huge, or more than
+ * 25 decimals needed) the caller goes through PyOS_double_to_string. */
+
+static const unsigned long long POW5[26] = {
+    1ULL, 5ULL, 25ULL, 125ULL, 625ULL, 3125ULL, 15625ULL, 78125ULL, 390625ULL,
+    1953125ULL, 9765625ULL, 48828125ULL, 244140625ULL, 1220703125ULL, 6103515625ULL,
+    30517578125ULL, 152587890625ULL, 762939453125ULL, 3814697265625ULL,
+    19073486328125ULL, 95367431640625ULL, 476837158203125ULL, 2384185791015625ULL,
+    11920928955078125ULL, 59604644775390625ULL, 298023223876953125ULL,
+};
+
+/* round(a·10^p), ties to even, for finite a ≥ 0 and 0 ≤ p ≤ 25: 1 and *out when the
+ * result is below 2^63, else 0. */
+static int scaled_round(double a, int p, unsigned long long *out)
+{
+    if (a == 0.0) {
+        *out = 0;
+        return 1;
+    }
+    int e;
+    double f = frexp(a, &e); /* a = f·2^e, 0.5 ≤ f < 1 */
+    unsigned __int128 x = (unsigned __int128)(unsigned long long)ldexp(f, 53) * POW5[p];
+    int sh = e - 53 + p; /* a·10^p = x·2^sh */
+    unsigned __int128 q;
+    if (sh >= 0) {
+        if (sh > 10)
+            return 0;
+        q = x << sh;
+    } else if (sh < -120) {
+        q = 0; /* x < 2^112: below half a unit */
+    } else {
+        int k = -sh;
+        q = x >> k;
+        unsigned __int128 r = x - (q << k), half = (unsigned __int128)1 << (k - 1);
+        if (r > half || (r == half && (q & 1)))
+            q++;
+    }
+    if (q >> 63)
+        return 0;
+    *out = (unsigned long long)q;
+    return 1;
+}
+
+/* The decimal digits of n into d (no terminator); their count. */
+static int digits_of(unsigned long long n, char *d)
+{
+    char tmp[24];
+    int k = 0;
+    do {
+        tmp[k++] = (char)('0' + n % 10);
+        n /= 10;
+    } while (n);
+    for (int i = 0; i < k; i++)
+        d[i] = tmp[k - 1 - i];
+    return k;
+}
+
+/* '%.<p>f' % v: 1 and the text in buf, or 0 to fall back. */
+static int format_f(double v, int p, char *buf)
+{
+    unsigned long long n;
+    if (!isfinite(v) || p > 25 || !scaled_round(fabs(v), p, &n))
+        return 0;
+    char d[24];
+    int k = digits_of(n, d), i = 0, j = 0;
+    if (signbit(v))
+        buf[i++] = '-';
+    if (k <= p) { /* 0.00ddd */
+        buf[i++] = '0';
+        buf[i++] = '.';
+        for (int z = 0; z < p - k; z++)
+            buf[i++] = '0';
+    } else {
+        for (; j < k - p; j++)
+            buf[i++] = d[j];
+        buf[i++] = '.';
+    }
+    for (; j < k; j++)
+        buf[i++] = d[j];
+    buf[i] = '\0';
+    return 1;
+}
+
+/* '%.6g' % v: 1 and the text in buf, or 0 to fall back. */
+static int format_g6(double v, char *buf)
+{
+    int i = 0;
+    if (!isfinite(v))
+        return 0;
+    if (signbit(v))
+        buf[i++] = '-';
+    double a = fabs(v);
+    if (a == 0.0) {
+        buf[i++] = '0';
+        buf[i] = '\0';
+        return 1;
+    }
+    /* The decimal exponent x of the value rounded to 6 digits: 10^5 ≤ round(a·10^(5−x)) <
+     * 10^6; log10 is only the first guess. */
+    int x = (int)floor(log10(a));
+    unsigned long long n = 0;
+    for (int tries = 0;; tries++) {
+        if (tries > 3 || 5 - x < 0 || 5 - x > 25 || !scaled_round(a, 5 - x, &n))
+            return 0;
+        if (n >= 1000000ULL)
+            x++;
+        else if (n < 100000ULL)
+            x--;
+        else
+            break;
+    }
+    char d[8];
+    digits_of(n, d); /* six digits */
+    int last = 5;
+    while (last > 0 && d[last] == '0')
+        last--; /* no trailing zeros, as %g without '#' */
+    if (x < -4) { /* d.ddddde-XX */
+        buf[i++] = d[0];
+        if (last > 0) {
+            buf[i++] = '.';
+            for (int j = 1; j <= last; j++)
+                buf[i++] = d[j];
+        }
+        int ex = -x;
+        buf[i++] = 'e';
+        buf[i++] = '-';
+        if (ex < 10)
+            buf[i++] = '0';
+        i += digits_of((unsigned long long)ex, buf + i);
+    } else if (x < 0) { /* 0.000dddddd */
+        buf[i++] = '0';
+        buf[i++] = '.';
+        for (int z = 0; z < -x - 1; z++)
+            buf[i++] = '0';
+        for (int j = 0; j <= last; j++)
+            buf[i++] = d[j];
+    } else { /* ddd.ddd, x ≤ 5 */
+        for (int j = 0; j <= x; j++)
+            buf[i++] = d[j];
+        if (last > x) {
+            buf[i++] = '.';
+            for (int j = x + 1; j <= last; j++)
+                buf[i++] = d[j];
+        }
+    }
+    buf[i] = '\0';
+    return 1;
+}
+
+/* '%.<prec><code>' % value ('f', or 'g' with prec 6), exactly as Python's %-format prints
+ * it: the fast exact path above, else the function Python's %-format calls. */
 static int put_number(Out *o, PyObject *value, char code, int prec)
 {
     double v = PyFloat_AsDouble(value);
     if (v == -1.0 && PyErr_Occurred())
         return -1;
+    char fast[64];
+    if (code == 'f' ? format_f(v, prec, fast) : prec == 6 && format_g6(v, fast))
+        return put(o, fast);
     char *text = PyOS_double_to_string(v, code, prec, 0, NULL);
     if (!text)
         return -1;
