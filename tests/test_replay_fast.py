@@ -1,0 +1,119 @@
+"""Replay's odometry fast path (a canonical ``$ODOM`` log line framed and decoded in one
+call) against the general path: the same poses byte for byte, the same counts, on the
+compiled line parser and on its pure-Python twin."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import random
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from msd700d import config
+from msd700d.commands.replay import replay_frames, replay_lines
+from msd700d.protocol.odom import encode_odom
+from msd700d.recording import rawlog
+from msd700d.recording.rawlog import LogStats, odo_log_line_py, parse_lines
+from msd700d.sim import presets, simulate, write_log
+
+_STAMPS = st.sampled_from([b"12.500000", b"0", b"7.", b"1234567890123456.25", b"1" * 17, b"-1"])
+_PAYLOADS = st.one_of(
+    st.builds(encode_odom, st.integers(0, 2**32 + 5), st.floats(), st.floats()),
+    st.builds(encode_odom, st.integers(0, 99), st.floats(-3, 3), st.floats(-3, 3)).map(
+        lambda p: p.replace(b"$", b"\\x24", 1)
+    ),
+    st.binary(max_size=30),
+)
+_LINES = st.builds(
+    lambda t, stream, payload, end: t + b" " + stream + b" " + payload + end,
+    _STAMPS,
+    st.sampled_from([b"odo", b"gps", b"od", b"odo "]),
+    _PAYLOADS,
+    st.sampled_from([b"\n", b"\r\n", b"", b"\r", b"\r\r\n", b"\n\n"]),
+)
+
+
+@settings(max_examples=1500, deadline=None)
+@given(line=_LINES)
+def test_compiled_odo_log_line_matches_python(line: bytes) -> None:
+    fast = pytest.importorskip("msd700d.protocol._fastcodec")
+    assert fast.odo_log_line(line) == odo_log_line_py(line)
+
+
+@settings(max_examples=300, deadline=None)
+@given(line=_LINES)
+def test_odo_log_line_gives_what_the_reader_and_decoder_give(line: bytes) -> None:
+    parsed = odo_log_line_py(line)
+    frames = list(parse_lines([line]))
+    if parsed is not None:
+        (frame,) = frames
+        assert frame.stream == "odo" and frame.t == parsed[0]
+        assert rawlog.canonical_odom_py(frame.payload) == parsed[1:]
+
+
+def _damaged(lines: list[bytes], seed: int) -> list[bytes]:
+    """The log with what a reader must count: garbage, unknown streams, bad and good
+    escapes, CRLF, blank lines, duplicates, comments, a torn last line."""
+    rng = random.Random(seed)
+    out = [lines[0]]
+    for line in lines[1:]:
+        r = rng.random()
+        if r < 0.01:
+            out.append(b"garbage line\n")
+        elif r < 0.015:
+            out.append(line.replace(b" odo ", b" odx "))
+        elif r < 0.02:
+            out.append(line[:-1] + b"\\q\n")
+        elif r < 0.025:
+            out.append(line[:-1] + b"\r\n")
+        elif r < 0.03:
+            out.append(line.replace(b"$ODOM", b"\\x24ODOM"))
+        elif r < 0.035:
+            out.append(b"\n")
+        elif r < 0.04:
+            out += [line, line]
+        elif r < 0.042:
+            out.append(b"# a comment\n")
+        else:
+            out.append(line)
+    return [*out, b"123.0 odo $ODOM,1"]
+
+
+@pytest.fixture(scope="module")
+def damaged_log(tmp_path_factory):
+    sc = presets.corrupted(seed=5, duration_s=60)
+    run = simulate(dataclasses.replace(sc, odo=dataclasses.replace(sc.odo, rate_hz=100.0)))
+    path = tmp_path_factory.mktemp("fast") / "run.log"
+    write_log(run, path)
+    lines = _damaged(path.read_bytes().splitlines(keepends=True), seed=5)
+    return config.from_dict({"datum": run.datum_section()}), lines
+
+
+def _replay(cfg, lines, how):
+    out = io.BytesIO()
+    stats = LogStats()
+    if how == "frames":
+        res = replay_frames(parse_lines(lines, stats), cfg, out, keep=True)
+    else:
+        odo_line = odo_log_line_py if how == "python" else rawlog.odo_log_line
+        res = replay_lines(lines, cfg, out, keep=True, stats=stats, odo_line=odo_line)
+    return out.getvalue(), stats, res
+
+
+@pytest.mark.parametrize("how", ["compiled", "python"])
+def test_fast_path_replays_like_the_frame_path(damaged_log, how) -> None:
+    cfg, lines = damaged_log
+    want, want_stats, want_res = _replay(cfg, lines, "frames")
+    got, stats, res = _replay(cfg, lines, how)
+    assert want.count(b"\n") > 4000
+    assert got == want
+    assert stats == want_stats
+    assert stats.bad_lines and stats.torn == 1 and stats.comments > 1
+    assert res.frames == want_res.frames and res.n_poses == want_res.n_poses
+    assert res.fixes == want_res.fixes and len(res.fixes) > 50
+    assert res.tallies == want_res.tallies
+    assert res.tallies["odo"]["rejected:duplicate"] > 10
+    assert res.estimator["counters"] == want_res.estimator["counters"]
