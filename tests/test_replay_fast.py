@@ -56,7 +56,7 @@ def test_odo_log_line_gives_what_the_reader_and_decoder_give(line: bytes) -> Non
 
 def _damaged(lines: list[bytes], seed: int) -> list[bytes]:
     """The log with what a reader must count: garbage, unknown streams, bad and good
-    escapes, CRLF, blank lines, duplicates, comments, a torn last line."""
+    escapes, CRLF, blank lines, duplicates, comments."""
     rng = random.Random(seed)
     out = [lines[0]]
     for line in lines[1:]:
@@ -79,7 +79,7 @@ def _damaged(lines: list[bytes], seed: int) -> list[bytes]:
             out.append(b"# a comment\n")
         else:
             out.append(line)
-    return [*out, b"123.0 odo $ODOM,1"]
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -88,8 +88,7 @@ def damaged_log(tmp_path_factory):
     run = simulate(dataclasses.replace(sc, odo=dataclasses.replace(sc.odo, rate_hz=100.0)))
     path = tmp_path_factory.mktemp("fast") / "run.log"
     write_log(run, path)
-    lines = _damaged(path.read_bytes().splitlines(keepends=True), seed=5)
-    return config.from_dict({"datum": run.datum_section()}), lines
+    return config.from_dict({"datum": run.datum_section()}), path.read_bytes().splitlines(True)
 
 
 def _replay(cfg, lines, how):
@@ -103,15 +102,25 @@ def _replay(cfg, lines, how):
     return out.getvalue(), stats, res
 
 
+# How a log may end: torn; an unparsable last line (torn too); a bad line, then good
+# odometry lines (bad, then); a bad escape last (torn).
+_TAILS = [[b"123.0 odo $ODOM,1"], [b"garbage\n"], [b"garbage\n", "odo", "odo"], [b"1.0 gps \\q\n"]]
+
+
 @pytest.mark.parametrize("how", ["compiled", "python"])
-def test_fast_path_replays_like_the_frame_path(damaged_log, how) -> None:
-    cfg, lines = damaged_log
+@pytest.mark.parametrize("tail", range(len(_TAILS)))
+def test_fast_path_replays_like_the_frame_path(damaged_log, how, tail) -> None:
+    cfg, clean = damaged_log
+    lines = _damaged(clean, seed=5)
+    odo = [line for line in clean[-200:] if odo_log_line_py(line) is not None][-2:]
+    lines += [odo.pop(0) if x == "odo" else x for x in _TAILS[tail]]
     want, want_stats, want_res = _replay(cfg, lines, "frames")
     got, stats, res = _replay(cfg, lines, how)
     assert want.count(b"\n") > 4000
     assert got == want
     assert stats == want_stats
-    assert stats.bad_lines and stats.torn == 1 and stats.comments > 1
+    assert stats.bad_lines and stats.comments > 1
+    assert stats.torn == (tail != 2)
     assert res.frames == want_res.frames and res.n_poses == want_res.n_poses
     assert res.fixes == want_res.fixes and len(res.fixes) > 50
     assert res.tallies == want_res.tallies

@@ -155,8 +155,6 @@ def replay_lines(
                 t, t_ms, v_left, v_right = r
                 ws = sample(t, t_ms, v_left, v_right)
                 if ws is not None:
-                    if reader.pending is not None:  # the line before was bad, not torn
-                        reader.took(0)
                     fast += 1
                     if pacer is not None:
                         pacer.wait_until(t)
@@ -169,9 +167,8 @@ def replay_lines(
                         if kept is not None:
                             kept.append(pose)
                     continue
-            if fast:  # the reader numbers the lines it diagnoses
-                reader.took(fast)
-                fast = 0
+            reader.took(fast)  # first: the reader numbers the lines it diagnoses
+            fast = 0
             frame = read_line(line)  # the decoder decides (and counts) the odd sample
             if frame is None:
                 continue

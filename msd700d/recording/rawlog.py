@@ -221,13 +221,15 @@ class LineReader:
             self.pending = (self.lineno, _diagnose(line))
         return None
 
-    def took(self, n: int = 1) -> None:
-        """``n`` more lines were good frames, parsed by the caller."""
-        if self.pending is not None:
-            self.stats._bad(*self.pending)
-            self.pending = None
-        self.lineno += n
-        self.frames += n
+    def took(self, n: int) -> None:
+        """``n`` more lines were good frames, parsed by the caller (so a bad line before
+        them was not the last one)."""
+        if n:
+            if self.pending is not None:
+                self.stats._bad(*self.pending)
+                self.pending = None
+            self.lineno += n
+            self.frames += n
 
     def end(self) -> None:
         """The input ended: an unparsable last line was a torn one."""
