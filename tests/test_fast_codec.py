@@ -18,6 +18,7 @@ from msd700d.messages import Pose
 from msd700d.protocol import odom, pose_json
 from msd700d.protocol.checksum import xor_checksum
 from msd700d.protocol.odom import encode_odom
+from msd700d.recording import rawlog
 
 fast = pytest.importorskip("msd700d.protocol._fastcodec")
 
@@ -45,6 +46,27 @@ lines = st.one_of(
 @given(line=lines)
 def test_canonical_odom_matches_python(line: bytes) -> None:
     assert fast.canonical_odom(line) == odom.canonical_odom_py(line)
+
+
+_decimals = st.builds(
+    lambda sign, whole, dot, frac: sign + whole + dot + frac,
+    st.sampled_from([b"", b"-", b"+"]),
+    st.from_regex(rb"\A[0-9]{1,17}\Z"),
+    st.sampled_from([b"", b"."]),
+    st.from_regex(rb"\A[0-9]{0,17}\Z"),
+)
+
+
+@settings(max_examples=1500, deadline=None)
+@given(left=_decimals, right=_decimals, stamp=_decimals)
+def test_numbers_parse_as_float_does(left: bytes, right: bytes, stamp: bytes) -> None:
+    # Up to 15 digits go by one exact division, longer ones through Python's own parser:
+    # either way float()'s value, to the last bit.
+    # repr, not ==: -0.0 == 0.0, but a pose prints the sign.
+    line = _with_checksum(b"ODOM,7," + left + b"," + right)
+    assert repr(fast.canonical_odom(line)) == repr(odom.canonical_odom_py(line))
+    log_line = stamp.lstrip(b"+-") + b" odo " + line + b"\n"
+    assert repr(fast.odo_log_line(log_line)) == repr(rawlog.odo_log_line_py(log_line))
 
 
 def test_canonical_odom_known_lines() -> None:

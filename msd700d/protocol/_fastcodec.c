@@ -9,6 +9,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <float.h>
 #include <math.h>
 #include <string.h>
 
@@ -43,10 +44,54 @@ static int hex_value(char c)
     return -1;
 }
 
-/* float() of s[a:b]: a NUL-terminated copy through PyOS_string_to_double. 1 on success,
- * 0 when it is not a number, -1 on an error (memory). */
+static const double POW10[23] = {1e0,  1e1,  1e2,  1e3,  1e4,  1e5,  1e6,  1e7,
+                                  1e8,  1e9,  1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
+                                  1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
+
+/* float() of s[a:b] when it is [-+]?d+[.d*] with at most 15 digits: N / 10^k with N and
+ * 10^k both exact doubles, so the one correctly rounded division is the correctly rounded
+ * value, as float() gives it (Clinger's fast path). 1 on success, 0 to go the long way. */
+static int parse_short_decimal(const char *s, Py_ssize_t a, Py_ssize_t b, double *out)
+{
+#if FLT_EVAL_METHOD == 0 /* no excess precision (x87) to round twice */
+    Py_ssize_t i = a;
+    int neg = 0;
+    if (i < b && (s[i] == '-' || s[i] == '+'))
+        neg = s[i++] == '-';
+    long long n = 0;
+    int digits = 0, frac = -1;
+    for (; i < b; i++) {
+        char c = s[i];
+        if (c >= '0' && c <= '9') {
+            if (++digits > 15)
+                return 0;
+            n = n * 10 + (c - '0');
+            if (frac >= 0)
+                frac++;
+        } else if (c == '.' && frac < 0) {
+            frac = 0;
+        } else {
+            return 0;
+        }
+    }
+    if (digits == 0)
+        return 0;
+    double v = (double)n / POW10[frac < 0 ? 0 : frac];
+    *out = neg ? -v : v;
+    return 1;
+#else
+    (void)s, (void)a, (void)b, (void)out;
+    return 0;
+#endif
+}
+
+/* float() of s[a:b]: the short decimal above, or a NUL-terminated copy through
+ * PyOS_string_to_double. 1 on success, 0 when it is not a number, -1 on an error
+ * (memory). */
 static int parse_double(const char *s, Py_ssize_t a, Py_ssize_t b, double *out)
 {
+    if (parse_short_decimal(s, a, b, out))
+        return 1;
     char small[64];
     Py_ssize_t len = b - a;
     char *buf = small;

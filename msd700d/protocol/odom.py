@@ -177,12 +177,12 @@ class OdomDecoder(_LineDecoder):
             last = self._last_ms
             if last is None:
                 self._last_ms = t_ms
-                self.tally.used()
+                self.tally["used"] += 1  # Tally.used, inline: once per sample
                 return WheelSpeeds(t, v_left, v_right, None)
             diff = (t_ms - last) % _U32
             if diff:
                 self._last_ms = t_ms
-                self.tally.used()
+                self.tally["used"] += 1
                 return WheelSpeeds(
                     t, v_left, v_right, diff / 1000.0 if diff <= self._max_ms else None
                 )
