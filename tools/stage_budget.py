@@ -8,9 +8,11 @@ outputs of the stage before it prepared up front, so its time is that stage's al
 - read: the log's lines from the file (replay) — the live daemon's reads are in its
   remainder (the event loop, the syscalls, the wake-ups), which the caller gets by
   subtracting this budget from what it measured as a whole;
-- frame: a log line → ``Frame`` (replay: ``parse_lines``), or a received chunk of one
-  line → its line (live: ``LineFramer.feed``);
-- decode: ``Decoders.decode`` (NMEA, odometry, control);
+- frame: a log line → ``Frame`` (replay: a canonical ``$ODOM`` line → its numbers by
+  ``odo_log_line``, as ``msd700d replay`` does, any other line by ``LineReader.feed``),
+  or a received chunk of one line → its line (live: ``LineFramer.feed``);
+- decode: ``Decoders.decode`` (NMEA, odometry, control; replay: a canonical line's
+  numbers → its sample by ``OdomDecoder.canonical``);
 - filter: ``Estimator.handle`` of every message, the pose building taken out;
 - pose: ``Estimator._pose`` once per pose;
 - encode: ``encode_pose`` once per pose;
@@ -34,8 +36,9 @@ from msd700d.fusion.estimator import Estimator
 from msd700d.messages import Frame
 from msd700d.pipeline import Decoders
 from msd700d.protocol.framing import LineFramer
+from msd700d.protocol.odom import OdomDecoder
 from msd700d.protocol.pose_json import encode_pose
-from msd700d.recording.rawlog import LogWriter, parse_lines
+from msd700d.recording.rawlog import LineReader, LogWriter, odo_log_line, parse_lines
 
 Budget = list[tuple[str, float]]  # (stage, seconds over all frames)
 
@@ -53,10 +56,13 @@ def measure(lines: list[bytes], cfg: Config, *, live: bool) -> tuple[Budget, int
     the replay's (file read, log-line parsing)."""
     budget: Budget = []
     frames = list(parse_lines(lines))
+    decoders = Decoders(cfg)
+    messages: list[list] = []
     if live:
         framer = LineFramer()
         chunks = [f.payload + b"\r\n" for f in frames]
         budget.append(("frame", _timed(lambda: [framer.feed(c) for c in chunks])))
+        budget.append(("decode", _timed(lambda: messages.extend(map(decoders.decode, frames)))))
     else:
         with tempfile.TemporaryDirectory() as d:
             path = Path(d) / "bench.log"
@@ -68,10 +74,34 @@ def measure(lines: list[bytes], cfg: Config, *, live: bool) -> tuple[Budget, int
                         pass
 
             budget.append(("read", _timed(read)))
-        budget.append(("frame", _timed(lambda: list(parse_lines(lines)))))
-    decoders = Decoders(cfg)
-    messages: list[list] = []
-    budget.append(("decode", _timed(lambda: messages.extend(map(decoders.decode, frames)))))
+        # As msd700d replay reads them (commands/replay.py replay_lines): a canonical
+        # $ODOM line to its numbers in one call, the others by the log reader.
+        fast = odo_log_line if type(decoders.odo) is OdomDecoder else lambda _line: None
+        parsed: list[tuple[tuple | None, bytes, Frame | None]] = []
+
+        def frame() -> None:
+            feed = LineReader().feed
+            add = parsed.append
+            for line in lines:
+                r = fast(line)
+                add((r, line, None) if r is not None else (None, line, feed(line)))
+
+        budget.append(("frame", _timed(frame)))
+        decode = decoders.decode
+
+        def decode_all() -> None:
+            sample = getattr(decoders.odo, "canonical", None)
+            add = messages.append
+            for r, line, f in parsed:
+                if r is not None:
+                    ws = sample(*r)  # type: ignore[misc]
+                    # The odd sample (a duplicate, a speed beyond the limit): the
+                    # decoder's general path decides, as in replay.
+                    add([ws] if ws is not None else decode(next(parse_lines([line]))))
+                elif f is not None:
+                    add(decode(f))
+
+        budget.append(("decode", _timed(decode_all)))
     est = Estimator(cfg)
     poses = []
 

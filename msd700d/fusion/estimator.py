@@ -41,7 +41,6 @@ from .augmented import (
     IK,
     IX,
     IY,
-    IYAW,
     K_RANGE,
     AugmentedEkf,
     AugmentedNoise,
@@ -381,8 +380,7 @@ class Estimator(
 
     def _pose(self, t: float) -> Pose:
         ekf = self.ekf
-        s = ekf.s
-        x, y, yaw = s[IX], s[IY], s[IYAW]
+        x, y, yaw = ekf.x, ekf.y, ekf.yaw  # not ekf.s: that copies all the states
         frame = self.frame
         assert frame is not None  # initialised implies a frame
         lat, lon = frame.to_geodetic(x, y)

@@ -59,7 +59,8 @@ class History:
         times.append(t)
         cut = t - self.span_s
         if times[0] < cut:
-            n = bisect_right(times, cut)
+            # Once per sample at a steady rate exactly one event falls out: no search.
+            n = 1 if times[1] >= cut else bisect_right(times, cut)
             del self._events[:n]
             del times[:n]
 
