@@ -25,6 +25,7 @@ a test: the numbers depend on the machine.
 
 from __future__ import annotations
 
+import gc
 import socket
 import tempfile
 import time
@@ -44,10 +45,19 @@ Budget = list[tuple[str, float]]  # (stage, seconds over all frames)
 
 
 def _timed(fn: Callable[[], object]) -> float:
-    """CPU seconds of ``fn``: on a shared machine, wall time would count the neighbours."""
-    t0 = time.process_time()
-    fn()
-    return time.process_time() - t0
+    """CPU seconds of ``fn``: on a shared machine, wall time would count the neighbours.
+    The stages' prepared inputs (every frame, message and pose of the log at once) are
+    frozen out of the garbage collector first: the real replay holds a few frames at a
+    time, and collections walking half a million kept objects would be charged to
+    whichever stage they fall in."""
+    gc.collect()
+    gc.freeze()
+    try:
+        t0 = time.process_time()
+        fn()
+        return time.process_time() - t0
+    finally:
+        gc.unfreeze()
 
 
 def measure(lines: list[bytes], cfg: Config, *, live: bool) -> tuple[Budget, int, int]:
