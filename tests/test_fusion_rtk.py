@@ -96,3 +96,42 @@ def test_lever_arm_course_keeps_the_yaw_rate_scale_on_the_simulated_rtk_robot():
     assert err.heading_rmse_deg < 3.0
     assert math.isfinite(err.rmse) and err.rmse < 0.1
     assert np.isfinite(err.heading_rmse_deg)
+
+
+def test_a_fix_between_two_odometry_steps_does_not_pull_the_track_ahead():
+    """A fix is fused on the state of the last odometry step before its epoch; at 50 Hz
+    that step is up to 20 ms older. Driving at 1 m/s with the epochs 10 ms after a step,
+    the track led the truth by ~1 cm (an RTK fix's whole noise) until the fix was moved
+    back by the motion over that gap."""
+    cfg = make_cfg(
+        filter={"initial_heading_deg": 90.0, "initial_heading_sigma_deg": 0.5},
+        gps={"delay_s": 0.05},
+    )
+    est = Estimator(cfg)
+    rate, speed = 50.0, 1.0
+    fixes = [(0.2 * j + 0.01, 0.2 * j + 0.01 + 0.05) for j in range(150)]  # (epoch, arrival)
+    est.handle(_rtk(0.0, 0.0, 0.0, 4, 0.01))
+    pending = list(fixes)
+    t = 0.0
+    for i in range(1, round(30.0 * rate) + 1):
+        t = i / rate
+        while pending and pending[0][1] <= t:
+            epoch, arrival = pending.pop(0)
+            est.handle(_rtk(arrival, speed * epoch, 0.0, 4, 0.01))
+        est.handle(WheelSpeeds(t, speed, speed, 1.0 / rate))
+    assert est.stats["fixes_used"] == 151 and est.stats["fixes_rejected"] == 0
+    assert est.ekf.x == pytest.approx(speed * t, abs=0.002)
+    assert est.ekf.y == pytest.approx(0.0, abs=0.002)
+
+
+def test_the_simulated_operator_measures_the_delay_the_simulator_has():
+    """``gps.delay_s`` the rtk preset's operator configures is the simulated fixes' own
+    epoch-to-arrival time (it was ~7 ms more: a 0.5 cm lead at the centimetre)."""
+    import numpy as np
+
+    from msd700d.sim import presets, simulate
+
+    run = simulate(presets.preset("rtk", seed=3, duration_s=30.0))
+    delay = dict((k, v) for s, k, v in run.scenario.operator if s == "gps")["delay_s"]
+    f = run.fixes
+    assert float(np.median(f.t_arrival - f.t_epoch)) == pytest.approx(delay, abs=0.001)

@@ -158,11 +158,12 @@ def test_random_preset_parameters_lie_in_their_ranges() -> None:
     assert all(1.0 <= x.skid_factor <= 2.0 for x in r)
     # Spread over the ranges, not stuck at one corner.
     assert np.ptp([x.white_sigma_m for x in g]) > 1.5 and np.ptp([x.skid_factor for x in r]) > 0.7
-    # The operator's measured fix delay: latency plus the first sentence's serial time.
+    # The operator's measured fix delay: the simulated first sentence's arrival after its
+    # epoch, which is the drawn latency (to the millisecond).
     for d in draws:
         ((section, key, value),) = d.operator
         assert (section, key) == ("gps", "delay_s")
-        assert d.gps.latency_s < value <= d.gps.latency_s + 0.09
+        assert value == pytest.approx(d.gps.latency_s, abs=0.0005)
 
 
 # --- drives without the calibration manoeuvre ----------------------------------------------

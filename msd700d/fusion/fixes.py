@@ -12,7 +12,8 @@ from __future__ import annotations
 import math
 
 from ..messages import GpsFix
-from .augmented import IBX, IBY, IX, IY, IYAW, N
+from ._generated import body_rates
+from .augmented import IASYM, IBX, IBY, IC, IK, IX, IY, IYAW, N
 from .estimator_state import FOUND_YAW_VAR, EstimatorState
 from .geodesy import Datum, LocalFrame
 
@@ -88,6 +89,8 @@ class FixesMixin(EstimatorState):
             )
             self.stats["datum_from_first_fix"] += 1
         zx, zy = frame.to_local(m.lat, m.lon, m.alt)
+        if self.initialised:
+            zx, zy = self._back_to_step(t_meas, zx, zy)
         sigma, src = self.fix_sigma(m)
         self.stats[f"fix_sigma_from_{src}"] += 1
         g = self.cfg.gps
@@ -173,6 +176,38 @@ class FixesMixin(EstimatorState):
             self.last_fix_t = m.t
             self.last_fix = m
         self._motion_yaw(live, t_meas, zx, zy, r_white, bias_var)
+
+    def _back_to_step(self, t_meas: float, zx: float, zy: float) -> tuple[float, float]:
+        """The fix moved back by the antenna's motion from the last odometry step before
+        its epoch to the epoch.
+
+        The history fuses a fix on the state of the last odometry step at or before
+        ``t_meas``, on average half an odometry period (10 ms at 50 Hz) earlier: the
+        track then led the truth by that much, 0.7 cm at 0.7 m/s, half of an RTK fix's
+        noise, all of it along the track. The motion over that gap is the next step's
+        (the one whose interval holds the epoch), or this one's when it has not come."""
+        e = self.history.event_before(t_meas, "odo")
+        if e is None:
+            return zx, zy
+        gap = t_meas - e.t
+        if not gap > 0.0:
+            return zx, zy
+        step = e
+        for later in self.history.events_after(t_meas):
+            if later.kind == "odo":
+                step = later
+                break
+        s = self.ekf.s
+        v, w = body_rates(s[IK], s[IC], s[IASYM], step.data[0], step.data[1], self._l2)
+        # The heading at the step before the epoch: the state the next step starts from.
+        yaw0 = s[IYAW] if step is e else self.ekf.snapshot_value(step.snapshot, IYAW)
+        turn = w * gap
+        l1 = self.cfg.robot.gps_offset_m
+        yaw1 = yaw0 + turn
+        phi = yaw0 + 0.5 * turn
+        dx = v * gap * math.cos(phi) + l1 * (math.cos(yaw1) - math.cos(yaw0))
+        dy = v * gap * math.sin(phi) + l1 * (math.sin(yaw1) - math.sin(yaw0))
+        return zx - dx, zy - dy
 
     def _antennas(
         self, t_meas: float | None

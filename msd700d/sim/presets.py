@@ -157,9 +157,14 @@ def _sign(seed: int) -> float:
 
 def measured_delay(latency_s: float, baud: int) -> float:
     """The ``gps.delay_s`` an operator measures (docs/accuracy.md, "Measuring
-    gps.delay_s"): the receiver's latency plus the serial time of the epoch's first
-    sentence (a GGA of ~80 characters)."""
-    return round(latency_s + 80 * 10.0 / baud, 3)
+    gps.delay_s"): from the epoch to the arrival of its first sentence, which in this
+    simulator is ``latency_s`` itself (:class:`GpsModel`: the first sentence arrives
+    ``latency_s`` after the epoch; only the later ones wait for the line). Adding the
+    sentence's serial time on top, as this did, told the filter the fixes were ~7 ms
+    (115200 baud) to 83 ms (9600) older than they were: at the centimetre a lead of
+    half a centimetre along the track. ``baud`` is kept for the callers."""
+    del baud
+    return round(latency_s, 3)
 
 
 def asymmetry(seed: int = 0, duration_s: float = 300.0) -> Scenario:
