@@ -396,6 +396,16 @@ class HeadingAidingConfig:
         "m/s",
         _positive,
     )
+    rtk_speed_sigma_mps: float = _key(
+        0.05,
+        "speed_sigma_mps for epochs with an RTK fix (GGA quality 4 or 5): a dual-band "
+        "RTK receiver's Doppler velocity is better than a consumer one's (the simulated "
+        "ZED-F9P's is 0.02 m/s; 0.1 put 0.2 deg into the heading RMSE, docs/rtk.md). "
+        "Like speed_sigma_mps above the receiver's own figure on purpose: the odometry's "
+        "heading noise is above the wheels' too.",
+        "m/s",
+        _positive,
+    )
     speed_enabled: bool = _key(
         True,
         "Fuse the speed over ground (RMC/VTG, from Doppler: free of the position's "

@@ -87,7 +87,7 @@ def test_lever_arm_course_keeps_the_yaw_rate_scale_on_the_simulated_rtk_robot():
             "datum": run.datum_section(),
             "robot": {"gps_offset_m": run.scenario.robot.gps_offset_m},
             "gps": dict((k, v) for s, k, v in run.scenario.operator if s == "gps"),
-            "heading_aiding": {"speed_sigma_mps": 0.02},
+            "heading_aiding": {"rtk_speed_sigma_mps": 0.02},
         }
     )
     fr = evaluation.run_filter(run.frames, cfg)
@@ -135,3 +135,81 @@ def test_the_simulated_operator_measures_the_delay_the_simulator_has():
     delay = dict((k, v) for s, k, v in run.scenario.operator if s == "gps")["delay_s"]
     f = run.fixes
     assert float(np.median(f.t_arrival - f.t_epoch)) == pytest.approx(delay, abs=0.001)
+
+
+def _drive_straight_with_course(seconds: float, seed: int = 4):
+    """East at 0.7 m/s, antenna 0.3 m ahead, wheels with 1 cm/s of noise a sample;
+    RTK fixes and an exact course at 5 Hz, believed to 2 cm/s (1.6° at this speed)."""
+    import numpy as np
+
+    from msd700d.messages import GpsEpoch
+
+    cfg = make_cfg(
+        robot={"gps_offset_m": 0.3},
+        filter={"initial_heading_deg": 90.0, "initial_heading_sigma_deg": 2.0},
+        gps={"delay_s": 0.05},
+        heading_aiding={"rtk_speed_sigma_mps": 0.02},
+    )
+    est = Estimator(cfg)
+    rng = np.random.default_rng(seed)
+    rate, speed, delay = 50.0, 0.7, 0.05
+    t = 0.0
+    est.handle(_rtk(0.0, 0.3, 0.0, 4, 0.015))
+    pending = [(0.2 * j, 0.2 * j + delay) for j in range(1, round(seconds * 5))]
+    for i in range(1, round(seconds * rate) + 1):
+        t = i / rate
+        while pending and pending[0][1] <= t:
+            epoch, arrival = pending.pop(0)
+            fix = _rtk(arrival, 0.3 + speed * epoch, 0.0, 4, 0.015)
+            est.handle(fix)
+            est.handle(
+                GpsEpoch(
+                    arrival,
+                    None,
+                    None,
+                    fix.lat,
+                    fix.lon,
+                    0.0,
+                    4,
+                    20,
+                    0.6,
+                    speed,
+                    90.0,
+                    status="A",
+                )
+            )
+        vl, vr = speed + rng.normal(0.0, 0.01, 2)
+        est.handle(WheelSpeeds(t, float(vl), float(vr), 1.0 / rate))
+    return est
+
+
+def test_a_believed_course_with_a_lever_arm_leaves_the_yaw_rate_scale_alone_on_a_straight():
+    """The lever arm's angle atan2(k·ω·L1, v) in the course made it a measurement of k
+    whose regressor (the odometry's averaged ω) carries the same wheel noise as its
+    innovation: driving straight, every course moved k towards 0 (1.0 → ~0.6 in 30 s
+    with the course believed to 1.6°). Taken out at the current k, the course leaves k
+    to the turns."""
+    est = _drive_straight_with_course(40.0)
+    assert est.stats["course_used"] > 150
+    assert est.ekf.s[3] == pytest.approx(1.0, abs=0.03)
+
+
+def test_no_course_is_fused_from_an_epoch_at_a_turns_onset():
+    """The sample before the epoch says straight, the samples since (a GPS delay's
+    worth) say a 0.4 rad/s turn has begun: with the antenna ahead its course already
+    swings sideways by an angle the averaged yaw rate before the epoch does not know."""
+    from msd700d.messages import GpsEpoch
+
+    est = _drive_straight_with_course(10.0)
+    used = est.stats["course_used"]
+    t = 10.0
+    rate, speed, l2 = 50.0, 0.7, 0.325
+    epoch = t + 0.005  # just after the last straight sample; the turn starts after it
+    for i in range(1, 4):  # 60 ms of turning before the epoch's sentences arrive
+        half = 0.5 * 0.4 * l2
+        est.handle(WheelSpeeds(t + i / rate, speed - half, speed + half, 1.0 / rate))
+    fix = _rtk(epoch + 0.05, 0.3 + speed * epoch, 0.0, 4, 0.015)
+    est.handle(
+        GpsEpoch(epoch + 0.05, None, None, fix.lat, fix.lon, 0.0, 4, 20, 0.6, speed, 90.0)
+    )
+    assert est.stats["course_used"] == used

@@ -102,6 +102,9 @@ def sym(names: str) -> tuple[sp.Symbol, ...]:
 S = sp.Matrix(sym(" ".join(STATES)))
 x, y, yaw, k, c, bx, by, asym = S
 v_odo, w_odo, dt, tau_b, l1, l2 = sym("v_odo w_odo dt tau_b l1 l2")
+# The body rates as symbols of their own, for the chain rule (transition_jacobians), and
+# the yaw rate the yaw-rate scale's Jacobian is taken at.
+v_b, w_b, w_reg = sym("v_b w_b w_reg")
 
 
 def body_rates() -> tuple[sp.Expr, sp.Expr]:
@@ -124,22 +127,21 @@ def body_rates() -> tuple[sp.Expr, sp.Expr]:
     return c * v_odo, k * (w_odo - asym * v_odo / l2)
 
 
-def transition() -> sp.Matrix:
-    """f(s, v_odo, ω_odo): the research document's arc motion as a chord.
+def transition_in_rates() -> sp.Matrix:
+    """f(s; v, ω): the research document's arc motion as a chord, at body rates (v, ω).
 
     Moving at (v, ω) for dt along an arc, the robot advances by the chord
     v·dt·sinc(ω·dt/2) at the direction yaw + ω·dt/2; the scales stay (their random walk is
     in Q) and the receiver's wander decays with its time constant."""
-    v, w = body_rates()
-    half = w * dt / 2
-    chord = v * dt * Sinc(half)
+    half = w_b * dt / 2
+    chord = v_b * dt * Sinc(half)
     phi = yaw + half
     decay = sp.exp(-dt / tau_b)
     return sp.Matrix(
         [
             x + chord * sp.cos(phi),
             y + chord * sp.sin(phi),
-            yaw + w * dt,
+            yaw + w_b * dt,
             k,
             c,
             decay * bx,
@@ -147,6 +149,40 @@ def transition() -> sp.Matrix:
             asym,
         ]
     )
+
+
+def _at_rates(e: sp.Matrix) -> sp.Matrix:
+    v, w = body_rates()
+    return e.subs({v_b: v, w_b: w}, simultaneous=True)
+
+
+def transition() -> sp.Matrix:
+    """f(s, v_odo, ω_odo): :func:`transition_in_rates` at the odometry's body rates."""
+    return _at_rates(transition_in_rates())
+
+
+def transition_jacobians() -> tuple[sp.Matrix, sp.Matrix]:
+    """(F = ∂f/∂s, G = ∂f/∂(v_odo, ω_odo)) by the chain rule through the body rates, with
+    the yaw-rate scale's derivative ∂ω/∂k taken as ``w_reg``: the caller's estimate of
+    the noise-free turn k scales, ω_odo − asym·v_odo/L2 (the exact derivative) without
+    the wheel noise.
+
+    Taken at the sample, ∂ω/∂k carries the wheel noise that also turns the predicted
+    heading. Driving straight, the heading's correlation with k grows by that noise, a
+    course or a fix corrects the heading, and the correction moves k by
+    −P_kk·(∫noise·dt)²/S: always towards 0 (errors in variables; k drifted 1.0 → 0.86
+    on the straights of the simulator's rtk preset, fusion.scale_regressor). With
+    ``w_reg`` 0 where the turn cannot be told from the noise, k is learnt in real turns
+    only, without that bias."""
+    f = transition_in_rates()
+    v, w = body_rates()
+    rates = sp.Matrix([v, w])
+    k_held = sp.Symbol("k_held", real=True)  # k where only its value counts
+    regressed = sp.Matrix([v, k * w_reg - k_held * asym * v_odo / l2])
+    d_rates = f.jacobian([v_b, w_b])
+    F = (f.jacobian(S) + d_rates * regressed.jacobian(S)).subs(k_held, k)
+    G = d_rates * rates.jacobian([v_odo, w_odo])
+    return _at_rates(F), _at_rates(G)
 
 
 def wheel_input_covariance() -> tuple[list[sp.Symbol], list[sp.Expr]]:
@@ -248,8 +284,9 @@ def predict_code() -> tuple[list, list[sp.Symbol], list[sp.Expr], list[sp.Expr]]
     did: the model (f, F, G, Q entries) from the inputs; A = F P; P' = A Fᵀ + G Σ Gᵀ + Q.
     """
     f = transition()
-    F, f_defs = _sparse(f.jacobian(S), "f")
-    G, g_defs = _sparse(f.jacobian([v_odo, w_odo]), "g")
+    F_full, G_full = transition_jacobians()
+    F, f_defs = _sparse(F_full, "f")
+    G, g_defs = _sparse(G_full, "g")
     sv, svw, sw = sym("sv svw sw")
     q_x, q_y, q_yaw, k_density, c_density, bias_var, asym_density = sym(
         "q_x q_y q_yaw k_density c_density bias_var asym_density"
@@ -290,7 +327,7 @@ def predict_code() -> tuple[list, list[sp.Symbol], list[sp.Expr], list[sp.Expr]]
     cov = Block("u")
     p_out = cov.cse(upper)
     assigns += cov.temps
-    inputs = [v_odo, w_odo, dt, tau_b, l2, sv, svw, sw, q_x, q_y, q_yaw]
+    inputs = [v_odo, w_odo, w_reg, dt, tau_b, l2, sv, svw, sw, q_x, q_y, q_yaw]
     inputs += [k_density, c_density, bias_var, asym_density]
     return assigns, inputs, s_out, p_out
 
@@ -683,10 +720,12 @@ def generate_py() -> str:
         )
     )
     f = transition()
-    texprs = list(f) + list(f.jacobian(S)) + list(f.jacobian([v_odo, w_odo]))
+    F_full, G_full = transition_jacobians()
+    texprs = list(f) + list(F_full) + list(G_full)
     tassigns, tout = plain_code(texprs)
     tused = _used(tout, tassigns)
-    tbody = [_py_state(tused), *_py_assigns(tassigns)]
+    tbody = [_py_state(tused), "    if w_reg is None:", "        w_reg = w_odo - asym * v_odo / l2"]
+    tbody += _py_assigns(tassigns)
     tbody.append(
         f"    return {_py_list(tout[:N])}, {_py_rows(tout[N : N + N * N], N)}, "
         f"{_py_rows(tout[N + N * N :], 2)}"
@@ -694,9 +733,14 @@ def generate_py() -> str:
     parts.append(
         py_function(
             "transition",
-            ["s: list[float]", *[f"{p}: float" for p in (v_odo, w_odo, dt, tau_b, l2)]],
+            [
+                "s: list[float]",
+                *[f"{p}: float" for p in (v_odo, w_odo, dt, tau_b, l2)],
+                "w_reg: float | None = None",
+            ],
             "tuple[list[float], list[list[float]], list[list[float]]]",
-            "(f(s), F = ∂f/∂s, G = ∂f/∂(v_odo, ω_odo)), unwrapped: the model the tests read.",
+            "(f(s), F = ∂f/∂s, G = ∂f/∂(v_odo, ω_odo)), unwrapped: the model the tests read;\n"
+            "    k's Jacobian at ``w_reg`` (None: the exact ω_odo − asym·v_odo/L2).",
             tbody,
         )
     )

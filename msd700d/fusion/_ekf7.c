@@ -90,11 +90,11 @@ static PyObject *list_of(const double *v, int n);
 /* -- predict ------------------------------------------------------------------------ */
 
 static void predict(Core *self, double v_odo, double w_odo, double dt, double v_left,
-                    double v_right)
+                    double v_right, double w_reg)
 {
     /* No time, or a number that is not one: no motion, and nothing may poison P. */
     if (!(dt > 0.0) || !isfinite(dt) || !isfinite(v_odo) || !isfinite(w_odo) ||
-        !isfinite(v_left) || !isfinite(v_right))
+        !isfinite(v_left) || !isfinite(v_right) || !isfinite(w_reg))
         return;
     double in[3] = {0.0, 0.0, 0.0}, q[3] = {0.0, 0.0, 0.0};
     if (self->document_noise)
@@ -103,7 +103,7 @@ static void predict(Core *self, double v_odo, double w_odo, double dt, double v_
         ekf_wheel_input_covariance(v_left, v_right, dt, self->l2, self->wheel_sigma_mps,
                                    self->wheel_sigma_frac, self->yaw_rate_density,
                                    self->yaw_rate_frac, in);
-    ekf_predict(self->s, self->p, v_odo, w_odo, dt, self->tau_b, self->l2, in[0], in[1], in[2],
+    ekf_predict(self->s, self->p, v_odo, w_odo, w_reg, dt, self->tau_b, self->l2, in[0], in[1], in[2],
                 q[0], q[1], q[2], self->k_density, self->c_density, self->bias_var,
                 self->asym_density, self->s, self->p);
     double yaw = self->s[IYAW];
@@ -113,10 +113,12 @@ static void predict(Core *self, double v_odo, double w_odo, double dt, double v_
 
 static PyObject *Core_predict(Core *self, PyObject *const *args, Py_ssize_t nargs)
 {
-    double a[5];
-    if (get_doubles(args, nargs, 5, a, "predict") < 0)
+    /* The sixth argument, the turn k's Jacobian is taken at, defaults to the exact one. */
+    double a[6];
+    if (get_doubles(args, nargs, nargs == 6 ? 6 : 5, a, "predict") < 0)
         return NULL;
-    predict(self, a[0], a[1], a[2], a[3], a[4]);
+    predict(self, a[0], a[1], a[2], a[3], a[4],
+            nargs == 6 ? a[5] : a[1] - self->s[IASYM] * a[0] / self->l2);
     Py_RETURN_NONE;
 }
 
@@ -559,7 +561,8 @@ static PyObject *Core_set_noise(Core *self, PyObject *const *args, Py_ssize_t na
 
 static PyMethodDef Core_methods[] = {
     {"predict", (PyCFunction)(void (*)(void))Core_predict, METH_FASTCALL,
-     "predict(v_odo, w_odo, dt, v_left, v_right): one odometry step."},
+     "predict(v_odo, w_odo, dt, v_left, v_right[, w_reg]): one odometry step; k's "
+     "Jacobian at the turn w_reg (default w_odo - asym*v_odo/l2, the exact one)."},
     {"update_position", (PyCFunction)(void (*)(void))Core_update_position,
      METH_FASTCALL | METH_KEYWORDS,
      "update_position(zx, zy, r_var, gate=inf, heading_from_position=True) -> bool"},

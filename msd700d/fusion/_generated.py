@@ -33,7 +33,7 @@ def _inv_pos(u: float) -> float:
     return 1.0 / u if u > 0.0 else 0.0
 
 
-def predict(s: list[float], p: list[float], v_odo: float, w_odo: float, dt: float, tau_b: float, l2: float, sv: float, svw: float, sw: float, q_x: float, q_y: float, q_yaw: float, k_density: float, c_density: float, bias_var: float, asym_density: float) -> tuple[list[float], list[float]]:
+def predict(s: list[float], p: list[float], v_odo: float, w_odo: float, w_reg: float, dt: float, tau_b: float, l2: float, sv: float, svw: float, sw: float, q_x: float, q_y: float, q_yaw: float, k_density: float, c_density: float, bias_var: float, asym_density: float) -> tuple[list[float], list[float]]:
     """One odometry step: (f(s), F p Fᵀ + G Σ Gᵀ + Q) with Σ = [[sv, svw], [svw, sw]], Q's
     diagonal q_x, q_y, q_yaw (the document's noise), the scales' random walks and the wander's
     driving noise. The yaw is not wrapped."""
@@ -41,58 +41,48 @@ def predict(s: list[float], p: list[float], v_odo: float, w_odo: float, dt: floa
     (p0_0, p0_1, p0_2, p0_3, p0_4, p0_5, p0_6, p0_7, _, p1_1, p1_2, p1_3, p1_4, p1_5, p1_6, p1_7, _, _, p2_2, p2_3, p2_4, p2_5, p2_6, p2_7, _, _, _, p3_3, p3_4, p3_5, p3_6, p3_7, _, _, _, _, p4_4, p4_5, p4_6, p4_7, _, _, _, _, _, p5_5, p5_6, p5_7, _, _, _, _, _, _, p6_6, p6_7, _, _, _, _, _, _, _, p7_7,) = p
     m0 = 1.0/(l2)
     m1 = m0*v_odo
-    m2 = m1*asym
-    m3 = w_odo - m2
-    m4 = m3*dt
-    m5 = m4*k
-    m6 = (0.5)*m5
-    m7 = _sinc(m6)
-    m8 = m7*dt
-    m9 = m6 + yaw
-    m10 = cos(m9)
-    m11 = m10*v_odo
-    m12 = m11*m8
-    m13 = m12*c
-    m14 = sin(m9)
-    m15 = m14*m8*v_odo
-    m16 = m15*c
-    m17 = exp(-dt/tau_b)
-    m18 = m14*v_odo
-    m19 = (dt*dt)
-    m20 = (0.5)*m19
-    m21 = m20*c
-    m22 = m21*m3
-    m23 = m22*m7
-    m24 = _dsinc(m6)
-    m25 = m0*(v_odo*v_odo)
-    m26 = m21*k
-    m27 = m26*m7
-    m28 = m14*m27
-    m29 = m10*c
-    m30 = m20*m29*k
-    m31 = m25*m30
-    m32 = m24*m26
-    m33 = m14*m32
-    m34 = dt*k
-    m35 = m2*m30
-    f0_2 = -m16
-    f0_3 = -m18*m23 + (0.5)*m10*m19*m24*m3*c*v_odo
-    f0_4 = m12
-    f0_7 = m25*m28 - m24*m31
-    f1_2 = m13
-    f1_3 = m11*m23 + m18*m22*m24
-    f1_4 = m15
-    f1_7 = -m25*m33 - m31*m7
-    f2_3 = m4
-    f2_7 = -m1*m34
-    f5_5 = m17
-    f6_6 = m17
-    g0_0 = m2*m28 + m29*m8 - m24*m35
-    g0_1 = -m18*m27 + (0.5)*m10*m19*m24*c*k*v_odo
-    g1_0 = -m2*m33 - m35*m7 + m14*m7*c*dt
-    g1_1 = m11*m27 + m18*m32
-    g2_0 = -m0*m34*asym
-    g2_1 = m34
+    m2 = dt*k
+    m3 = m2*(w_odo - m1*asym)
+    m4 = (0.5)*m3
+    m5 = _sinc(m4)
+    m6 = m5*dt
+    m7 = m4 + yaw
+    m8 = cos(m7)
+    m9 = m8*v_odo
+    m10 = m6*m9
+    m11 = m10*c
+    m12 = sin(m7)
+    m13 = m12*m6*v_odo
+    m14 = m13*c
+    m15 = exp(-dt/tau_b)
+    m16 = m12*v_odo
+    m17 = (dt*dt)
+    m18 = (0.5)*m17*c
+    m19 = m18*m5
+    m20 = _dsinc(m4)
+    m21 = -m16*m19 + (0.5)*m17*m20*m8*c*v_odo
+    m22 = m21*k
+    m23 = m19*m9 + m16*m18*m20
+    m24 = m23*k
+    m25 = m0*asym
+    f0_2 = -m14
+    f0_3 = m21*w_reg
+    f0_4 = m10
+    f0_7 = -m1*m22
+    f1_2 = m11
+    f1_3 = m23*w_reg
+    f1_4 = m13
+    f1_7 = -m1*m24
+    f2_3 = dt*w_reg
+    f2_7 = -m1*m2
+    f5_5 = m15
+    f6_6 = m15
+    g0_0 = -m22*m25 + m5*m8*c*dt
+    g0_1 = m22
+    g1_0 = -m24*m25 + m12*m5*c*dt
+    g1_1 = m24
+    g2_0 = -m2*m25
+    g2_1 = m2
     n0 = bias_var*(1.0 - (f5_5*f5_5))
     q0 = q_x
     q1 = q_y
@@ -132,49 +122,42 @@ def predict(s: list[float], p: list[float], v_odo: float, w_odo: float, dt: floa
     u3 = g0_1*sw
     u4 = g1_0*svw
     u5 = g2_0*svw
-    return [m13 + x, m16 + y, m5 + yaw, k, c, m17*bx, m17*by, asym], [fp0_0 + q0 + f0_2*fp0_2 + f0_3*fp0_3 + f0_4*fp0_4 + f0_7*fp0_7 + sv*(g0_0*g0_0) + sw*(g0_1*g0_1) + 2.0*u0*g0_1, fp0_1 + u0*g1_1 + u1*g1_0 + u2*g1_0 + u3*g1_1 + f1_2*fp0_2 + f1_3*fp0_3 + f1_4*fp0_4 + f1_7*fp0_7, fp0_2 + u0*g2_1 + u1*g2_0 + u2*g2_0 + u3*g2_1 + f2_3*fp0_3 + f2_7*fp0_7, fp0_3, fp0_4, f5_5*fp0_5, f6_6*fp0_6, fp0_7, fp0_1 + u0*g1_1 + u1*g1_0 + u2*g1_0 + u3*g1_1 + f1_2*fp0_2 + f1_3*fp0_3 + f1_4*fp0_4 + f1_7*fp0_7, fp1_1 + q1 + f1_2*fp1_2 + f1_3*fp1_3 + f1_4*fp1_4 + f1_7*fp1_7 + sv*(g1_0*g1_0) + sw*(g1_1*g1_1) + 2.0*u4*g1_1, fp1_2 + u4*g2_1 + u5*g1_1 + f2_3*fp1_3 + f2_7*fp1_7 + g1_0*g2_0*sv + g1_1*g2_1*sw, fp1_3, fp1_4, f5_5*fp1_5, f6_6*fp1_6, fp1_7, fp0_2 + u0*g2_1 + u1*g2_0 + u2*g2_0 + u3*g2_1 + f2_3*fp0_3 + f2_7*fp0_7, fp1_2 + u4*g2_1 + u5*g1_1 + f2_3*fp1_3 + f2_7*fp1_7 + g1_0*g2_0*sv + g1_1*g2_1*sw, fp2_2 + q2 + f2_3*fp2_3 + f2_7*fp2_7 + sv*(g2_0*g2_0) + sw*(g2_1*g2_1) + 2.0*u5*g2_1, fp2_3, fp2_4, f5_5*fp2_5, f6_6*fp2_6, fp2_7, fp0_3, fp1_3, fp2_3, p3_3 + q3, p3_4, f5_5*p3_5, f6_6*p3_6, p3_7, fp0_4, fp1_4, fp2_4, p3_4, p4_4 + q4, f5_5*p4_5, f6_6*p4_6, p4_7, f5_5*fp0_5, f5_5*fp1_5, f5_5*fp2_5, f5_5*p3_5, f5_5*p4_5, q5 + p5_5*(f5_5*f5_5), f5_5*f6_6*p5_6, f5_5*p5_7, f6_6*fp0_6, f6_6*fp1_6, f6_6*fp2_6, f6_6*p3_6, f6_6*p4_6, f5_5*f6_6*p5_6, q6 + p6_6*(f6_6*f6_6), f6_6*p6_7, fp0_7, fp1_7, fp2_7, p3_7, p4_7, f5_5*p5_7, f6_6*p6_7, p7_7 + q7]
+    return [m11 + x, m14 + y, m3 + yaw, k, c, m15*bx, m15*by, asym], [fp0_0 + q0 + f0_2*fp0_2 + f0_3*fp0_3 + f0_4*fp0_4 + f0_7*fp0_7 + sv*(g0_0*g0_0) + sw*(g0_1*g0_1) + 2.0*u0*g0_1, fp0_1 + u0*g1_1 + u1*g1_0 + u2*g1_0 + u3*g1_1 + f1_2*fp0_2 + f1_3*fp0_3 + f1_4*fp0_4 + f1_7*fp0_7, fp0_2 + u0*g2_1 + u1*g2_0 + u2*g2_0 + u3*g2_1 + f2_3*fp0_3 + f2_7*fp0_7, fp0_3, fp0_4, f5_5*fp0_5, f6_6*fp0_6, fp0_7, fp0_1 + u0*g1_1 + u1*g1_0 + u2*g1_0 + u3*g1_1 + f1_2*fp0_2 + f1_3*fp0_3 + f1_4*fp0_4 + f1_7*fp0_7, fp1_1 + q1 + f1_2*fp1_2 + f1_3*fp1_3 + f1_4*fp1_4 + f1_7*fp1_7 + sv*(g1_0*g1_0) + sw*(g1_1*g1_1) + 2.0*u4*g1_1, fp1_2 + u4*g2_1 + u5*g1_1 + f2_3*fp1_3 + f2_7*fp1_7 + g1_0*g2_0*sv + g1_1*g2_1*sw, fp1_3, fp1_4, f5_5*fp1_5, f6_6*fp1_6, fp1_7, fp0_2 + u0*g2_1 + u1*g2_0 + u2*g2_0 + u3*g2_1 + f2_3*fp0_3 + f2_7*fp0_7, fp1_2 + u4*g2_1 + u5*g1_1 + f2_3*fp1_3 + f2_7*fp1_7 + g1_0*g2_0*sv + g1_1*g2_1*sw, fp2_2 + q2 + f2_3*fp2_3 + f2_7*fp2_7 + sv*(g2_0*g2_0) + sw*(g2_1*g2_1) + 2.0*u5*g2_1, fp2_3, fp2_4, f5_5*fp2_5, f6_6*fp2_6, fp2_7, fp0_3, fp1_3, fp2_3, p3_3 + q3, p3_4, f5_5*p3_5, f6_6*p3_6, p3_7, fp0_4, fp1_4, fp2_4, p3_4, p4_4 + q4, f5_5*p4_5, f6_6*p4_6, p4_7, f5_5*fp0_5, f5_5*fp1_5, f5_5*fp2_5, f5_5*p3_5, f5_5*p4_5, q5 + p5_5*(f5_5*f5_5), f5_5*f6_6*p5_6, f5_5*p5_7, f6_6*fp0_6, f6_6*fp1_6, f6_6*fp2_6, f6_6*p3_6, f6_6*p4_6, f5_5*f6_6*p5_6, q6 + p6_6*(f6_6*f6_6), f6_6*p6_7, fp0_7, fp1_7, fp2_7, p3_7, p4_7, f5_5*p5_7, f6_6*p6_7, p7_7 + q7]
 
 
-def transition(s: list[float], v_odo: float, w_odo: float, dt: float, tau_b: float, l2: float) -> tuple[list[float], list[list[float]], list[list[float]]]:
-    """(f(s), F = ∂f/∂s, G = ∂f/∂(v_odo, ω_odo)), unwrapped: the model the tests read."""
+def transition(s: list[float], v_odo: float, w_odo: float, dt: float, tau_b: float, l2: float, w_reg: float | None = None) -> tuple[list[float], list[list[float]], list[list[float]]]:
+    """(f(s), F = ∂f/∂s, G = ∂f/∂(v_odo, ω_odo)), unwrapped: the model the tests read;
+    k's Jacobian at ``w_reg`` (None: the exact ω_odo − asym·v_odo/L2)."""
     x, y, yaw, k, c, bx, by, asym = s
+    if w_reg is None:
+        w_reg = w_odo - asym * v_odo / l2
     m0 = 1.0/(l2)
     m1 = m0*v_odo
-    m2 = m1*asym
-    m3 = w_odo - m2
-    m4 = m3*dt
-    m5 = m4*k
-    m6 = (0.5)*m5
-    m7 = _sinc(m6)
-    m8 = m7*dt
-    m9 = m6 + yaw
-    m10 = cos(m9)
-    m11 = m10*v_odo
-    m12 = m11*m8
-    m13 = m12*c
-    m14 = sin(m9)
-    m15 = m14*m8*v_odo
-    m16 = m15*c
-    m17 = exp(-dt/tau_b)
-    m18 = m14*v_odo
-    m19 = (dt*dt)
-    m20 = (0.5)*m19
-    m21 = m20*c
-    m22 = m21*m3
-    m23 = m22*m7
-    m24 = _dsinc(m6)
-    m25 = m0*(v_odo*v_odo)
-    m26 = m21*k
-    m27 = m26*m7
-    m28 = m14*m27
-    m29 = m10*c
-    m30 = m20*m29*k
-    m31 = m25*m30
-    m32 = m24*m26
-    m33 = m14*m32
-    m34 = dt*k
-    m35 = m2*m30
-    return [m13 + x, m16 + y, m5 + yaw, k, c, m17*bx, m17*by, asym], [[1.0, 0.0, -m16, -m18*m23 + (0.5)*m10*m19*m24*m3*c*v_odo, m12, 0.0, 0.0, m25*m28 - m24*m31], [0.0, 1.0, m13, m11*m23 + m18*m22*m24, m15, 0.0, 0.0, -m25*m33 - m31*m7], [0.0, 0.0, 1.0, m4, 0.0, 0.0, 0.0, -m1*m34], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, m17, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, m17, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]], [[m2*m28 + m29*m8 - m24*m35, -m18*m27 + (0.5)*m10*m19*m24*c*k*v_odo], [-m2*m33 - m35*m7 + m14*m7*c*dt, m11*m27 + m18*m32], [-m0*m34*asym, m34], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]
+    m2 = dt*k
+    m3 = m2*(w_odo - m1*asym)
+    m4 = (0.5)*m3
+    m5 = _sinc(m4)
+    m6 = m5*dt
+    m7 = m4 + yaw
+    m8 = cos(m7)
+    m9 = m8*v_odo
+    m10 = m6*m9
+    m11 = m10*c
+    m12 = sin(m7)
+    m13 = m12*m6*v_odo
+    m14 = m13*c
+    m15 = exp(-dt/tau_b)
+    m16 = m12*v_odo
+    m17 = (dt*dt)
+    m18 = (0.5)*m17*c
+    m19 = m18*m5
+    m20 = _dsinc(m4)
+    m21 = -m16*m19 + (0.5)*m17*m20*m8*c*v_odo
+    m22 = m21*k
+    m23 = m19*m9 + m16*m18*m20
+    m24 = m23*k
+    m25 = m0*asym
+    return [m11 + x, m14 + y, m3 + yaw, k, c, m15*bx, m15*by, asym], [[1.0, 0.0, -m14, m21*w_reg, m10, 0.0, 0.0, -m1*m22], [0.0, 1.0, m11, m23*w_reg, m13, 0.0, 0.0, -m1*m24], [0.0, 0.0, 1.0, dt*w_reg, 0.0, 0.0, 0.0, -m1*m2], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, m15, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, m15, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]], [[-m22*m25 + m5*m8*c*dt, m22], [-m24*m25 + m12*m5*c*dt, m24], [-m2*m25, m2], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]
 
 
 def body_rates(k: float, c: float, asym: float, v_odo: float, w_odo: float, l2: float) -> tuple[float, float]:

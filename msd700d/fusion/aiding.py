@@ -13,7 +13,7 @@ from typing import Any
 
 from ..messages import GpsEpoch, Heading
 from ._generated import body_rates
-from .augmented import IASYM, IK
+from .augmented import IASYM, IC, IK
 from .chord import Chord
 from .estimator_state import EstimatorState
 from .motion import heading_to_yaw, wrap_angle
@@ -36,12 +36,16 @@ class AidingMixin(EstimatorState):
                 self._gst = (m.t, s)
         if m.lat is None or m.quality == 0 or m.status == "V":
             return
-        self._gps_motion(m.t, m.speed_mps, m.course_deg)
+        h = self.cfg.heading_aiding
+        sigma = h.rtk_speed_sigma_mps if m.quality in (4, 5) else h.speed_sigma_mps
+        self._gps_motion(m.t, m.speed_mps, m.course_deg, sigma)
 
-    def _gps_motion(self, t: float, speed: float | None, course_deg: float | None) -> None:
+    def _gps_motion(
+        self, t: float, speed: float | None, course_deg: float | None, sigma: float
+    ) -> None:
         """Fuse the epoch's speed and course over ground when they mean something: the
         robot drives straight (|ω| ≤ ``max_yaw_rate_rad_s``) faster than ``min_speed_mps``
-        by the odometry at the epoch's time."""
+        by the odometry at the epoch's time. ``sigma``: the velocity's, per axis (m/s)."""
         h = self.cfg.heading_aiding
         if not h.enabled or not self.initialised or speed is None:
             return
@@ -56,12 +60,14 @@ class AidingMixin(EstimatorState):
         if abs(v) < h.min_speed_mps or abs(w) > h.max_yaw_rate_rad_s:
             return
         if self.cfg.robot.gps_offset_m:
+            if abs(self._mean_yaw_rate_since(t_meas)) > h.max_yaw_rate_rad_s:
+                return  # a turn starting at the epoch: its lever-arm angle is not known yet
             w = self._mean_yaw_rate(t_meas, w)
         if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0 and self.wheels.ok:
-            self._speed(speed, v, w)
+            self._speed(speed, v, w, sigma)
         if course_deg is not None and math.isfinite(course_deg):
             self.fix_velocity.on_course(t_meas, speed, heading_to_yaw(course_deg))
-            self._course(t, t_meas, speed, course_deg, v, w)
+            self._course(t, t_meas, speed, course_deg, v, w, sigma)
 
     def _mean_yaw_rate(self, t_meas: float, w: float) -> float:
         """The odometry's yaw rate averaged over :data:`_LEVER_RATE_SPAN_S` up to
@@ -81,13 +87,29 @@ class AidingMixin(EstimatorState):
                 den += e.data[2]
         return num / den if den > 0 else w
 
-    def _speed(self, speed: float, v: float, w: float) -> None:
+    def _mean_yaw_rate_since(self, t_meas: float) -> float:
+        """The odometry's mean yaw rate from ``t_meas`` to now (0 without samples).
+
+        At a turn's onset the sample before the epoch may still be under
+        ``max_yaw_rate_rad_s`` while the antenna already swings sideways: with the
+        antenna 0.3 m ahead, 0.3 rad/s at 0.7 m/s is 7° of course the averaged ω before
+        the epoch does not see. Believed to 1.6°, such a course put 9° into the heading
+        and, through the turn's correlation, moved the yaw-rate scale by 40 % (rtk
+        preset, seed 7005). The samples since the epoch (a GPS delay's worth) show it."""
+        num = den = 0.0
+        for e in self.history.events_after(t_meas):
+            if e.kind == "odo":
+                num += e.data[1] * e.data[2]
+                den += e.data[2]
+        return num / den if den > 0 else 0.0
+
+    def _speed(self, speed: float, v: float, w: float, sigma: float) -> None:
         """The speed over ground (from Doppler: free of the position's wander) against
         the odometry's: the speed scale c. The scale changes slowly, so it is fused now."""
         h = self.cfg.heading_aiding
         t_now = self._last_odo_t
         assert t_now is not None  # an odometry event exists
-        var = h.speed_sigma_mps**2
+        var = sigma * sigma
         self._fuse_at(t_now, "spd", (speed, var, v, w, h.gate_nis), "speed")
 
     def _fuse_at(self, t: float, kind: str, data: tuple[Any, ...], name: str) -> bool | None:
@@ -101,11 +123,18 @@ class AidingMixin(EstimatorState):
         return ok
 
     def _course(
-        self, t: float, t_meas: float, speed: float, course_deg: float, v: float, w: float
+        self,
+        t: float,
+        t_meas: float,
+        speed: float,
+        course_deg: float,
+        v: float,
+        w: float,
+        speed_sigma: float,
     ) -> None:
         """Fuse the epoch's course over ground as a heading measurement."""
         h = self.cfg.heading_aiding
-        sigma = max(math.atan2(h.speed_sigma_mps, speed), math.radians(h.sigma_floor_deg))
+        sigma = max(math.atan2(speed_sigma, speed), math.radians(h.sigma_floor_deg))
         # The course is ~one GPS period old when its epoch closes. Rather than rewinding a
         # whole period (~50 re-predictions, most of a replay's cost), carry it to now by
         # the heading change the filter itself predicted since then: the odometry turn
@@ -120,6 +149,8 @@ class AidingMixin(EstimatorState):
                 k, a = snap(e.snapshot, IK), snap(e.snapshot, IASYM)
                 turn += body_rates(k, 1.0, a, ev, ew, self._l2)[1] * edt
         z = wrap_angle(heading_to_yaw(course_deg) + turn)
+        if w != 0.0 and self.cfg.robot.gps_offset_m:
+            z, w = self._course_at_axle(z, v, w)
         t_now = self._last_odo_t if self._last_odo_t is not None else t
         ok = self._fuse_at(t_now, "crs", (z, sigma * sigma, v, w, h.gate_nis), "course")
         if ok is None:
@@ -133,6 +164,23 @@ class AidingMixin(EstimatorState):
             # been set wrong by hand, or a spin with an unlearnt yaw-rate scale).
             yaw = self.ekf.yaw + wrap_angle(z - hp)
             self._reset_heading(t_now, "course", reason, yaw, sigma * sigma)
+
+    def _course_at_axle(self, z: float, v: float, w: float) -> tuple[float, float]:
+        """(the course less the lever arm's sideways angle, 0): the course as the axle's.
+
+        With the antenna L1 ahead, the course is the heading plus atan2(k·ω·L1, c·v).
+        Left in the measurement function, its derivative by k is ω·L1/v, ω the averaged
+        odometry yaw rate, wheel noise and all; the course's innovation carries the
+        same noise (the predicted course has it, the true one not), so every course
+        moved k towards 0 (errors in variables): with a course believed to the sim's
+        honest 1.6° at 0.7 m/s, k fell 1.0 → 0.6 in 30 s of straight driving before
+        the calibration. The angle is taken out here at the current k instead: the
+        course then says nothing about k (it is driven straight, where its lever-arm
+        term is a few degrees at most); the turns and the fixes learn k."""
+        s = self.ekf.s
+        vb, wb = body_rates(s[IK], s[IC], s[IASYM], v, w, self._l2)
+        lever = math.atan2(wb * self.cfg.robot.gps_offset_m, vb) - math.atan2(0.0, vb)
+        return wrap_angle(z - lever), 0.0
 
     def _course_recent(self, t: float) -> bool:
         """Whether a course over ground was fused within ``course_recent_s`` before ``t``:

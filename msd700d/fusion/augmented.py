@@ -186,10 +186,23 @@ class PyCore:
 
     # -- predict ------------------------------------------------------------------------
 
-    def predict(self, v_odo: float, w_odo: float, dt: float, v_left: float, v_right: float) -> None:
+    def predict(
+        self,
+        v_odo: float,
+        w_odo: float,
+        dt: float,
+        v_left: float,
+        v_right: float,
+        w_reg: float | None = None,
+    ) -> None:
         """Move along the arc at (c·v_odo, k·ω_odo) for dt s; the wheels set the noise.
+        The yaw-rate scale's Jacobian is taken at ``w_reg``, the noise-free turn
+        ω_odo − asym·v_odo/L2 as the caller knows it (default: that of this sample,
+        the plain EKF; ``tools/derive_ekf.py``, transition_jacobians).
         No time (dt ≤ 0) or a non-finite input is no motion: nothing changes."""
-        if not (dt > 0.0 and _isfinite(dt) and _isfinite(v_odo + w_odo + v_left + v_right)):
+        if w_reg is None:
+            w_reg = w_odo - self.s[IASYM] * v_odo / self.l2
+        if not (dt > 0.0 and _isfinite(dt) and _isfinite(v_odo + w_odo + v_left + v_right + w_reg)):
             return
         wheel_mps, wheel_frac, yaw_density, yaw_frac, document_sigma = self._noise
         if self.document_noise:
@@ -205,6 +218,7 @@ class PyCore:
             self._p,
             v_odo,
             w_odo,
+            w_reg,
             dt,
             self.tau_b,
             self.l2,

@@ -30,7 +30,7 @@ from typing import Any
 
 from ..config import Config, NoiseConfig
 from ..messages import Command, GpsEpoch, GpsFix, Heading, Message, Pose, WheelSpeeds
-from ._generated import body_rates
+from ._generated import body_rates, wheel_input_covariance
 from .aiding import AidingMixin
 from .augmented import (
     C_RANGE,
@@ -63,6 +63,7 @@ from .learning import LearningMixin
 from .motion import heading_to_yaw, yaw_to_heading
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
+from .scale_regressor import ScaleRegressor
 from .wheel_health import FixVelocity, WheelHealth
 from .yaw_gsf import GsfParams, MotionYaw
 
@@ -191,6 +192,7 @@ class Estimator(
             wh.stuck_s if wh.enabled else math.inf, wh.min_speed_mps, wh.recover_s
         )
         self.fix_velocity = FixVelocity()
+        self.scale_regressor = ScaleRegressor()
         self._wheels_were_ok = True
         self._heading_lost = False
         self._noise_fallback = AugmentedNoise(
@@ -244,7 +246,7 @@ class Estimator(
         ekf = self.ekf
         d = e.data
         if kind == "odo":
-            ekf.predict(d[0], d[1], d[2], d[3], d[4])
+            ekf.predict(d[0], d[1], d[2], d[3], d[4], d[5])
             return None
         if kind == "pos":
             ok = ekf.update_position(d[0], d[1], d[2], d[3], d[4])
@@ -274,6 +276,7 @@ class Estimator(
         if dt is None:
             self.stats["odometry_gaps"] += 1
             self.chords.clear()  # the motion over the gap is unknown
+            self.scale_regressor.clear()
         elif dt <= 0.0:
             # Two csv lines with one receive stamp: the second covers no time, so no motion.
             self.stats["odometry_zero_dt"] += 1
@@ -293,11 +296,14 @@ class Estimator(
                 if a < bp[0] or a > bp[1]:
                     w *= bp[2]
             ekf = self.ekf
-            self.history.append(ekf, t, "odo", (v, w, dt, vl, vr))
+            # The turn k scales: the odometry's, less the asymmetry's share.
+            turn = w - ekf.s[IASYM] * v / self._l2
+            w_reg = self.scale_regressor.on_sample(turn, dt, self._yaw_rate_var(vl, vr, dt))
+            self.history.append(ekf, t, "odo", (v, w, dt, vl, vr, w_reg))
             if self._chords_live(t):
                 s = ekf.s
                 self.chords.on_odometry(t, *body_rates(s[IK], s[IC], s[IASYM], v, w, self._l2), dt)
-            ekf.predict(v, w, dt, vl, vr)
+            ekf.predict(v, w, dt, vl, vr, w_reg)
             self.stats["odometry_integrated"] += 1
             if self.standstill.on_wheels(vl, vr, dt, self._l2):
                 self._standstill_turn(m.t)
@@ -337,6 +343,20 @@ class Estimator(
             self.stats["odometry_fallback_heading_flips"] += 1
             speed = -speed
         return speed / ekf.s[IC]
+
+    def _yaw_rate_var(self, vl: float, vr: float, dt: float) -> float:
+        """The variance of one odometry sample's yaw rate by the noise set in use."""
+        n = self.ekf.noise
+        return wheel_input_covariance(
+            vl,
+            vr,
+            dt,
+            self._l2,
+            n.wheel_sigma_mps,
+            n.wheel_sigma_frac,
+            n.yaw_rate_density,
+            n.yaw_rate_frac,
+        )[2]
 
     def _noise_now(self) -> AugmentedNoise:
         if not self.wheels.ok:

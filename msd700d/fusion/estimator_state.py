@@ -29,6 +29,7 @@ from .heading_watch import HeadingWatch
 from .history import Event, History
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
+from .scale_regressor import ScaleRegressor
 from .wheel_health import FixVelocity, WheelHealth
 from .yaw_gsf import MotionYaw
 
@@ -82,6 +83,7 @@ class EstimatorState:
     _fix_nis: float
     wheels: WheelHealth
     fix_velocity: FixVelocity
+    scale_regressor: ScaleRegressor
     _wheels_were_ok: bool
     _heading_lost: bool
     cal: Calibration
