@@ -63,7 +63,7 @@ from .learning import LearningMixin
 from .motion import heading_to_yaw, yaw_to_heading
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
-from .scale_regressor import ScaleRegressor
+from .scale_regressor import ScaleRegressor, shrunk
 from .wheel_health import FixVelocity, WheelHealth
 from .yaw_gsf import GsfParams, MotionYaw
 
@@ -246,7 +246,8 @@ class Estimator(
         ekf = self.ekf
         d = e.data
         if kind == "odo":
-            ekf.predict(d[0], d[1], d[2], d[3], d[4], d[5])
+            turn = shrunk(d[5] - ekf.s[IASYM] * d[0] / self._l2, d[6])
+            ekf.predict(d[0], d[1], d[2], d[3], d[4], turn)
             return None
         if kind == "pos":
             ok = ekf.update_position(d[0], d[1], d[2], d[3], d[4])
@@ -296,14 +297,13 @@ class Estimator(
                 if a < bp[0] or a > bp[1]:
                     w *= bp[2]
             ekf = self.ekf
-            # The turn k scales: the odometry's, less the asymmetry's share.
-            turn = w - ekf.s[IASYM] * v / self._l2
-            w_reg = self.scale_regressor.on_sample(turn, dt, self._yaw_rate_var(vl, vr, dt))
-            self.history.append(ekf, t, "odo", (v, w, dt, vl, vr, w_reg))
+            w_avg, w_var = self.scale_regressor.on_sample(w, dt, self._yaw_rate_var(vl, vr, dt))
+            self.history.append(ekf, t, "odo", (v, w, dt, vl, vr, w_avg, w_var))
             if self._chords_live(t):
                 s = ekf.s
                 self.chords.on_odometry(t, *body_rates(s[IK], s[IC], s[IASYM], v, w, self._l2), dt)
-            ekf.predict(v, w, dt, vl, vr, w_reg)
+            turn = shrunk(w_avg - ekf.s[IASYM] * v / self._l2, w_var)
+            ekf.predict(v, w, dt, vl, vr, turn)
             self.stats["odometry_integrated"] += 1
             if self.standstill.on_wheels(vl, vr, dt, self._l2):
                 self._standstill_turn(m.t)

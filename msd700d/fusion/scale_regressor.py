@@ -1,15 +1,18 @@
 """The turn at which the filter takes the yaw-rate scale's Jacobian.
 
 The prediction's ∂yaw/∂k is the turn k scales (the odometry's yaw rate less the wheel
-asymmetry's share) times dt. Taken at each noisy sample, the wheels' noise is in the
-regressor and biases k towards 0 (errors in variables, ``tools/derive_ekf.py``:
-transition_jacobians): on a simulated straight with a course believed to 1.6° and the
-antenna 0.3 m ahead, k fell 1.0 → 0.77 in 40 s (``tests/test_fusion_rtk.py``). This
-gives the core an estimate of the noise-free turn instead: the samples' exponential
-average, shrunk towards 0 by how much of it is noise, ω̄·ω̄²/(ω̄² + σ²), σ² the
-average's variance by the filter's own wheel noise model. A straight (ω̄ within its
-noise) then adds nothing to the heading's correlation with k; a turn keeps nearly all
-of it.
+asymmetry's share) times dt. Taken at each
+noisy sample, the wheels' noise is in the regressor and biases k towards 0 (errors in
+variables, ``tools/derive_ekf.py``: transition_jacobians): on a simulated straight
+with a course believed to 1.6° and the antenna 0.3 m ahead, k fell 1.0 → 0.77 in 40 s
+(``tests/test_fusion_rtk.py``). This gives the core an estimate of the noise-free turn
+instead: the samples' exponential average less the asymmetry's share, shrunk towards 0
+by how much of it is noise, ω̄·ω̄²/(ω̄² + σ²), σ² the average's variance by the
+filter's own wheel noise model. The average comes from the odometry alone and is kept
+with the step; the asymmetry is the state's when the step is applied, so a step
+re-applied after a late fix comes out as it would have with the fix in time. A
+straight (ω̄ within its noise) then adds nothing to the heading's correlation with k;
+a turn keeps nearly all of it.
 """
 
 from __future__ import annotations
@@ -31,13 +34,20 @@ class ScaleRegressor:
         """Forget the average (a gap in the odometry)."""
         self._mean = 0.0
 
-    def on_sample(self, w: float, dt: float, var_w: float) -> float:
-        """The rate for this step from the sample ``w`` (rad/s) over ``dt`` s whose
-        variance by the noise model is ``var_w`` (rad²/s²)."""
+    def on_sample(self, w: float, dt: float, var_w: float) -> tuple[float, float]:
+        """(the average, its noise variance) after the sample ``w`` (rad/s) over ``dt`` s
+        whose variance by the noise model is ``var_w`` (rad²/s²); :func:`shrunk` of the
+        average less the asymmetry's share is the turn for this step."""
         a = dt / (_TAU_S + dt)
         m = self._mean + a * (w - self._mean)
         self._mean = m
         # The average's variance for white samples: a·var_w/(2 − a) in steady state.
-        mm = m * m
-        d = mm + a * var_w / (2.0 - a)
-        return m * mm / d if d > 0.0 else 0.0
+        return m, a * var_w / (2.0 - a)
+
+
+def shrunk(turn: float, noise_var: float) -> float:
+    """turn·turn²/(turn² + noise_var): the turn where it stands out of its noise, 0
+    where it does not."""
+    tt = turn * turn
+    d = tt + noise_var
+    return turn * tt / d if d > 0.0 else 0.0
