@@ -59,11 +59,13 @@ def test_fault_injection_short(tmp_path: Path) -> None:
 # --- regression: auto baud re-probes when valid data stops (found by the fault design) ----
 
 
+@pytest.mark.parametrize("fed", [False, True], ids=["chunks", "feed"])
 async def test_auto_baud_reprobes_when_the_device_changes_rate_without_an_unplug(
-    tmp_path: Path,
+    tmp_path: Path, fed: bool
 ) -> None:
     """A receiver on a fixed UART (never unplugged) that resets to another rate: the
-    port must notice (data keeps coming, none valid) and probe again. Silence must not."""
+    port must notice (data keeps coming, none valid) and probe again. Silence must not.
+    The same whether the port's chunks are iterated or fed to a callback."""
     import asyncio
     import contextlib
 
@@ -96,6 +98,9 @@ async def test_auto_baud_reprobes_when_the_device_changes_rate_without_an_unplug
                 await asyncio.sleep(0.01)
 
         async def consume() -> None:
+            if fed:
+                await port.feed(got.extend)
+                return
             async for chunk in port.chunks():
                 got.extend(chunk)
 

@@ -25,6 +25,7 @@ class Watch:
     def __init__(self) -> None:
         self.states: list[tuple[str, str]] = []
         self.data = bytearray()
+        self.in_task: list[bool] = []  # per chunk: handed over in a task, or in a callback
         self._event = asyncio.Event()
 
     def on_state(self, old: str, new: str) -> None:
@@ -33,6 +34,7 @@ class Watch:
 
     def got(self, chunk: bytes) -> None:
         self.data += chunk
+        self.in_task.append(asyncio.current_task() is not None)
         self._event.set()
 
     @property
@@ -52,9 +54,16 @@ class Watch:
         await self.until(lambda: self.state == state)
 
 
+# The two ways to read a port: iterating its chunks, or having them fed to a callback.
+MODES = pytest.mark.parametrize("feed", [False, True], ids=["chunks", "feed"])
+
+
 @contextlib.asynccontextmanager
-async def reading(port: SerialPort, watch: Watch):  # type: ignore[no-untyped-def]
+async def reading(port: SerialPort, watch: Watch, feed: bool = False):  # type: ignore[no-untyped-def]
     async def consume() -> None:
+        if feed:
+            await port.feed(watch.got)
+            return
         async with contextlib.aclosing(port.chunks()) as chunks:
             async for chunk in chunks:
                 watch.got(chunk)
@@ -74,13 +83,14 @@ def line_speed(fake: FakePty) -> int:
     return termios.tcgetattr(fake._slave)[4]
 
 
-async def test_reads_bytes_through_a_symlink(tmp_path: Path) -> None:
+@MODES
+async def test_reads_bytes_through_a_symlink(tmp_path: Path, feed: bool) -> None:
     link = tmp_path / "gps0"
     with FakePty(link) as fake:
         assert link.is_symlink() and Path(fake.slave_path or "").exists()
         watch = Watch()
         port = SerialPort(str(link), 9600, on_state=watch.on_state, **FAST)
-        async with reading(port, watch):
+        async with reading(port, watch, feed):
             await watch.until_state("open")
             assert line_speed(fake) == termios.B9600
             payload = bytes(range(256)) * 8  # binary-clean, larger than one read
@@ -88,17 +98,20 @@ async def test_reads_bytes_through_a_symlink(tmp_path: Path) -> None:
             await watch.until(lambda: len(watch.data) >= len(payload))
             assert bytes(watch.data) == payload
         assert port.counters.bytes_in == len(payload) and port.counters.opens == 1
+    # Fed: every chunk was handled in the transport's read callback, with no task woken.
+    assert watch.in_task and set(watch.in_task) == {not feed}
     assert watch.states == [("idle", "open"), ("open", "closed")]
     assert port.state == "closed"
 
 
+@MODES
 @pytest.mark.parametrize("remove_link", [True, False], ids=["path-gone", "path-stale"])
-async def test_unplug_then_replug_recovers(tmp_path: Path, remove_link: bool) -> None:
+async def test_unplug_then_replug_recovers(tmp_path: Path, remove_link: bool, feed: bool) -> None:
     link = tmp_path / "odo0"
     with FakePty(link) as fake:
         watch = Watch()
         port = SerialPort(str(link), 57600, on_state=watch.on_state, **FAST)
-        async with reading(port, watch):
+        async with reading(port, watch, feed):
             await watch.until_state("open")
             fake.write(b"before\n")
             await watch.until(lambda: b"before\n" in watch.data)
@@ -200,8 +213,9 @@ async def feed_until_cancelled(fake: FakePty, line: bytes) -> None:
         await asyncio.sleep(0.005)
 
 
+@MODES
 async def test_auto_baud_tries_rates_until_the_probe_passes_and_keeps_it(
-    tmp_path: Path,
+    tmp_path: Path, feed: bool
 ) -> None:
     link = tmp_path / "gps"
     speeds = {termios.B4800: 4800, termios.B9600: 9600, termios.B19200: 19200}
@@ -228,7 +242,7 @@ async def test_auto_baud_tries_rates_until_the_probe_passes_and_keeps_it(
         )
         feeder = asyncio.create_task(feed_until_cancelled(fake, b"$GPTXT,hello*00\r\n"))
         try:
-            async with reading(port, watch):
+            async with reading(port, watch, feed):
                 await watch.until_state("open")
                 assert probed == [4800, 9600, 19200]
                 assert port.baud == 19200

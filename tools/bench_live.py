@@ -43,6 +43,11 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
 
 
+def _sys_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return int(fields[12]) / os.sysconf("SC_CLK_TCK")  # stime: the kernel's share
+
+
 def _rss_mb(pid: int, key: str = "VmHWM") -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith(key + ":"):
@@ -91,6 +96,7 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
 
             rx_task = asyncio.create_task(rx())
             cpu0 = _cpu_seconds(pid)
+            sys0 = _sys_seconds(pid)
             wall0 = time.monotonic()
             t0_log = frames[0].t
             t0 = loop.time()
@@ -109,6 +115,7 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
             stop = True
             await rx_task
             cpu = _cpu_seconds(pid) - cpu0
+            kernel = _sys_seconds(pid) - sys0
             wall = time.monotonic() - wall0
             rss = _rss_mb(pid)
         finally:
@@ -133,7 +140,8 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
     )
     print(
         f"daemon CPU {cpu / wall * 100:.2f} % of one core ({cpu / len(played) * 1e6:.0f} µs "
-        f"per input line, recording {'on' if record else 'off'}); peak RSS {rss:.1f} MB; "
+        f"per input line, {kernel / cpu * 100:.0f} % of it in the kernel, "
+        f"recording {'on' if record else 'off'}); peak RSS {rss:.1f} MB; "
         f"exec → READY {ready_s * 1e3:.0f} ms"
     )
     # The same lines through the daemon's components one stage at a time; what the daemon

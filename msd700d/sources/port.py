@@ -1,7 +1,8 @@
 """Input ports: read → stamp (the one clock read) → frame → record → decode → queue.
 
-All of it happens synchronously between two reads, so the order frames are recorded in
-is the order their messages reach the EKF task: the raw log replays to the same poses.
+All of it happens synchronously between two reads (inside the serial port's read
+callback), so the order frames are recorded in is the order their messages reach the
+EKF task: the raw log replays to the same poses.
 """
 
 from __future__ import annotations
@@ -48,26 +49,39 @@ class PortSource:
             self.framer.discard()
 
     async def run(self) -> None:
-        stream = self.stream
-        framer = self.framer
-        decode = self.decode
-        record = self.record
-        put = self.queue.put_nowait
-        counts = self.counts
+        # A port that can call back (the SerialPort) gets each chunk handled inside its
+        # read callback; anything that only iterates chunks goes through the same handler.
+        feed = getattr(self.port, "feed", None)
+        if feed is not None:
+            await feed(self.on_chunk)
+            return
+        on_chunk = self.on_chunk
         async for chunk in self.port.chunks():
-            t = stamp()
-            counts["bytes"] += len(chunk)
-            for line in framer.feed(chunk):
-                frame = Frame(t, stream, line)
-                record(frame)
-                counts["frames"] += 1
-                self.last_frame_t = t
-                for msg in decode(t, line):
-                    try:
-                        put(msg)
-                    except asyncio.QueueFull:
-                        # The EKF loop is far behind (it never should be): count the loss.
-                        counts["dropped:queue_full"] += 1
+            on_chunk(chunk)
+
+    def on_chunk(self, chunk: bytes) -> None:
+        """One chunk: stamped on arrival, framed, each line recorded, then decoded and
+        queued — all before the next read, so the log's order is the estimator's."""
+        t = stamp()
+        counts = self.counts
+        counts["bytes"] += len(chunk)
+        lines = self.framer.feed(chunk)
+        if not lines:
+            return
+        stream = self.stream
+        record = self.record
+        decode = self.decode
+        put = self.queue.put_nowait
+        for line in lines:
+            record(Frame(t, stream, line))
+            counts["frames"] += 1
+            self.last_frame_t = t
+            for msg in decode(t, line):
+                try:
+                    put(msg)
+                except asyncio.QueueFull:
+                    # The EKF loop is far behind (it never should be): count the loss.
+                    counts["dropped:queue_full"] += 1
 
     def status(self, now: float) -> dict[str, Any]:
         return source_status(self, now, self.framer.tally)

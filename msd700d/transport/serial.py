@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
+import os
 import termios
 from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
@@ -60,11 +62,18 @@ class _Link(asyncio.Protocol):
         self.transport: serial_asyncio_fast.SerialTransport | None = None
         self.paused = False
         self.got_data = False
+        #: While set, data goes to this function from the transport's read callback
+        #: instead of the queue (see :meth:`SerialPort.feed`).
+        self.deliver: Callable[[bytes], None] | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
 
     def data_received(self, data: bytes) -> None:
+        deliver = self.deliver
+        if deliver is not None:
+            deliver(data)
+            return
         self.queue.put_nowait(data)
         if not self.paused and self.queue.qsize() > _HIGH_CHUNKS and self.transport is not None:
             self.paused = True
@@ -87,6 +96,20 @@ class _Link(asyncio.Protocol):
             self.transport.resume_reading()
         return data
 
+    def take_queued(self) -> list[bytes]:
+        """The chunks queued so far, in order (the end marker stays queued)."""
+        out = []
+        while self.queue.qsize():
+            data = self.queue.get_nowait()
+            if data is None:
+                self.queue.put_nowait(None)
+                break
+            out.append(data)
+        if self.paused and self.transport is not None:
+            self.paused = False
+            self.transport.resume_reading()
+        return out
+
     def drain(self) -> None:
         """Forget queued data (received at a baud rate we are leaving)."""
         while self.queue.qsize():
@@ -97,6 +120,74 @@ class _Link(asyncio.Protocol):
     def abort(self) -> None:
         if self.transport is not None and not self.transport.is_closing():
             self.transport.abort()
+
+
+_READ_SIZE = 4096  # bytes per read: a burst of NMEA at 115200 baud in one call
+
+
+class _Transport(serial_asyncio_fast.SerialTransport):
+    """-fast's transport, reading with one ``read`` per readable event. pyserial's
+    ``read`` on a non-blocking port costs a ``select`` and a timeout object besides the
+    ``read``; the event loop has already said the fd is readable. Errors are pyserial's:
+    a failed read or a zero-length one (a hang-up) closes the link with a
+    ``SerialException``, which the port reports and reopens after."""
+
+    def _read_ready(self) -> None:
+        try:
+            data = os.read(self._serial.fileno(), _READ_SIZE)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            self._close(exc=serial.SerialException(f"read failed: {exc}"))
+            return
+        if not data:
+            self._close(
+                exc=serial.SerialException(
+                    "device reports readiness to read but returned no data "
+                    "(device disconnected or multiple access on port?)"
+                )
+            )
+            return
+        self._protocol.data_received(data)
+
+
+_REPROBE = b""  # queued by the read callback: the data stopped passing the probe
+
+
+class _Watch:
+    """Auto baud: is what arrives still valid? Checked once a second on the last 4 KiB,
+    so the cost is nil at any rate."""
+
+    def __init__(self, port: SerialPort, link: _Link) -> None:
+        self.port = port
+        self.link = link
+        self.loop = asyncio.get_running_loop()
+        self.recent = bytearray()
+        self.last_ok = self.next_check = self.loop.time()
+
+    def reset(self) -> None:
+        self.recent.clear()
+        self.last_ok = self.next_check = self.loop.time()
+
+    def lost(self, data: bytes) -> bool:
+        """Whether the data has not passed the probe for ``reprobe_after`` seconds."""
+        recent = self.recent
+        recent += data
+        del recent[:-_PROBE_KEEP]
+        now = self.loop.time()
+        if now < self.next_check:
+            return False
+        self.next_check = now + 1.0
+        port = self.port
+        if port.probe(bytes(recent)):  # type: ignore[misc]
+            self.last_ok = now
+            recent.clear()
+            return False
+        if now - self.last_ok <= port.reprobe_after:  # type: ignore[operator]
+            return False
+        port.counters.reprobes += 1
+        port.last_error = f"no valid data for {now - self.last_ok:.0f} s at {self.link.rate} baud"
+        return True
 
 
 def _clear_hupcl(transport: asyncio.BaseTransport, port: SerialPort) -> None:
@@ -184,8 +275,23 @@ class SerialPort:
     def state(self) -> str:
         return self._state
 
-    async def chunks(self) -> AsyncIterator[bytes]:
+    def chunks(self) -> AsyncIterator[bytes]:
         """Raw byte chunks from the device, across unplugs, until :meth:`close`."""
+        return self._run(None)
+
+    async def feed(self, sink: Callable[[bytes], None]) -> None:
+        """The same chunks as :meth:`chunks`, each handed to ``sink`` from the transport's
+        read callback — no queue, no task wake-up per chunk — until :meth:`close`.
+
+        ``sink`` runs inside the event loop's reader callback, so it must not block; an
+        exception from it goes to the loop's exception handler and reading goes on.
+        Opening, reconnecting and baud probing are those of :meth:`chunks` (they run in
+        the task that awaits this)."""
+        async for _ in self._run(sink):
+            pass  # pragma: no cover - the sink path yields nothing
+
+    async def _run(self, sink: Callable[[bytes], None] | None) -> AsyncIterator[bytes]:
+        """Open, read, reopen: the chunks are yielded, or given to ``sink`` if set."""
         if self._iterating:
             raise RuntimeError(f"{self.device}: chunks() is already being iterated")
         self._iterating = True
@@ -209,46 +315,37 @@ class SerialPort:
                         readable = first is not None  # else lost or closed while probing
                         if first is not None:
                             self._set_state("open")
-                            yield first
+                            if sink is None:
+                                yield first
+                            else:
+                                sink(first)
                     else:
                         self._set_state("open")
-                    loop = asyncio.get_running_loop()
-                    watch = self.auto and self.reprobe_after is not None
-                    recent = bytearray()
-                    last_ok = next_check = loop.time()
+                    watch = (
+                        _Watch(self, link) if self.auto and self.reprobe_after is not None else None
+                    )
                     while readable:
-                        data = await link.next_chunk()
-                        if data is None:
+                        if sink is None:
+                            data = await link.next_chunk()
+                            if data is None:
+                                break  # link lost (or closed by us)
+                            link.got_data = True
+                            self.counters.bytes_in += len(data)
+                            yield data
+                            if watch is None or not watch.lost(data):
+                                continue
+                        elif not await self._deliver(link, sink, watch):
                             break  # link lost (or closed by us)
-                        link.got_data = True
-                        self.counters.bytes_in += len(data)
-                        yield data
-                        if not watch:
-                            continue
-                        # Auto baud: is what arrives still valid? Checked once a second
-                        # on the last 4 KiB, so the cost is nil at any rate.
-                        recent += data
-                        del recent[:-_PROBE_KEEP]
-                        now = loop.time()
-                        if now < next_check:
-                            continue
-                        next_check = now + 1.0
-                        if self.probe(bytes(recent)):  # type: ignore[misc]
-                            last_ok = now
-                            recent.clear()
-                        elif now - last_ok > self.reprobe_after:  # type: ignore[operator]
-                            self.counters.reprobes += 1
-                            self.last_error = (
-                                f"no valid data for {now - last_ok:.0f} s at {link.rate} baud"
-                            )
-                            self._set_state("probing")
-                            first = await self._find_baud(link)
-                            if first is None:
-                                break
-                            self._set_state("open")
-                            last_ok = next_check = loop.time()
-                            recent.clear()
+                        self._set_state("probing")
+                        first = await self._find_baud(link)
+                        if first is None:
+                            break
+                        self._set_state("open")
+                        watch.reset()  # type: ignore[union-attr]  # only a watch reprobes
+                        if sink is None:
                             yield first
+                        else:
+                            sink(first)
                 finally:
                     await self._drop(link)
                 if self._closed:
@@ -263,6 +360,29 @@ class SerialPort:
         finally:
             self._iterating = False
             self._set_state("closed" if self._closed else "idle")
+
+    async def _deliver(
+        self, link: _Link, sink: Callable[[bytes], None], watch: _Watch | None
+    ) -> bool:
+        """Hand ``link``'s chunks to ``sink`` from its read callback until the link is
+        lost (False) or, with auto baud, the data stops passing the probe (True)."""
+        counters = self.counters
+
+        def deliver(data: bytes) -> None:
+            link.got_data = True
+            counters.bytes_in += len(data)
+            sink(data)
+            if watch is not None and watch.lost(data):
+                link.deliver = None  # what follows is queued for the probe
+                link.queue.put_nowait(_REPROBE)
+
+        link.deliver = deliver
+        try:
+            for data in link.take_queued():  # arrived before the switch
+                link.data_received(data)
+            return await link.next_chunk() is not None
+        finally:
+            link.deliver = None
 
     async def write(self, data: bytes) -> bool:
         """Queue ``data`` for the device without waiting for it to go out.
@@ -338,9 +458,18 @@ class SerialPort:
         link = _Link(loop, baud)
         try:
             # exclusive: flock the device, so a second daemon cannot split its stream.
-            transport, _ = await serial_asyncio_fast.create_serial_connection(
-                loop, lambda: link, self.device, baudrate=baud, exclusive=True
-            )
+            if "://" in self.device:  # a pyserial URL (socket://, rfc2217://…)
+                transport, _ = await serial_asyncio_fast.create_serial_connection(
+                    loop, lambda: link, self.device, baudrate=baud, exclusive=True
+                )
+            else:
+                device = await loop.run_in_executor(
+                    None,
+                    functools.partial(
+                        serial.serial_for_url, self.device, baudrate=baud, exclusive=True
+                    ),
+                )
+                transport = _Transport(loop, link, device)
         except (serial.SerialException, OSError, ValueError) as exc:
             self.counters.open_failures += 1
             self.last_error = str(exc)
