@@ -49,15 +49,8 @@ class PortSource:
             self.framer.discard()
 
     async def run(self) -> None:
-        # A port that can call back (the SerialPort) gets each chunk handled inside its
-        # read callback; anything that only iterates chunks goes through the same handler.
-        feed = getattr(self.port, "feed", None)
-        if feed is not None:
-            await feed(self.on_chunk)
-            return
-        on_chunk = self.on_chunk
-        async for chunk in self.port.chunks():
-            on_chunk(chunk)
+        # Each chunk is handled inside the port's read callback: no task wakes per line.
+        await self.port.feed(self.on_chunk)
 
     def on_chunk(self, chunk: bytes) -> None:
         """One chunk: stamped on arrival, framed, each line recorded, then decoded and

@@ -35,7 +35,7 @@ _HINT_AFTER_S = 5.0  # open this long without one good frame: say what is likely
 class RosserialSource:
     """The ``odo`` input when ``[odometry] protocol = "rosserial"``.
 
-    ``port`` is a :class:`~msd700d.transport.serial.SerialPort` (chunks(), write());
+    ``port`` is a :class:`~msd700d.transport.serial.SerialPort` (feed(), write());
     ``wall`` returns UNIX time for the time replies (the daemon passes ``time.time``).
     """
 
@@ -88,11 +88,17 @@ class RosserialSource:
         ]
         on_bytes = self.host.on_bytes
         wall = self.wall
+        counts = self.counts
+        handle = self._handle
+
+        def on_chunk(chunk: bytes) -> None:
+            # In the port's read callback (no task wake-up per chunk), as PortSource.
+            t = stamp()
+            counts["bytes"] += len(chunk)
+            handle(t, on_bytes(t, chunk, wall()))
+
         try:
-            async for chunk in self.port.chunks():
-                t = stamp()
-                self.counts["bytes"] += len(chunk)
-                self._handle(t, on_bytes(t, chunk, wall()))
+            await self.port.feed(on_chunk)
         finally:
             for task in tasks:
                 task.cancel()
