@@ -646,16 +646,19 @@ class GpsConfig:
         60.0, "Correlation time of an RTK fixed fix's wander.", "s", _positive
     )
     rtk_float_sigma_floor_m: float = _key(
-        0.05,
-        "Smallest per-axis fix sigma believed for an RTK float fix (GGA quality 5).",
+        0.5,
+        "Smallest per-axis fix sigma believed for an RTK float fix (GGA quality 5). Far "
+        "above what a float GST says on purpose: a float solution jumps and drifts by "
+        "decimetres, and the odometry carries a fixed position through a float spell "
+        "better (docs/rtk.md).",
         "m",
         _positive,
     )
     rtk_float_bias_fraction: float = _key(
-        0.5,
+        0.8,
         "Share of an RTK float fix's error variance that wanders (the unresolved "
         "ambiguities drift the solution by decimetres, and it jumps as they change: "
-        "0.5 did best on the simulated rtk receiver, docs/rtk.md).",
+        "0.8 did best on the simulated rtk receiver, docs/rtk.md).",
         "",
         _unit_interval,
     )
@@ -679,6 +682,49 @@ class GpsConfig:
         10.0,
         "...or after fixes have been rejected for this long without one accepted.",
         "s",
+        _positive,
+    )
+
+
+@dataclass(frozen=True)
+class ReceiverModelConfig:
+    """The receiver's error model (white, wander, wander time constant) learnt from the fixes."""
+
+    enabled: bool = _key(
+        True,
+        "Learn the model (false: gps.bias_fraction and gps.bias_tau_s as configured).",
+    )
+    window_s: float = _key(
+        900.0,
+        "Memory of the learning: older fixes count less, with this time constant.",
+        "s",
+        _positive,
+    )
+    min_time_s: float = _key(
+        180.0,
+        "Time of fixes seen before the learnt model replaces the configured one (a wander "
+        "of tau 30 s needs minutes to show, whatever the fix rate).",
+        "s",
+        _positive,
+    )
+    prior_sd: float = _key(
+        1.0,
+        "Width of the prior around the configured model, in natural-log units of the "
+        "white and wander amplitudes and of the time constant (1.0: a factor e).",
+        "",
+        _positive,
+    )
+    drift_frac: float = _key(
+        0.03,
+        "Growth of the odometry's own error the learning allows for, per metre driven "
+        "(heading and speed-scale error).",
+        "",
+        _non_negative,
+    )
+    nis_window: int = _key(
+        100,
+        "Fused fixes in the status's consistency figure (mean NIS per degree of freedom).",
+        "",
         _positive,
     )
 
@@ -751,6 +797,43 @@ class OdometryConfig:
     )
     compass_rate_hz: float = _key(
         2.0, "rosserial: at most this many compass headings per second.", "Hz", _positive
+    )
+
+
+@dataclass(frozen=True)
+class WheelHealthConfig:
+    """Plausibility of each wheel's reading: a side stuck while the other drives is broken."""
+
+    enabled: bool = _key(True, "Watch the wheels (false: every reading is believed).")
+    stuck_s: float = _key(
+        3.0,
+        "A side whose reading has not changed for this long while the other side moves is "
+        "implausible (longer than a pivot on one stopped track).",
+        "s",
+        _positive,
+    )
+    min_speed_mps: float = _key(
+        0.1, "The other side counts as moving from this speed on.", "m/s", _positive
+    )
+    recover_s: float = _key(
+        1.0,
+        "An implausible side is believed again after its reading has changed for this long.",
+        "s",
+        _positive,
+    )
+    fallback_sigma_mps: float = _key(
+        0.5,
+        "Speed error of the motion the fixes show, used while a side is implausible, per "
+        "wheel and averaged over 1 s (wide: the fixes must steer the pose).",
+        "m/s",
+        _positive,
+    )
+    fallback_yaw_rate_density: float = _key(
+        0.5,
+        "Growth of the heading variance per second while a side is implausible (the turns "
+        "are unknown then).",
+        "rad^2/s",
+        _positive,
     )
 
 
@@ -888,7 +971,9 @@ class Config:
     heading_aiding: HeadingAidingConfig = field(default_factory=HeadingAidingConfig)
     heading_watch: HeadingWatchConfig = field(default_factory=HeadingWatchConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
+    receiver_model: ReceiverModelConfig = field(default_factory=ReceiverModelConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    wheel_health: WheelHealthConfig = field(default_factory=WheelHealthConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     ntrip: NtripConfig = field(default_factory=NtripConfig)
     control: ControlConfig = field(default_factory=ControlConfig)

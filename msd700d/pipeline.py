@@ -12,6 +12,7 @@ byte-identical poses.
 from __future__ import annotations
 
 from .config import Config
+from .fusion.augmented import PyAugmentedEkf as Filter  # the static type of either core
 from .fusion.estimator import Estimator
 from .messages import Frame, GpsFix, Message, Pose, WheelSpeeds
 from .protocol.control import ControlDecoder
@@ -68,9 +69,9 @@ class Decoders:
 
 
 class Pipeline:
-    def __init__(self, cfg: Config) -> None:
+    def __init__(self, cfg: Config, core: type[Filter] | None = None) -> None:
         self.decoders = Decoders(cfg)
-        self.estimator = Estimator(cfg)
+        self.estimator = Estimator(cfg, core)
 
     def feed(
         self,
@@ -88,7 +89,7 @@ class Pipeline:
         est = self.estimator
         if len(msgs) == 1 and type(msgs[0]) is WheelSpeeds:
             # The one sample of an odometry line: most frames, and the only pose source.
-            pose = est.on_wheels(msgs[0])  # type: ignore[arg-type]
+            pose = est.on_wheels(msgs[0])
             return [] if pose is None else [pose]
         poses = []
         handle = est.handle

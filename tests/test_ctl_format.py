@@ -112,6 +112,47 @@ def test_status_text_shows_the_heading_trust():
     assert "heading   trust reset, 1 resets (last course: one-sided)" in text
 
 
+def test_status_text_shows_the_receiver_model_consistency_and_a_broken_wheel():
+    est = {
+        "initialised": True,
+        "calibrated": True,
+        "receiver_model": {
+            "learning": True,
+            "fixes": 300,
+            "applied": True,
+            "white_share": 0.05,
+            "wander_share": 1.2,
+            "wander_tau_s": 96.0,
+            "at_bound": ["white"],
+            "white_sigma_m": 0.45,
+            "wander_sigma_m": 2.19,
+        },
+        "consistency": {
+            "fixes": 100,
+            "nis_per_dof": 1.62,
+            "band_95": [0.81, 1.21],
+            "verdict": "optimistic",
+        },
+        "odometry": "odometry side left implausible",
+    }
+    text = _fmt_status({"version": "0.1.0", "uptime_s": 1.0, "estimator": est})
+    assert (
+        "receiver  white 0.050 / wander 1.200 of the fix variance (0.45 m / 2.19 m), "
+        "wander tau 96 s (learnt, 300 fixes, AT BOUND: white)"
+    ) in text
+    assert "fix NIS/dof 1.62 over 100 fixes (95 % band 0.81..1.21): optimistic" in text
+    assert "odometry  odometry side left implausible  (pose from the fixes)" in text
+    assert "the odometry's track is" not in text
+    est["receiver_model"] |= {
+        "dead_reckoning_ok": False,
+        "dead_reckoning_heading_error_deg": -21.3,
+        "dead_reckoning_scale_error": 0.012,
+    }
+    assert "track is -21.3° / +1.2 % off the fixes'" in _fmt_status({"estimator": est})
+    est["consistency"] = {"fixes": 3, "nis_per_dof": None, "band_95": None, "verdict": "unknown"}
+    assert "consistency  unknown yet (3 fixes)" in _fmt_status({"estimator": est})
+
+
 def test_status_text_shows_ntrip_state_and_error():
     ntrip = {
         "state": "error",

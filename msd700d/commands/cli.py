@@ -1,4 +1,5 @@
-"""``msd700d`` command line: run, sim, replay, export, decode, check-config, default-config."""
+"""``msd700d`` command line: run, sim, replay, tune, export, decode, check-config,
+default-config."""
 
 from __future__ import annotations
 
@@ -145,9 +146,16 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return run_sim(args)
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from .tune import run_tune
+
+    return run_tune(args)
+
+
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The full parser; given the ``command`` about to run, the simulator's arguments (which
-    import the simulator, numpy and the HIL bench: ~0.2 s) only when it is ``sim``."""
+    import the simulator, numpy and the HIL bench: ~0.2 s) only when it is ``sim``, and the
+    tuner's only when it is ``tune``."""
     p = argparse.ArgumentParser(
         prog="msd700d",
         description="GPS + wheel-odometry EKF position daemon for the MSD700 robot.",
@@ -176,6 +184,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     rp.add_argument("--truth", metavar="CSV", help="with --plot: ground truth t,x,y,yaw CSV")
     rp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")
     rp.set_defaults(func=_cmd_replay)
+
+    t = sub.add_parser("tune", help="tune the noise settings on recorded logs (no ground truth)")
+    if command in (None, "tune"):
+        from .tune import add_tune_arguments  # numpy, the estimator: only when tuning
+
+        add_tune_arguments(t)
+    t.set_defaults(func=_cmd_tune)
 
     ex = sub.add_parser(
         "export", help="a raw log as an MCAP recording for Foxglove/Lichtblick/PlotJuggler"

@@ -13,12 +13,22 @@ from __future__ import annotations
 
 from bisect import bisect_right
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
-from .augmented import AugmentedEkf
+from .augmented import PyAugmentedEkf as Filter  # the static type of either core
 
-# An event: [t, kind, data, snapshot before it]; kinds are applied by the caller.
-Event = list[Any]
+
+@dataclass(slots=True)
+class Event:
+    """One filter input: its time, its kind (the caller's apply reads it), its data and
+    the filter state before it (``copy_state``; rewritten when an earlier event is
+    inserted, since what follows is re-applied on top)."""
+
+    t: float
+    kind: str
+    data: Any
+    snapshot: Any
 
 
 class History:
@@ -40,12 +50,12 @@ class History:
     def oldest(self) -> float | None:
         return self._times[0] if self._times else None
 
-    def append(self, ekf: AugmentedEkf, t: float, kind: str, data: Any) -> None:
+    def append(self, ekf: Filter, t: float, kind: str, data: Any) -> None:
         """Record an event applied now (the caller applies it after this call)."""
         times = self._times
         if times and t < times[-1]:
             t = times[-1]  # keep the list sorted even if a clock steps back
-        self._events.append([t, kind, data, ekf.copy_state()])
+        self._events.append(Event(t, kind, data, ekf.copy_state()))
         times.append(t)
         cut = t - self.span_s
         if times[0] < cut:
@@ -57,9 +67,13 @@ class History:
         """The latest event of ``kind`` at or before ``t``."""
         i = bisect_right(self._times, t)
         for e in reversed(self._events[:i]):
-            if e[1] == kind:
+            if e.kind == kind:
                 return e
         return None
+
+    def events_between(self, t0: float, t1: float) -> list[Event]:
+        """The events later than ``t0`` and at or before ``t1``, oldest first."""
+        return self._events[bisect_right(self._times, t0) : bisect_right(self._times, t1)]
 
     def events_after(self, t: float) -> list[Event]:
         """The events later than ``t``, oldest first."""
@@ -67,12 +81,12 @@ class History:
 
     def insert(
         self,
-        ekf: AugmentedEkf,
+        ekf: Filter,
         t: float,
         kind: str,
         data: Any,
         apply: Callable[[Event, bool], Any],
-    ) -> Any:
+    ) -> bool | None:
         """Fuse an event at time ``t`` in the past (or now) and re-apply what followed.
 
         ``apply(event, first)`` applies one event to ``ekf``; ``first`` is True only for
@@ -83,16 +97,17 @@ class History:
         i = bisect_right(times, t)
         if i == len(times):
             self.append(ekf, t, kind, data)
-            return apply(self._events[-1], True)
+            first: bool | None = apply(self._events[-1], True)
+            return first
         if i == 0:
             return None
         events = self._events
-        ekf.restore(events[i][3])
-        new: Event = [t, kind, data, ekf.copy_state()]
+        ekf.restore(events[i].snapshot)
+        new = Event(t, kind, data, ekf.copy_state())
         events.insert(i, new)
         times.insert(i, t)
-        result = apply(new, True)
+        result: bool | None = apply(new, True)
         for e in events[i + 1 :]:
-            e[3] = ekf.copy_state()
+            e.snapshot = ekf.copy_state()
             apply(e, False)
         return result
