@@ -44,7 +44,9 @@ def test_bench_live_measures_latency_cpu_and_start_up():
     out = _run("bench_live.py", "--seconds", "2")
     assert re.search(r"latency pty write → pose datagram: p50 [\d.]+ ms, p99 [\d.]+ ms", out)
     assert re.search(
-        r"daemon CPU [\d.]+ % of one core \(\d+ µs per input line, recording on\)", out
+        r"daemon CPU [\d.]+ % of one core \(\d+ µs per input line, \d+ % of it in the kernel, "
+        r"recording on\)",
+        out,
     )
     assert re.search(r"peak RSS [\d.]+ MB", out)
     stages = [line.split()[0] for line in out.split("µs/frame", 1)[1].splitlines()[1:]]

@@ -140,7 +140,7 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
     )
     print(
         f"daemon CPU {cpu / wall * 100:.2f} % of one core ({cpu / len(played) * 1e6:.0f} µs "
-        f"per input line, {kernel / cpu * 100:.0f} % of it in the kernel, "
+        f"per input line, {kernel / cpu * 100 if cpu else 0:.0f} % of it in the kernel, "
         f"recording {'on' if record else 'off'}); peak RSS {rss:.1f} MB; "
         f"exec → READY {ready_s * 1e3:.0f} ms"
     )
