@@ -138,6 +138,176 @@ async def test_unplug_then_replug_recovers(tmp_path: Path, remove_link: bool, fe
     ]
 
 
+class HangUpOnce:
+    """Wraps a termios-level call so that, once armed, the device is unplugged just
+    before the call runs: the call then fails on a real hung-up pty, as it does when a
+    USB adapter goes away in the middle of an open or a baud change."""
+
+    def __init__(self, fake: FakePty, call: Callable[..., object]) -> None:
+        self.fake = fake
+        self.call = call
+        self.armed = False
+        self.fired = 0
+
+    def __call__(self, *args: object) -> object:
+        if self.armed:
+            self.armed = False
+            self.fired += 1
+            self.fake.unplug(remove_link=False)
+        return self.call(*args)
+
+
+@MODES
+async def test_a_hang_up_in_the_middle_of_the_open_is_a_failed_open(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, feed: bool
+) -> None:
+    """pyserial's open ends with tcflush, which raises termios.error (not an OSError) on
+    a device hung up since the open(2). That must be a failed open like any other: the
+    port waits for the device and reads on, its iteration never ends."""
+    import serial.serialposix
+
+    link = tmp_path / "odo0"
+    with FakePty(link) as fake:
+        hang = HangUpOnce(fake, serial.serialposix.Serial._reset_input_buffer)
+        monkeypatch.setattr(serial.serialposix.Serial, "_reset_input_buffer", lambda s: hang(s))
+        watch = Watch()
+        port = SerialPort(str(link), 57600, on_state=watch.on_state, **FAST)
+        async with reading(port, watch, feed) as task:
+            await watch.until_state("open")
+            fake.write(b"before\n")
+            await watch.until(lambda: b"before\n" in watch.data)
+            hang.armed = True
+            fake.unplug(remove_link=False)  # the link stays: the reopen finds the device
+            fake.replug()  # and hangs it up in the middle of the open (armed)
+            await watch.until(lambda: hang.fired == 1)
+            await watch.until(lambda: port.counters.open_failures >= 1)
+            assert not task.done()
+            fake.replug()
+            await watch.until_state("open")
+            fake.write(b"after\n")
+            await watch.until(lambda: b"after\n" in watch.data)
+        assert task.exception() is None
+        assert port.counters.faults == 0  # a known device error, not a fault
+
+
+@MODES
+async def test_a_hang_up_while_the_probe_sets_a_rate_ends_the_link_not_the_port(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, feed: bool
+) -> None:
+    """Setting the next rate while probing: tcgetattr passes, the device goes, the
+    tcsetattr fails with termios.error. The link ends; the port reopens and probes."""
+    link = tmp_path / "gps"
+    with FakePty(link) as fake:
+        hang = HangUpOnce(fake, termios.tcsetattr)
+        monkeypatch.setattr(termios, "tcsetattr", hang)
+        good = False
+
+        def probe(data: bytes) -> bool:
+            if not good:
+                hang.armed = True  # the next rate change meets a hung-up device
+            return good and b"$GPTXT" in data
+
+        watch = Watch()
+        port = SerialPort(
+            str(link), "auto", on_state=watch.on_state, probe=probe, bauds=(4800, 9600),
+            probe_timeout=0.05, **FAST,
+        )  # fmt: skip
+        feeder = asyncio.create_task(feed_until_cancelled(fake, b"$GPTXT,hello*00\r\n"))
+        try:
+            async with reading(port, watch, feed) as task:
+                await watch.until(lambda: hang.fired == 1)
+                await watch.until(lambda: port.counters.open_failures >= 1)
+                assert not task.done()
+                good = True
+                hang.armed = False
+                fake.replug()
+                await watch.until_state("open")
+                await watch.until(lambda: b"$GPTXT" in watch.data)
+        finally:
+            feeder.cancel()
+        assert task.exception() is None
+        assert port.counters.opens >= 2 and port.counters.faults == 0
+
+
+@pytest.mark.parametrize("baud", [57600, "auto"], ids=["in-callback", "probed-first-chunk"])
+async def test_a_handler_that_raises_costs_its_chunk_only(tmp_path: Path, baud: int | str) -> None:
+    """Fed chunks run the source's handler inside the read callback (or, for the chunk
+    that passed the probe, in the port's task). A handler bug must not end the reading:
+    the chunk is counted as a handler error, told to on_error, and reading goes on."""
+    link = tmp_path / "dev"
+    errors: list[tuple[str, str]] = []
+    with FakePty(link) as fake:
+        watch = Watch()
+
+        def sink(chunk: bytes) -> None:
+            if b"boom" in chunk:
+                raise RuntimeError("handler bug")
+            watch.got(chunk)
+
+        port = SerialPort(
+            str(link),
+            baud,  # type: ignore[arg-type]
+            on_state=watch.on_state,
+            on_error=lambda kind, exc: errors.append((kind, str(exc))),
+            probe=lambda data: b"boom" in data,
+            **FAST,
+        )
+        task = asyncio.create_task(port.feed(sink))
+        try:
+            if baud == "auto":
+                await watch.until_state("probing")
+            else:
+                await watch.until_state("open")
+            fake.write(b"boom\n")  # the auto-baud probe passes on it: its first chunk
+            await watch.until(lambda: port.counters.handler_errors == 1)
+            fake.write(b"fine\n")
+            await watch.until(lambda: b"fine\n" in watch.data)
+            assert not task.done() and port.state == "open"
+        finally:
+            port.close()
+            await asyncio.wait_for(task, TIMEOUT)
+        assert errors == [("handler", "handler bug")]
+        assert "RuntimeError: handler bug" in (port.last_error or "")
+        assert port.counters.opens == 1 and port.counters.faults == 0
+
+
+async def test_an_unexpected_error_in_the_port_ends_the_link_and_the_port_reopens(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Whatever the link's code raises besides the device errors (a bug): counted as a
+    fault, told, the link dropped and reopened after the backoff — never the end."""
+    from msd700d.transport import serial as serial_mod
+
+    link = tmp_path / "dev"
+    errors: list[str] = []
+    real = serial_mod._Link.take_queued
+    calls = 0
+
+    def take_queued(self: object) -> list[bytes]:
+        nonlocal calls
+        calls += 1
+        if calls == 1:
+            raise KeyError("a bug")
+        return real(self)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(serial_mod._Link, "take_queued", take_queued)
+    with FakePty(link) as fake:
+        watch = Watch()
+        port = SerialPort(
+            str(link), 9600, on_state=watch.on_state,
+            on_error=lambda kind, exc: errors.append(kind), **FAST,
+        )  # fmt: skip
+        async with reading(port, watch, feed=True) as task:
+            await watch.until(lambda: port.counters.opens == 2)
+            await watch.until_state("open")
+            fake.write(b"after\n")
+            await watch.until(lambda: b"after\n" in watch.data)
+            assert not task.done()
+        assert errors == ["fault"] and port.counters.faults == 1
+        assert "KeyError" in (port.last_error or "")
+        assert watch.states[:3] == [("idle", "open"), ("open", "waiting"), ("waiting", "open")]
+
+
 async def test_repeated_unplugs(tmp_path: Path) -> None:
     link = tmp_path / "dev"
     with FakePty(link) as fake:

@@ -22,7 +22,7 @@ import os
 import signal
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from typing import Any
 
@@ -118,12 +118,14 @@ class Daemon:
             cfg.gps.baud,
             on_state=lambda o, n: self._port_state("gps", o, n),
             probe=looks_like_nmea,
+            on_error=lambda kind, exc: self._port_error("gps", kind, exc),
         )
         odo_port = SerialPort(
             cfg.odometry.device,
             cfg.odometry.baud,
             on_state=lambda o, n: self._port_state("odo", o, n),
             hold_dtr=cfg.odometry.hold_dtr,
+            on_error=lambda kind, exc: self._port_error("odo", kind, exc),
         )
         self.sources: dict[str, Source] = {
             "gps": PortSource("gps", gps_port, dec.gps.decode, self.record, self.inbox),
@@ -195,6 +197,18 @@ class Daemon:
         quiet = self._stop.is_set() or new in ("open", "waiting", "probing")
         level = "info" if quiet else "warning"
         getattr(self.log, level)("port state", port=name, state=new, previous=old)
+
+    def _port_error(self, name: str, kind: str, exc: Exception) -> None:
+        """What a port survived (it goes on reading either way): a handler that raised
+        on a chunk is a bug, counted like any internal error; a fault of the port
+        itself ended its link, which is reopened."""
+        if kind == "handler":
+            key = f"internal_error:input:{name}"
+            self.counts[key] += 1
+            if self.counts[key] == 1:
+                self.log.exception("error handling input", port=name, error=repr(exc))
+        else:
+            self.log.warning("port fault; reopening", port=name, error=repr(exc))
 
     async def handle_request(self, req: dict[str, Any], peer: Peer) -> dict[str, Any]:
         if req["cmd"] == "status":
@@ -374,6 +388,9 @@ class Daemon:
             info["baud"] = getattr(port, "baud", None)
             err = getattr(port, "last_error", None)
             info["last_error"] = None if err is None else str(err)
+            counters = getattr(port, "counters", None)
+            if counters is not None:
+                info["link"] = asdict(counters)
             tally = tallies[name]
             info["decoded"] = {
                 "used": tally["used"],

@@ -36,6 +36,12 @@ _LOW_CHUNKS = 64
 _PROBE_KEEP = 4096  # bytes of probe input kept (a few NMEA sentences)
 _CLOSE_TIMEOUT = 2.0  # seconds to wait for a closing transport's connection_lost
 
+# What opening a device or setting its rate raises when the device goes away in the
+# middle (a USB adapter unplugged, a pty hung up): pyserial turns most errors into
+# SerialException, but a tcsetattr or tcflush that fails raises termios.error, which is
+# not an OSError. Each is a failed open (or probe), never the end of the port.
+_DEVICE_ERRORS = (serial.SerialException, OSError, ValueError, termios.error)
+
 
 @dataclass(slots=True)
 class PortCounters:
@@ -50,6 +56,8 @@ class PortCounters:
     writes_dropped: int = 0  # write() calls dropped: port absent or output buffer full
     probe_rounds_failed: int = 0  # full passes over the baud list without a valid probe
     reprobes: int = 0  # auto baud: probing again after data stopped looking valid
+    handler_errors: int = 0  # chunks whose handler raised (a bug there; reading goes on)
+    faults: int = 0  # links ended by an unexpected error in the port itself (reopened)
 
 
 class _Link(asyncio.Protocol):
@@ -137,7 +145,7 @@ class _Transport(serial_asyncio_fast.SerialTransport):
             data = os.read(self._serial.fileno(), _READ_SIZE)
         except (BlockingIOError, InterruptedError):
             return
-        except OSError as exc:
+        except (OSError, serial.SerialException) as exc:
             self._close(exc=serial.SerialException(f"read failed: {exc}"))
             return
         if not data:
@@ -218,8 +226,11 @@ class SerialPort:
     a fixed UART reset to its default) starts probing again; silence never does.
 
     Silence is not an error here (a port may legitimately be quiet); the caller tracks
-    the age of the last frame. Iterate with ``contextlib.aclosing`` or call
-    :meth:`close` so the device is released when the consumer stops early.
+    the age of the last frame. Nothing a device does ends the iteration: an error that
+    is not one of the known device errors ends the link as a read error would (counted
+    in ``faults``, told to ``on_error``) and the port reopens. Iterate with
+    ``contextlib.aclosing`` or call :meth:`close` so the device is released when the
+    consumer stops early.
     """
 
     def __init__(
@@ -236,6 +247,7 @@ class SerialPort:
         reprobe_after: float | None = 10.0,
         max_write_buffer: int = 16384,
         hold_dtr: bool = False,
+        on_error: Callable[[str, Exception], None] | None = None,
     ) -> None:
         if baud == "auto":
             if probe is None:
@@ -252,6 +264,9 @@ class SerialPort:
         #: The rate in use, or last found by probing (None until then).
         self.baud: int | None = None if baud == "auto" else baud
         self.on_state = on_state
+        #: Told ``("handler", exc)`` when the sink raised, ``("fault", exc)`` when an
+        #: unexpected error ended a link (both counted; the port goes on either way).
+        self.on_error = on_error
         self.backoff_initial = backoff_initial
         self.backoff_max = backoff_max
         self.probe = probe
@@ -283,10 +298,10 @@ class SerialPort:
         """The same chunks as :meth:`chunks`, each handed to ``sink`` from the transport's
         read callback — no queue, no task wake-up per chunk — until :meth:`close`.
 
-        ``sink`` runs inside the event loop's reader callback, so it must not block; an
-        exception from it goes to the loop's exception handler and reading goes on.
-        Opening, reconnecting and baud probing are those of :meth:`chunks` (they run in
-        the task that awaits this)."""
+        ``sink`` runs inside the event loop's reader callback, so it must not block. An
+        exception from it loses that chunk only: it is counted (``handler_errors``),
+        passed to ``on_error`` and reading goes on. Opening, reconnecting and baud
+        probing are those of :meth:`chunks` (they run in the task that awaits this)."""
         async for _ in self._run(sink):
             pass  # pragma: no cover - the sink path yields nothing
 
@@ -308,44 +323,16 @@ class SerialPort:
                     backoff = min(backoff * 2, self.backoff_max)
                     continue
                 try:
-                    readable = True
-                    if self.auto:
-                        self._set_state("probing")
-                        first = await self._find_baud(link)
-                        readable = first is not None  # else lost or closed while probing
-                        if first is not None:
-                            self._set_state("open")
-                            if sink is None:
-                                yield first
-                            else:
-                                sink(first)
-                    else:
-                        self._set_state("open")
-                    watch = (
-                        _Watch(self, link) if self.auto and self.reprobe_after is not None else None
-                    )
-                    while readable:
-                        if sink is None:
-                            data = await link.next_chunk()
-                            if data is None:
-                                break  # link lost (or closed by us)
-                            link.got_data = True
-                            self.counters.bytes_in += len(data)
+                    async with contextlib.aclosing(self._read_link(link, sink)) as chunks:
+                        async for data in chunks:
                             yield data
-                            if watch is None or not watch.lost(data):
-                                continue
-                        elif not await self._deliver(link, sink, watch):
-                            break  # link lost (or closed by us)
-                        self._set_state("probing")
-                        first = await self._find_baud(link)
-                        if first is None:
-                            break
-                        self._set_state("open")
-                        watch.reset()  # type: ignore[union-attr]  # only a watch reprobes
-                        if sink is None:
-                            yield first
-                        else:
-                            sink(first)
+                except Exception as exc:
+                    # A bug or an error no device should raise: the link ends as an
+                    # unplug would, said once, and the port reopens after the backoff.
+                    self.counters.faults += 1
+                    self.last_error = f"{type(exc).__name__}: {exc}"
+                    link.got_data = False
+                    self._tell("fault", exc)
                 finally:
                     await self._drop(link)
                 if self._closed:
@@ -361,17 +348,79 @@ class SerialPort:
             self._iterating = False
             self._set_state("closed" if self._closed else "idle")
 
+    async def _read_link(
+        self, link: _Link, sink: Callable[[bytes], None] | None
+    ) -> AsyncIterator[bytes]:
+        """One open link until it is lost: probe (auto baud), then its chunks, re-probing
+        when the data stops passing the probe."""
+        if self.auto:
+            self._set_state("probing")
+            first = await self._find_baud(link)
+            if first is None:
+                return  # lost or closed while probing
+            self._set_state("open")
+            if sink is None:
+                yield first
+            else:
+                self._hand(sink, first)
+        else:
+            self._set_state("open")
+        watch = _Watch(self, link) if self.auto and self.reprobe_after is not None else None
+        while True:
+            if sink is None:
+                data = await link.next_chunk()
+                if data is None:
+                    return  # link lost (or closed by us)
+                link.got_data = True
+                self.counters.bytes_in += len(data)
+                yield data
+                if watch is None or not watch.lost(data):
+                    continue
+            elif not await self._deliver(link, sink, watch):
+                return  # link lost (or closed by us)
+            self._set_state("probing")
+            first = await self._find_baud(link)
+            if first is None:
+                return
+            self._set_state("open")
+            watch.reset()  # type: ignore[union-attr]  # only a watch reprobes
+            if sink is None:
+                yield first
+            else:
+                self._hand(sink, first)
+
+    def _hand(self, sink: Callable[[bytes], None], data: bytes) -> None:
+        """``sink(data)``; what it raises costs that chunk only (counted, told)."""
+        try:
+            sink(data)
+        except Exception as exc:
+            self._handler_failed(exc)
+
+    def _handler_failed(self, exc: Exception) -> None:
+        self.counters.handler_errors += 1
+        self.last_error = f"input handler failed: {type(exc).__name__}: {exc}"
+        self._tell("handler", exc)
+
+    def _tell(self, kind: str, exc: Exception) -> None:
+        if self.on_error is not None:
+            with contextlib.suppress(Exception):  # the reporter must not end the port
+                self.on_error(kind, exc)
+
     async def _deliver(
         self, link: _Link, sink: Callable[[bytes], None], watch: _Watch | None
     ) -> bool:
         """Hand ``link``'s chunks to ``sink`` from its read callback until the link is
         lost (False) or, with auto baud, the data stops passing the probe (True)."""
         counters = self.counters
+        failed = self._handler_failed
 
         def deliver(data: bytes) -> None:
             link.got_data = True
             counters.bytes_in += len(data)
-            sink(data)
+            try:
+                sink(data)
+            except Exception as exc:  # in the loop's callback: count it, read on
+                failed(exc)
             if watch is not None and watch.lost(data):
                 link.deliver = None  # what follows is queued for the probe
                 link.queue.put_nowait(_REPROBE)
@@ -456,6 +505,7 @@ class SerialPort:
         loop = asyncio.get_running_loop()
         baud = self.baud if self.baud is not None else self.bauds[0]
         link = _Link(loop, baud)
+        device = None
         try:
             # exclusive: flock the device, so a second daemon cannot split its stream.
             if "://" in self.device:  # a pyserial URL (socket://, rfc2217://…)
@@ -469,10 +519,19 @@ class SerialPort:
                         serial.serial_for_url, self.device, baudrate=baud, exclusive=True
                     ),
                 )
+                # Sets the port non-blocking: one more tcsetattr, which can fail too.
                 transport = _Transport(loop, link, device)
-        except (serial.SerialException, OSError, ValueError) as exc:
+        except Exception as exc:
+            if device is not None:  # opened, then gone before the transport took it
+                with contextlib.suppress(Exception):
+                    device.close()
             self.counters.open_failures += 1
-            self.last_error = str(exc)
+            if isinstance(exc, _DEVICE_ERRORS):
+                self.last_error = str(exc)
+            else:  # not a device's error: a bug, said as a fault; the port waits, retries
+                self.counters.faults += 1
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                self._tell("fault", exc)
             return None
         self.counters.opens += 1
         if self.counters.opens > 1:
@@ -515,7 +574,7 @@ class SerialPort:
                         return None
                     try:
                         tr.serial.baudrate = rate  # type: ignore[union-attr]  # tcsetattr
-                    except (serial.SerialException, OSError, ValueError) as exc:
+                    except _DEVICE_ERRORS as exc:
                         self.last_error = f"cannot set {rate} baud: {exc}"
                         return None
                     current = link.rate = rate
