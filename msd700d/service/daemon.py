@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import math
 import os
 import signal
@@ -49,6 +50,10 @@ from . import learned_state, logs
 from .systemd import Notifier
 
 QUEUE_SIZE = 4096
+# Recorded frames are kept this long (by their receive stamps; the tick flushes what
+# is left once a second), or this many, before they go to the log in one write.
+_RECORD_BATCH_S = 0.25
+_RECORD_BATCH_MAX = 512
 
 
 class _Tick:
@@ -105,6 +110,7 @@ class Daemon:
         self.counts: Counter[str] = Counter()
         self._heading_logged = 0  # estimator heading events already logged
         self.recorder: LogWriter | None = None
+        self._pending: list[Frame] = []  # recorded frames not yet in the log
         self._record_warned = False
         self._serial_out: asyncio.Queue[bytes] | None = (
             asyncio.Queue(maxsize=32) if cfg.output.nmea_serial else None
@@ -162,15 +168,34 @@ class Daemon:
         self._check_recorder()
 
     def record(self, frame: Frame) -> None:
+        """Keep ``frame`` for the recorder, in arrival order. The frames go to the log in
+        batches (:meth:`_flush_recording`): a write(2) per line, and the formatting done
+        from cold caches one line every 10 ms, cost more than the filter; a batch costs
+        a fraction. A crash of the daemon loses at most the frames of the last
+        ``_RECORD_BATCH_S`` while lines arrive (a power cut: what the OS had not
+        written)."""
+        if self.recorder is None:
+            return
+        pending = self._pending
+        pending.append(frame)
+        if frame.t - pending[0].t >= _RECORD_BATCH_S or len(pending) >= _RECORD_BATCH_MAX:
+            self._flush_recording()
+
+    def _flush_recording(self) -> None:
+        """The kept frames to the log, handed to the kernel (one write(2) per batch)."""
         rec = self.recorder
         if rec is None:
             return
-        if rec.write(frame):
-            # Hand each line to the kernel at once (one write(2), ~µs at 100 Hz): a crash
-            # of the daemon then loses nothing; only a power cut can lose the page cache.
-            rec.flush()
-        elif not self._record_warned:
-            self._check_recorder()
+        pending = self._pending
+        if pending:
+            write = rec.write
+            written = True
+            for frame in pending:
+                written = write(frame) and written
+            pending.clear()
+            if not written and not self._record_warned:
+                self._check_recorder()
+        rec.flush()
 
     def _check_recorder(self) -> None:
         rec = self.recorder
@@ -353,7 +378,7 @@ class Daemon:
                 self.queue.put_nowait(_Tick())
             rec = self.recorder
             if rec is not None:
-                rec.flush()
+                self._flush_recording()
                 if rec.error is not None:
                     self._check_recorder()
                     self.counts["record_retry"] += 1
@@ -494,6 +519,11 @@ class Daemon:
         if self.ntrip.enabled:
             helpers.append(asyncio.create_task(self.ntrip.run(), name="ntrip"))
         self.notifier.ready(self.status_line())
+        # What start-up built (config, codecs, the estimator, pyproj, structlog: ~50 k
+        # objects) lives as long as the process: out of the collector's sight, so its
+        # rare full collections walk only what the run itself allocates.
+        gc.collect()
+        gc.freeze()
         self.log.info(
             "started",
             version=__version__,
@@ -529,6 +559,7 @@ class Daemon:
         await asyncio.gather(*helpers, ekf, stop_wait, return_exceptions=True)
         await self._save_learned_at_exit()
         if self.recorder is not None:
+            self._flush_recording()
             self.recorder.close()
         self.output.close()
         if self.view is not None:
