@@ -49,6 +49,7 @@ def test_bench_live_measures_latency_cpu_and_start_up():
         out,
     )
     assert re.search(r"peak RSS [\d.]+ MB", out)
+    assert re.search(r"floor, measured alongside: .* takes [\d.]+ % of one core", out), out
     stages = [line.split()[0] for line in out.split("µs/frame", 1)[1].splitlines()[1:]]
     assert stages[:7] == ["frame", "decode", "filter", "pose", "encode", "send", "record"], out
 

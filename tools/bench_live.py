@@ -8,7 +8,10 @@ the given rates in real time with recording on (``--no-record``: off), and measu
 latency from writing an odometry line on the pty to receiving its pose datagram over UDP
 (p50, p99, max), the daemon's CPU time as % of one core, its peak RSS, the time from exec
 to READY=1, and the budget per stage of the same lines (tools/stage_budget.py; the rest
-of the daemon's CPU is its reads, event loop and wake-ups). Targets on a 2-core machine:
+of the daemon's CPU is its reads, event loop and wake-ups), and alongside it, on the same
+lines at the same moments, the floor: a bare asyncio process that reads each line and
+sends a datagram per odometry line (what handling lines as they come costs before any
+work; the machine's load moves both alike). Targets on a 2-core machine:
 p50 ≤ 0.5 ms, p99 ≤ 2 ms, CPU ≤ 1 %, RSS ≤ 60 MB, READY ≤ 1 s. A benchmark, not a test.
 """
 
@@ -18,6 +21,8 @@ import argparse
 import asyncio
 import dataclasses
 import os
+import socket
+import subprocess
 import sys
 import tempfile
 import time
@@ -35,6 +40,26 @@ from msd700d.protocol.pose_json import decode_pose  # noqa: E402
 from msd700d.recording.rawlog import format_line  # noqa: E402
 from msd700d.sim import presets, simulate  # noqa: E402
 from msd700d.sim.hil import Bench, DaemonProcess  # noqa: E402
+from msd700d.transport.pty import FakePty  # noqa: E402
+
+# The process-model floor: an asyncio process that only reads each line from the pty and
+# sends one datagram per odometry line — what any daemon handling lines as they come pays
+# for its wake-ups before doing any work.
+_FLOOR = r"""
+import asyncio, os, socket, sys
+async def main():
+    fd = os.open(sys.argv[1], os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setblocking(False)
+    addr = ("127.0.0.1", int(sys.argv[2]))
+    def ready():
+        data = os.read(fd, 4096)
+        if b"$ODOM" in data:
+            s.sendto(data, addr)
+    asyncio.get_running_loop().add_reader(fd, ready)
+    await asyncio.Event().wait()
+asyncio.run(main())
+"""
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -76,6 +101,12 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
             sections["record"] = {"dir": str(Path(d) / "rec")}
         bench = Bench(Path(d), sections)
         daemon = DaemonProcess(bench.config_path)
+        floor_pty = FakePty(Path(d) / "floor")
+        floor_rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        floor_rx.bind(("127.0.0.1", 0))
+        floor = subprocess.Popen(
+            [sys.executable, "-c", _FLOOR, str(floor_pty.link), str(floor_rx.getsockname()[1])]
+        )
         try:
             await (await daemon.serving(bench.socket_path)).close()
             ready_s = next(t for t, f in daemon.messages if f == "READY=1") - daemon.started
@@ -97,6 +128,7 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
             rx_task = asyncio.create_task(rx())
             cpu0 = _cpu_seconds(pid)
             sys0 = _sys_seconds(pid)
+            floor0 = _cpu_seconds(floor.pid)
             wall0 = time.monotonic()
             t0_log = frames[0].t
             t0 = loop.time()
@@ -108,6 +140,7 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
                     await asyncio.sleep(delay)
                 now = time.monotonic()
                 bench.device(f.stream).write(f.payload + b"\r\n")
+                floor_pty.write(f.payload + b"\r\n")  # after: the latency is the daemon's
                 played.append(f)
                 if f.stream == "odo":
                     odo_writes.append(now)
@@ -116,9 +149,14 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
             await rx_task
             cpu = _cpu_seconds(pid) - cpu0
             kernel = _sys_seconds(pid) - sys0
+            floor_cpu = _cpu_seconds(floor.pid) - floor0
             wall = time.monotonic() - wall0
             rss = _rss_mb(pid)
         finally:
+            floor.kill()
+            floor.wait()
+            floor_pty.close()
+            floor_rx.close()
             daemon.terminate()
             daemon.close()
             bench.close()
@@ -143,6 +181,11 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
         f"per input line, {kernel / cpu * 100 if cpu else 0:.0f} % of it in the kernel, "
         f"recording {'on' if record else 'off'}); peak RSS {rss:.1f} MB; "
         f"exec → READY {ready_s * 1e3:.0f} ms"
+    )
+    print(
+        f"floor, measured alongside: an asyncio process that only reads the same lines and "
+        f"sends a datagram per odometry line takes {floor_cpu / wall * 100:.2f} % of one core "
+        f"({floor_cpu / len(played) * 1e6:.0f} µs per line): the wake-ups alone"
     )
     # The same lines through the daemon's components one stage at a time; what the daemon
     # spent beyond their sum is its reads, event loop and wake-ups.
