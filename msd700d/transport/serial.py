@@ -489,7 +489,10 @@ class SerialPort:
     def _set_state(self, new: str) -> None:
         old, self._state = self._state, new
         if old != new and self.on_state is not None:
-            self.on_state(old, new)
+            try:
+                self.on_state(old, new)
+            except Exception as exc:  # the listener's bug (the rosserial host decodes here)
+                self._handler_failed(exc)
 
     async def _pause(self, delay: float) -> None:
         """Sleep ``delay`` seconds, or less if :meth:`close` is called."""
