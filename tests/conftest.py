@@ -5,7 +5,8 @@
 - :func:`make_fix` — a GPS fix at local east/north metres about the datum;
 - :func:`eventually` / :func:`eventually_blocking` — wait for a condition with a timeout,
   instead of a sleep tuned by observation;
-- :func:`memory_growth` — what many calls of a compiled extension leave allocated.
+- :func:`memory_growth` — what many calls of a compiled extension leave allocated;
+- :func:`break_next_link` — a bug in the serial port's own code, once.
 """
 
 from __future__ import annotations
@@ -18,6 +19,29 @@ from typing import Any
 from msd700d import config
 from msd700d.fusion.geodesy import Datum, LocalFrame
 from msd700d.messages import GpsFix
+
+
+class _Calls:
+    n = 0
+
+
+def break_next_link(monkeypatch: Any, exc: Exception) -> _Calls:
+    """The serial port's next link raises ``exc`` where no device error can come from
+    (handing over what was read before the port is fed), once; ``.n`` counts the calls."""
+    from msd700d.transport import serial as serial_mod
+
+    real = serial_mod._Link.take_queued
+    calls = _Calls()
+
+    def take_queued(link: Any) -> list[bytes]:
+        calls.n += 1
+        if calls.n == 1:
+            raise exc
+        return real(link)
+
+    monkeypatch.setattr(serial_mod._Link, "take_queued", take_queued)
+    return calls
+
 
 LAT0, LON0 = -6.8915, 107.6107
 FRAME = LocalFrame(Datum(LAT0, LON0, 0.0))

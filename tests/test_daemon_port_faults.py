@@ -11,13 +11,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import eventually
+from conftest import break_next_link, eventually
 
 from msd700d import config
 from msd700d.protocol.odom import encode_odom
 from msd700d.service.daemon import Daemon
 from msd700d.sim.hil import Bench
-from msd700d.transport import serial as serial_mod
 
 TIMEOUT = 10.0
 
@@ -52,22 +51,12 @@ async def test_a_decoder_bug_and_a_port_fault_leave_the_daemon_running(
         assert daemon.status()["internal_errors"] == {key: 1}
 
         # 2. An error no device raises ends the link (next open): the port reopens.
-        real = serial_mod._Link.take_queued
-        calls = 0
-
-        def take_queued(link: Any) -> list[bytes]:
-            nonlocal calls
-            calls += 1
-            if calls == 1:
-                raise KeyError("a bug in the port")
-            return real(link)
-
-        monkeypatch.setattr(serial_mod._Link, "take_queued", take_queued)
+        calls = break_next_link(monkeypatch, KeyError("a bug in the port"))
         bench.odo.unplug(remove_link=False)
         bench.odo.replug()
         counters = odo.port.counters
         await eventually(lambda: counters.faults == 1, TIMEOUT, "fault counted")
-        await eventually(lambda: odo.state == "open" and calls >= 2, TIMEOUT, "reopened")
+        await eventually(lambda: odo.state == "open" and calls.n >= 2, TIMEOUT, "reopened")
         bench.odo.write(encode_odom(1040, 0.5, 0.5) + b"\r\n")
         await eventually(lambda: tally["used"] == 3, TIMEOUT, "reading after the fault")
         link = daemon.status()["ports"]["odo"]["link"]

@@ -10,7 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from conftest import eventually_blocking
+from conftest import break_next_link, eventually_blocking
 
 from msd700d.transport.pty import FakePty
 from msd700d.transport.serial import SerialPort
@@ -276,21 +276,9 @@ async def test_an_unexpected_error_in_the_port_ends_the_link_and_the_port_reopen
 ) -> None:
     """Whatever the link's code raises besides the device errors (a bug): counted as a
     fault, told, the link dropped and reopened after the backoff — never the end."""
-    from msd700d.transport import serial as serial_mod
-
     link = tmp_path / "dev"
     errors: list[str] = []
-    real = serial_mod._Link.take_queued
-    calls = 0
-
-    def take_queued(self: object) -> list[bytes]:
-        nonlocal calls
-        calls += 1
-        if calls == 1:
-            raise KeyError("a bug")
-        return real(self)  # type: ignore[arg-type]
-
-    monkeypatch.setattr(serial_mod._Link, "take_queued", take_queued)
+    break_next_link(monkeypatch, KeyError("a bug"))
     with FakePty(link) as fake:
         watch = Watch()
         port = SerialPort(

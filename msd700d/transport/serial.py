@@ -18,7 +18,7 @@ import contextlib
 import functools
 import os
 import termios
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncGenerator, AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -350,7 +350,7 @@ class SerialPort:
 
     async def _read_link(
         self, link: _Link, sink: Callable[[bytes], None] | None
-    ) -> AsyncIterator[bytes]:
+    ) -> AsyncGenerator[bytes, None]:
         """One open link until it is lost: probe (auto baud), then its chunks, re-probing
         when the data stops passing the probe."""
         if self.auto:
