@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
+import os
 import termios
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncGenerator, AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -34,6 +36,12 @@ _LOW_CHUNKS = 64
 _PROBE_KEEP = 4096  # bytes of probe input kept (a few NMEA sentences)
 _CLOSE_TIMEOUT = 2.0  # seconds to wait for a closing transport's connection_lost
 
+# What opening a device or setting its rate raises when the device goes away in the
+# middle (a USB adapter unplugged, a pty hung up): pyserial turns most errors into
+# SerialException, but a tcsetattr or tcflush that fails raises termios.error, which is
+# not an OSError. Each is a failed open (or probe), never the end of the port.
+_DEVICE_ERRORS = (serial.SerialException, OSError, ValueError, termios.error)
+
 
 @dataclass(slots=True)
 class PortCounters:
@@ -48,6 +56,8 @@ class PortCounters:
     writes_dropped: int = 0  # write() calls dropped: port absent or output buffer full
     probe_rounds_failed: int = 0  # full passes over the baud list without a valid probe
     reprobes: int = 0  # auto baud: probing again after data stopped looking valid
+    handler_errors: int = 0  # chunks whose handler raised (a bug there; reading goes on)
+    faults: int = 0  # links ended by an unexpected error in the port itself (reopened)
 
 
 class _Link(asyncio.Protocol):
@@ -60,11 +70,18 @@ class _Link(asyncio.Protocol):
         self.transport: serial_asyncio_fast.SerialTransport | None = None
         self.paused = False
         self.got_data = False
+        #: While set, data goes to this function from the transport's read callback
+        #: instead of the queue (see :meth:`SerialPort.feed`).
+        self.deliver: Callable[[bytes], None] | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
 
     def data_received(self, data: bytes) -> None:
+        deliver = self.deliver
+        if deliver is not None:
+            deliver(data)
+            return
         self.queue.put_nowait(data)
         if not self.paused and self.queue.qsize() > _HIGH_CHUNKS and self.transport is not None:
             self.paused = True
@@ -87,6 +104,20 @@ class _Link(asyncio.Protocol):
             self.transport.resume_reading()
         return data
 
+    def take_queued(self) -> list[bytes]:
+        """The chunks queued so far, in order (the end marker stays queued)."""
+        out = []
+        while self.queue.qsize():
+            data = self.queue.get_nowait()
+            if data is None:
+                self.queue.put_nowait(None)
+                break
+            out.append(data)
+        if self.paused and self.transport is not None:
+            self.paused = False
+            self.transport.resume_reading()
+        return out
+
     def drain(self) -> None:
         """Forget queued data (received at a baud rate we are leaving)."""
         while self.queue.qsize():
@@ -97,6 +128,74 @@ class _Link(asyncio.Protocol):
     def abort(self) -> None:
         if self.transport is not None and not self.transport.is_closing():
             self.transport.abort()
+
+
+_READ_SIZE = 4096  # bytes per read: a burst of NMEA at 115200 baud in one call
+
+
+class _Transport(serial_asyncio_fast.SerialTransport):
+    """-fast's transport, reading with one ``read`` per readable event. pyserial's
+    ``read`` on a non-blocking port costs a ``select`` and a timeout object besides the
+    ``read``; the event loop has already said the fd is readable. Errors are pyserial's:
+    a failed read or a zero-length one (a hang-up) closes the link with a
+    ``SerialException``, which the port reports and reopens after."""
+
+    def _read_ready(self) -> None:
+        try:
+            data = os.read(self._serial.fileno(), _READ_SIZE)
+        except (BlockingIOError, InterruptedError):
+            return
+        except (OSError, serial.SerialException) as exc:
+            self._close(exc=serial.SerialException(f"read failed: {exc}"))
+            return
+        if not data:
+            self._close(
+                exc=serial.SerialException(
+                    "device reports readiness to read but returned no data "
+                    "(device disconnected or multiple access on port?)"
+                )
+            )
+            return
+        self._protocol.data_received(data)
+
+
+_REPROBE = b""  # queued by the read callback: the data stopped passing the probe
+
+
+class _Watch:
+    """Auto baud: is what arrives still valid? Checked once a second on the last 4 KiB,
+    so the cost is nil at any rate."""
+
+    def __init__(self, port: SerialPort, link: _Link) -> None:
+        self.port = port
+        self.link = link
+        self.loop = asyncio.get_running_loop()
+        self.recent = bytearray()
+        self.last_ok = self.next_check = self.loop.time()
+
+    def reset(self) -> None:
+        self.recent.clear()
+        self.last_ok = self.next_check = self.loop.time()
+
+    def lost(self, data: bytes) -> bool:
+        """Whether the data has not passed the probe for ``reprobe_after`` seconds."""
+        recent = self.recent
+        recent += data
+        del recent[:-_PROBE_KEEP]
+        now = self.loop.time()
+        if now < self.next_check:
+            return False
+        self.next_check = now + 1.0
+        port = self.port
+        if port.probe(bytes(recent)):  # type: ignore[misc]
+            self.last_ok = now
+            recent.clear()
+            return False
+        if now - self.last_ok <= port.reprobe_after:  # type: ignore[operator]
+            return False
+        port.counters.reprobes += 1
+        port.last_error = f"no valid data for {now - self.last_ok:.0f} s at {self.link.rate} baud"
+        return True
 
 
 def _clear_hupcl(transport: asyncio.BaseTransport, port: SerialPort) -> None:
@@ -127,8 +226,11 @@ class SerialPort:
     a fixed UART reset to its default) starts probing again; silence never does.
 
     Silence is not an error here (a port may legitimately be quiet); the caller tracks
-    the age of the last frame. Iterate with ``contextlib.aclosing`` or call
-    :meth:`close` so the device is released when the consumer stops early.
+    the age of the last frame. Nothing a device does ends the iteration: an error that
+    is not one of the known device errors ends the link as a read error would (counted
+    in ``faults``, told to ``on_error``) and the port reopens. Iterate with
+    ``contextlib.aclosing`` or call :meth:`close` so the device is released when the
+    consumer stops early.
     """
 
     def __init__(
@@ -145,6 +247,7 @@ class SerialPort:
         reprobe_after: float | None = 10.0,
         max_write_buffer: int = 16384,
         hold_dtr: bool = False,
+        on_error: Callable[[str, Exception], None] | None = None,
     ) -> None:
         if baud == "auto":
             if probe is None:
@@ -161,6 +264,9 @@ class SerialPort:
         #: The rate in use, or last found by probing (None until then).
         self.baud: int | None = None if baud == "auto" else baud
         self.on_state = on_state
+        #: Told ``("handler", exc)`` when the sink raised, ``("fault", exc)`` when an
+        #: unexpected error ended a link (both counted; the port goes on either way).
+        self.on_error = on_error
         self.backoff_initial = backoff_initial
         self.backoff_max = backoff_max
         self.probe = probe
@@ -184,8 +290,23 @@ class SerialPort:
     def state(self) -> str:
         return self._state
 
-    async def chunks(self) -> AsyncIterator[bytes]:
+    def chunks(self) -> AsyncIterator[bytes]:
         """Raw byte chunks from the device, across unplugs, until :meth:`close`."""
+        return self._run(None)
+
+    async def feed(self, sink: Callable[[bytes], None]) -> None:
+        """The same chunks as :meth:`chunks`, each handed to ``sink`` from the transport's
+        read callback — no queue, no task wake-up per chunk — until :meth:`close`.
+
+        ``sink`` runs inside the event loop's reader callback, so it must not block. An
+        exception from it loses that chunk only: it is counted (``handler_errors``),
+        passed to ``on_error`` and reading goes on. Opening, reconnecting and baud
+        probing are those of :meth:`chunks` (they run in the task that awaits this)."""
+        async for _ in self._run(sink):
+            pass  # pragma: no cover - the sink path yields nothing
+
+    async def _run(self, sink: Callable[[bytes], None] | None) -> AsyncIterator[bytes]:
+        """Open, read, reopen: the chunks are yielded, or given to ``sink`` if set."""
         if self._iterating:
             raise RuntimeError(f"{self.device}: chunks() is already being iterated")
         self._iterating = True
@@ -202,53 +323,16 @@ class SerialPort:
                     backoff = min(backoff * 2, self.backoff_max)
                     continue
                 try:
-                    readable = True
-                    if self.auto:
-                        self._set_state("probing")
-                        first = await self._find_baud(link)
-                        readable = first is not None  # else lost or closed while probing
-                        if first is not None:
-                            self._set_state("open")
-                            yield first
-                    else:
-                        self._set_state("open")
-                    loop = asyncio.get_running_loop()
-                    watch = self.auto and self.reprobe_after is not None
-                    recent = bytearray()
-                    last_ok = next_check = loop.time()
-                    while readable:
-                        data = await link.next_chunk()
-                        if data is None:
-                            break  # link lost (or closed by us)
-                        link.got_data = True
-                        self.counters.bytes_in += len(data)
-                        yield data
-                        if not watch:
-                            continue
-                        # Auto baud: is what arrives still valid? Checked once a second
-                        # on the last 4 KiB, so the cost is nil at any rate.
-                        recent += data
-                        del recent[:-_PROBE_KEEP]
-                        now = loop.time()
-                        if now < next_check:
-                            continue
-                        next_check = now + 1.0
-                        if self.probe(bytes(recent)):  # type: ignore[misc]
-                            last_ok = now
-                            recent.clear()
-                        elif now - last_ok > self.reprobe_after:  # type: ignore[operator]
-                            self.counters.reprobes += 1
-                            self.last_error = (
-                                f"no valid data for {now - last_ok:.0f} s at {link.rate} baud"
-                            )
-                            self._set_state("probing")
-                            first = await self._find_baud(link)
-                            if first is None:
-                                break
-                            self._set_state("open")
-                            last_ok = next_check = loop.time()
-                            recent.clear()
-                            yield first
+                    async with contextlib.aclosing(self._read_link(link, sink)) as chunks:
+                        async for data in chunks:
+                            yield data
+                except Exception as exc:
+                    # A bug or an error no device should raise: the link ends as an
+                    # unplug would, said once, and the port reopens after the backoff.
+                    self.counters.faults += 1
+                    self.last_error = f"{type(exc).__name__}: {exc}"
+                    link.got_data = False
+                    self._tell("fault", exc)
                 finally:
                     await self._drop(link)
                 if self._closed:
@@ -263,6 +347,91 @@ class SerialPort:
         finally:
             self._iterating = False
             self._set_state("closed" if self._closed else "idle")
+
+    async def _read_link(
+        self, link: _Link, sink: Callable[[bytes], None] | None
+    ) -> AsyncGenerator[bytes, None]:
+        """One open link until it is lost: probe (auto baud), then its chunks, re-probing
+        when the data stops passing the probe."""
+        if self.auto:
+            self._set_state("probing")
+            first = await self._find_baud(link)
+            if first is None:
+                return  # lost or closed while probing
+            self._set_state("open")
+            if sink is None:
+                yield first
+            else:
+                self._hand(sink, first)
+        else:
+            self._set_state("open")
+        watch = _Watch(self, link) if self.auto and self.reprobe_after is not None else None
+        while True:
+            if sink is None:
+                data = await link.next_chunk()
+                if data is None:
+                    return  # link lost (or closed by us)
+                link.got_data = True
+                self.counters.bytes_in += len(data)
+                yield data
+                if watch is None or not watch.lost(data):
+                    continue
+            elif not await self._deliver(link, sink, watch):
+                return  # link lost (or closed by us)
+            self._set_state("probing")
+            first = await self._find_baud(link)
+            if first is None:
+                return
+            self._set_state("open")
+            watch.reset()  # type: ignore[union-attr]  # only a watch reprobes
+            if sink is None:
+                yield first
+            else:
+                self._hand(sink, first)
+
+    def _hand(self, sink: Callable[[bytes], None], data: bytes) -> None:
+        """``sink(data)``; what it raises costs that chunk only (counted, told)."""
+        try:
+            sink(data)
+        except Exception as exc:
+            self._handler_failed(exc)
+
+    def _handler_failed(self, exc: Exception) -> None:
+        self.counters.handler_errors += 1
+        self.last_error = f"input handler failed: {type(exc).__name__}: {exc}"
+        self._tell("handler", exc)
+
+    def _tell(self, kind: str, exc: Exception) -> None:
+        if self.on_error is not None:
+            with contextlib.suppress(Exception):  # the reporter must not end the port
+                self.on_error(kind, exc)
+
+    async def _deliver(
+        self, link: _Link, sink: Callable[[bytes], None], watch: _Watch | None
+    ) -> bool:
+        """Hand ``link``'s chunks to ``sink`` from its read callback until the link is
+        lost (False) or, with auto baud, the data stops passing the probe (True)."""
+        counters = self.counters
+        failed = self._handler_failed
+
+        def deliver(data: bytes) -> None:
+            link.got_data = True
+            counters.bytes_in += len(data)
+            try:
+                sink(data)
+            except Exception as exc:  # in the loop's callback: count it, read on
+                failed(exc)
+            if watch is not None and watch.lost(data):
+                link.deliver = None  # what follows is queued for the probe
+                link.queue.put_nowait(_REPROBE)
+
+        link.deliver = deliver
+        try:
+            for data in link.take_queued():  # arrived before the switch
+                link.data_received(data)
+            return await link.next_chunk() is not None
+        finally:
+            link.deliver = None
 
     async def write(self, data: bytes) -> bool:
         """Queue ``data`` for the device without waiting for it to go out.
@@ -320,7 +489,10 @@ class SerialPort:
     def _set_state(self, new: str) -> None:
         old, self._state = self._state, new
         if old != new and self.on_state is not None:
-            self.on_state(old, new)
+            try:
+                self.on_state(old, new)
+            except Exception as exc:  # the listener's bug (the rosserial host decodes here)
+                self._handler_failed(exc)
 
     async def _pause(self, delay: float) -> None:
         """Sleep ``delay`` seconds, or less if :meth:`close` is called."""
@@ -336,14 +508,33 @@ class SerialPort:
         loop = asyncio.get_running_loop()
         baud = self.baud if self.baud is not None else self.bauds[0]
         link = _Link(loop, baud)
+        device = None
         try:
             # exclusive: flock the device, so a second daemon cannot split its stream.
-            transport, _ = await serial_asyncio_fast.create_serial_connection(
-                loop, lambda: link, self.device, baudrate=baud, exclusive=True
-            )
-        except (serial.SerialException, OSError, ValueError) as exc:
+            if "://" in self.device:  # a pyserial URL (socket://, rfc2217://…)
+                transport, _ = await serial_asyncio_fast.create_serial_connection(
+                    loop, lambda: link, self.device, baudrate=baud, exclusive=True
+                )
+            else:
+                device = await loop.run_in_executor(
+                    None,
+                    functools.partial(
+                        serial.serial_for_url, self.device, baudrate=baud, exclusive=True
+                    ),
+                )
+                # Sets the port non-blocking: one more tcsetattr, which can fail too.
+                transport = _Transport(loop, link, device)
+        except Exception as exc:
+            if device is not None:  # opened, then gone before the transport took it
+                with contextlib.suppress(Exception):
+                    device.close()
             self.counters.open_failures += 1
-            self.last_error = str(exc)
+            if isinstance(exc, _DEVICE_ERRORS):
+                self.last_error = str(exc)
+            else:  # not a device's error: a bug, said as a fault; the port waits, retries
+                self.counters.faults += 1
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                self._tell("fault", exc)
             return None
         self.counters.opens += 1
         if self.counters.opens > 1:
@@ -386,7 +577,7 @@ class SerialPort:
                         return None
                     try:
                         tr.serial.baudrate = rate  # type: ignore[union-attr]  # tcsetattr
-                    except (serial.SerialException, OSError, ValueError) as exc:
+                    except _DEVICE_ERRORS as exc:
                         self.last_error = f"cannot set {rate} baud: {exc}"
                         return None
                     current = link.rate = rate
