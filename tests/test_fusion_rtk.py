@@ -209,7 +209,5 @@ def test_no_course_is_fused_from_an_epoch_at_a_turns_onset():
         half = 0.5 * 0.4 * l2
         est.handle(WheelSpeeds(t + i / rate, speed - half, speed + half, 1.0 / rate))
     fix = _rtk(epoch + 0.05, 0.3 + speed * epoch, 0.0, 4, 0.015)
-    est.handle(
-        GpsEpoch(epoch + 0.05, None, None, fix.lat, fix.lon, 0.0, 4, 20, 0.6, speed, 90.0)
-    )
+    est.handle(GpsEpoch(epoch + 0.05, None, None, fix.lat, fix.lon, 0.0, 4, 20, 0.6, speed, 90.0))
     assert est.stats["course_used"] == used
