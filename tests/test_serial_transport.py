@@ -10,7 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from conftest import eventually_blocking
+from conftest import break_next_link, eventually_blocking
 
 from msd700d.transport.pty import FakePty
 from msd700d.transport.serial import SerialPort
@@ -25,6 +25,7 @@ class Watch:
     def __init__(self) -> None:
         self.states: list[tuple[str, str]] = []
         self.data = bytearray()
+        self.in_task: list[bool] = []  # per chunk: handed over in a task, or in a callback
         self._event = asyncio.Event()
 
     def on_state(self, old: str, new: str) -> None:
@@ -33,6 +34,7 @@ class Watch:
 
     def got(self, chunk: bytes) -> None:
         self.data += chunk
+        self.in_task.append(asyncio.current_task() is not None)
         self._event.set()
 
     @property
@@ -52,9 +54,16 @@ class Watch:
         await self.until(lambda: self.state == state)
 
 
+# The two ways to read a port: iterating its chunks, or having them fed to a callback.
+MODES = pytest.mark.parametrize("feed", [False, True], ids=["chunks", "feed"])
+
+
 @contextlib.asynccontextmanager
-async def reading(port: SerialPort, watch: Watch):  # type: ignore[no-untyped-def]
+async def reading(port: SerialPort, watch: Watch, feed: bool = False):  # type: ignore[no-untyped-def]
     async def consume() -> None:
+        if feed:
+            await port.feed(watch.got)
+            return
         async with contextlib.aclosing(port.chunks()) as chunks:
             async for chunk in chunks:
                 watch.got(chunk)
@@ -74,13 +83,14 @@ def line_speed(fake: FakePty) -> int:
     return termios.tcgetattr(fake._slave)[4]
 
 
-async def test_reads_bytes_through_a_symlink(tmp_path: Path) -> None:
+@MODES
+async def test_reads_bytes_through_a_symlink(tmp_path: Path, feed: bool) -> None:
     link = tmp_path / "gps0"
     with FakePty(link) as fake:
         assert link.is_symlink() and Path(fake.slave_path or "").exists()
         watch = Watch()
         port = SerialPort(str(link), 9600, on_state=watch.on_state, **FAST)
-        async with reading(port, watch):
+        async with reading(port, watch, feed):
             await watch.until_state("open")
             assert line_speed(fake) == termios.B9600
             payload = bytes(range(256)) * 8  # binary-clean, larger than one read
@@ -88,17 +98,20 @@ async def test_reads_bytes_through_a_symlink(tmp_path: Path) -> None:
             await watch.until(lambda: len(watch.data) >= len(payload))
             assert bytes(watch.data) == payload
         assert port.counters.bytes_in == len(payload) and port.counters.opens == 1
+    # Fed: every chunk was handled in the transport's read callback, with no task woken.
+    assert watch.in_task and set(watch.in_task) == {not feed}
     assert watch.states == [("idle", "open"), ("open", "closed")]
     assert port.state == "closed"
 
 
+@MODES
 @pytest.mark.parametrize("remove_link", [True, False], ids=["path-gone", "path-stale"])
-async def test_unplug_then_replug_recovers(tmp_path: Path, remove_link: bool) -> None:
+async def test_unplug_then_replug_recovers(tmp_path: Path, remove_link: bool, feed: bool) -> None:
     link = tmp_path / "odo0"
     with FakePty(link) as fake:
         watch = Watch()
         port = SerialPort(str(link), 57600, on_state=watch.on_state, **FAST)
-        async with reading(port, watch):
+        async with reading(port, watch, feed):
             await watch.until_state("open")
             fake.write(b"before\n")
             await watch.until(lambda: b"before\n" in watch.data)
@@ -123,6 +136,164 @@ async def test_unplug_then_replug_recovers(tmp_path: Path, remove_link: bool) ->
         ("waiting", "open"),
         ("open", "closed"),
     ]
+
+
+class HangUpOnce:
+    """Wraps a termios-level call so that, once armed, the device is unplugged just
+    before the call runs: the call then fails on a real hung-up pty, as it does when a
+    USB adapter goes away in the middle of an open or a baud change."""
+
+    def __init__(self, fake: FakePty, call: Callable[..., object]) -> None:
+        self.fake = fake
+        self.call = call
+        self.armed = False
+        self.fired = 0
+
+    def __call__(self, *args: object) -> object:
+        if self.armed:
+            self.armed = False
+            self.fired += 1
+            self.fake.unplug(remove_link=False)
+        return self.call(*args)
+
+
+@MODES
+async def test_a_hang_up_in_the_middle_of_the_open_is_a_failed_open(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, feed: bool
+) -> None:
+    """pyserial's open ends with tcflush, which raises termios.error (not an OSError) on
+    a device hung up since the open(2). That must be a failed open like any other: the
+    port waits for the device and reads on, its iteration never ends."""
+    import serial.serialposix
+
+    link = tmp_path / "odo0"
+    with FakePty(link) as fake:
+        hang = HangUpOnce(fake, serial.serialposix.Serial._reset_input_buffer)
+        monkeypatch.setattr(serial.serialposix.Serial, "_reset_input_buffer", lambda s: hang(s))
+        watch = Watch()
+        port = SerialPort(str(link), 57600, on_state=watch.on_state, **FAST)
+        async with reading(port, watch, feed) as task:
+            await watch.until_state("open")
+            fake.write(b"before\n")
+            await watch.until(lambda: b"before\n" in watch.data)
+            hang.armed = True
+            fake.unplug(remove_link=False)  # the link stays: the reopen finds the device
+            fake.replug()  # and hangs it up in the middle of the open (armed)
+            await watch.until(lambda: hang.fired == 1)
+            await watch.until(lambda: port.counters.open_failures >= 1)
+            assert not task.done()
+            fake.replug()
+            await watch.until_state("open")
+            fake.write(b"after\n")
+            await watch.until(lambda: b"after\n" in watch.data)
+        assert task.exception() is None
+        assert port.counters.faults == 0  # a known device error, not a fault
+
+
+@MODES
+async def test_a_hang_up_while_the_probe_sets_a_rate_ends_the_link_not_the_port(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, feed: bool
+) -> None:
+    """Setting the next rate while probing: tcgetattr passes, the device goes, the
+    tcsetattr fails with termios.error. The link ends; the port reopens and probes."""
+    link = tmp_path / "gps"
+    with FakePty(link) as fake:
+        hang = HangUpOnce(fake, termios.tcsetattr)
+        monkeypatch.setattr(termios, "tcsetattr", hang)
+        good = False
+
+        def probe(data: bytes) -> bool:
+            if not good:
+                hang.armed = True  # the next rate change meets a hung-up device
+            return good and b"$GPTXT" in data
+
+        watch = Watch()
+        port = SerialPort(
+            str(link), "auto", on_state=watch.on_state, probe=probe, bauds=(4800, 9600),
+            probe_timeout=0.05, **FAST,
+        )  # fmt: skip
+        feeder = asyncio.create_task(feed_until_cancelled(fake, b"$GPTXT,hello*00\r\n"))
+        try:
+            async with reading(port, watch, feed) as task:
+                await watch.until(lambda: hang.fired == 1)
+                await watch.until(lambda: port.counters.open_failures >= 1)
+                assert not task.done()
+                good = True
+                hang.armed = False
+                fake.replug()
+                await watch.until_state("open")
+                await watch.until(lambda: b"$GPTXT" in watch.data)
+        finally:
+            feeder.cancel()
+        assert task.exception() is None
+        assert port.counters.opens >= 2 and port.counters.faults == 0
+
+
+@pytest.mark.parametrize("baud", [57600, "auto"], ids=["in-callback", "probed-first-chunk"])
+async def test_a_handler_that_raises_costs_its_chunk_only(tmp_path: Path, baud: int | str) -> None:
+    """Fed chunks run the source's handler inside the read callback (or, for the chunk
+    that passed the probe, in the port's task). A handler bug must not end the reading:
+    the chunk is counted as a handler error, told to on_error, and reading goes on."""
+    link = tmp_path / "dev"
+    errors: list[tuple[str, str]] = []
+    with FakePty(link) as fake:
+        watch = Watch()
+
+        def sink(chunk: bytes) -> None:
+            if b"boom" in chunk:
+                raise RuntimeError("handler bug")
+            watch.got(chunk)
+
+        port = SerialPort(
+            str(link),
+            baud,  # type: ignore[arg-type]
+            on_state=watch.on_state,
+            on_error=lambda kind, exc: errors.append((kind, str(exc))),
+            probe=lambda data: b"boom" in data,
+            **FAST,
+        )
+        task = asyncio.create_task(port.feed(sink))
+        try:
+            if baud == "auto":
+                await watch.until_state("probing")
+            else:
+                await watch.until_state("open")
+            fake.write(b"boom\n")  # the auto-baud probe passes on it: its first chunk
+            await watch.until(lambda: port.counters.handler_errors == 1)
+            fake.write(b"fine\n")
+            await watch.until(lambda: b"fine\n" in watch.data)
+            assert not task.done() and port.state == "open"
+        finally:
+            port.close()
+            await asyncio.wait_for(task, TIMEOUT)
+        assert errors == [("handler", "handler bug")]
+        assert "RuntimeError: handler bug" in (port.last_error or "")
+        assert port.counters.opens == 1 and port.counters.faults == 0
+
+
+async def test_an_unexpected_error_in_the_port_ends_the_link_and_the_port_reopens(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Whatever the link's code raises besides the device errors (a bug): counted as a
+    fault, told, the link dropped and reopened after the backoff — never the end."""
+    link = tmp_path / "dev"
+    errors: list[str] = []
+    break_next_link(monkeypatch, KeyError("a bug"))
+    with FakePty(link) as fake:
+        watch = Watch()
+        port = SerialPort(
+            str(link), 9600, on_state=watch.on_state,
+            on_error=lambda kind, exc: errors.append(kind), **FAST,
+        )  # fmt: skip
+        async with reading(port, watch, feed=True) as task:
+            await watch.until(lambda: port.counters.opens == 2)
+            await watch.until_state("open")
+            fake.write(b"after\n")
+            await watch.until(lambda: b"after\n" in watch.data)
+            assert not task.done()
+        assert errors == ["fault"] and port.counters.faults == 1
+        assert "KeyError" in (port.last_error or "")
+        assert watch.states[:3] == [("idle", "open"), ("open", "waiting"), ("waiting", "open")]
 
 
 async def test_repeated_unplugs(tmp_path: Path) -> None:
@@ -200,8 +371,9 @@ async def feed_until_cancelled(fake: FakePty, line: bytes) -> None:
         await asyncio.sleep(0.005)
 
 
+@MODES
 async def test_auto_baud_tries_rates_until_the_probe_passes_and_keeps_it(
-    tmp_path: Path,
+    tmp_path: Path, feed: bool
 ) -> None:
     link = tmp_path / "gps"
     speeds = {termios.B4800: 4800, termios.B9600: 9600, termios.B19200: 19200}
@@ -228,7 +400,7 @@ async def test_auto_baud_tries_rates_until_the_probe_passes_and_keeps_it(
         )
         feeder = asyncio.create_task(feed_until_cancelled(fake, b"$GPTXT,hello*00\r\n"))
         try:
-            async with reading(port, watch):
+            async with reading(port, watch, feed):
                 await watch.until_state("open")
                 assert probed == [4800, 9600, 19200]
                 assert port.baud == 19200
