@@ -203,6 +203,14 @@ class FilterConfig:
         "",
         _non_negative,
     )
+    wheel_asymmetry_course_sigma: float = _key(
+        0.02,
+        "1-sigma the wheel asymmetry is widened to (if still below) when the first course "
+        "over ground is fused: a course sees it within a straight, and a tight start then "
+        "makes the yaw-rate scale absorb the odometry's false turn. 0 = not widened.",
+        "",
+        _non_negative,
+    )
     wheel_asymmetry_density: float = _key(
         1e-8,
         "Random walk of the wheel asymmetry (tyre wear and pressure change it slowly).",
@@ -818,6 +826,14 @@ class WheelHealthConfig:
     recover_s: float = _key(
         1.0,
         "An implausible side is believed again after its reading has changed for this long.",
+        "s",
+        _positive,
+    )
+    hold_s: float = _key(
+        0.5,
+        "A side standing this long while the other drives (a pivot on that track, or an "
+        "encoder dying) has its turn held back until it moves again (then made good) or "
+        "is found implausible after stuck_s (then dropped).",
         "s",
         _positive,
     )

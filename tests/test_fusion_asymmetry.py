@@ -42,6 +42,17 @@ def test_the_asymmetry_is_learnt_and_the_track_beats_gps(asymmetric):
     assert st["at_bound"] == [] and "bound_hit:wheel_asymmetry" not in st["counters"]
 
 
+def test_a_course_widens_the_asymmetry_so_the_yaw_rate_scale_keeps_clear_of_it(asymmetric):
+    """With the start sigma only (0.005, 4 sigma below the 2 %), the filter explains the
+    odometry's false turn on the first straights by the yaw-rate scale (true k = 1)."""
+    opened, est = _replay(asymmetric)
+    narrow, est_narrow = _replay(asymmetric, wheel_asymmetry_course_sigma=0.0)
+    assert est.stats["asymmetry_opened_by_course"] == 1
+    assert est_narrow.stats["asymmetry_opened_by_course"] == 0
+    assert abs(est.status()["yaw_rate_scale"] - 1.0) < 0.15
+    assert opened.heading_rmse_deg < narrow.heading_rmse_deg
+
+
 def test_an_asymmetry_on_its_bound_is_reported(asymmetric):
     """Bounded at 0.5 % (the true one is 2 %): the estimate is held on the bound, and
     status, the counters and the daemon's warnings say so."""

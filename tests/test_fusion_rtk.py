@@ -73,7 +73,8 @@ def test_lever_arm_course_keeps_the_yaw_rate_scale_on_the_simulated_rtk_robot():
     """With the antenna ahead of the axle, one odometry sample's yaw-rate noise in the
     predicted course (ω·l sideways) dragged the yaw-rate scale towards 0 once the course
     was believed to a degree (errors in variables): ~12° heading RMSE. The averaged ω
-    keeps the heading to the degree the course gives."""
+    keeps the heading to the degree the course gives (2.9°; 3.1° since the first course
+    widens the wheel asymmetry's sigma, a robot without one pays that)."""
     import math
 
     import numpy as np
@@ -93,6 +94,6 @@ def test_lever_arm_course_keeps_the_yaw_rate_scale_on_the_simulated_rtk_robot():
     fr = evaluation.run_filter(run.frames, cfg)
     t_from = evaluation.scoring_start(run)
     err = evaluation.pose_errors("fused", run, fr.poses, t_from)
-    assert err.heading_rmse_deg < 3.0
+    assert err.heading_rmse_deg < 3.5
     assert math.isfinite(err.rmse) and err.rmse < 0.1
     assert np.isfinite(err.heading_rmse_deg)

@@ -9,7 +9,7 @@ from conftest import LAT0, LON0, make_fix
 
 from msd700d import config
 from msd700d.fusion.estimator import Estimator
-from msd700d.fusion.wheel_health import FixVelocity, WheelHealth
+from msd700d.fusion.wheel_health import FixVelocity, Pivot, WheelHealth
 from msd700d.messages import WheelSpeeds
 
 
@@ -78,6 +78,72 @@ def test_fix_velocity_from_a_line_of_fixes_and_from_the_course():
 
 def _fix(t, x, y):
     return make_fix(t, x, y)
+
+
+def test_a_side_standing_while_the_other_drives_is_held_before_it_is_implausible():
+    h = WheelHealth(stuck_s=3.0, hold_s=0.5)
+    right = _noisy(0.8, 3)
+    _drive(h, 0.0, 0.4, lambda t: 0.0, right)
+    assert h.held is None  # a moment: a pivot's first instant, or noise
+    _drive(h, 0.4, 1.0, lambda t: 0.0, right)
+    assert h.held == 0 and h.ok and h.held_for(1.0) > 0.5
+    _drive(h, 1.0, 3.5, lambda t: 0.0, right)
+    assert not h.ok and h.held is None  # found implausible: no longer merely held
+
+
+def test_a_spin_is_told_by_the_speed_over_ground_at_the_good_wheels_epoch():
+    p = Pivot(min_speed_mps=0.1, ratio=0.3)
+    for k in range(100):
+        p.on_good(0.02 * k, 0.3)
+    standing = (1.0, 0.02, -0.01)  # the receiver sees the robot stand at t = 1 s
+    assert p.spinning(1.5, 0.3, standing, 0.0)
+    assert not p.spinning(1.5, 0.3, (1.0, 0.3, 0.0), 0.0)  # it drives: no spin
+    assert not p.spinning(1.5, 0.3, None, 0.0)  # no speed over ground: nothing known
+    assert not p.spinning(1.5, -0.3, standing, 0.0)  # the wheel reversed since
+    assert not p.spinning(1.5, 0.9, standing, 0.0)  # ...or drives off faster
+
+
+def _pivot_then_dead(seconds_standing):
+    """Heading east, driving at 0.6 m/s; at 10 s the left wheel reads 0 for
+    ``seconds_standing`` (the right still at 0.6): a pivot on the left track if short,
+    an encoder fault if long. Fixes say the robot went on east (a dead encoder)."""
+    cfg = config.from_dict(
+        {
+            "datum": {"lat": LAT0, "lon": LON0, "alt": 0.0},
+            "filter": {"initial_heading_deg": 90.0, "initial_heading_sigma_deg": 2.0},
+            "gps": {"delay_s": 0.0},
+        }
+    )
+    est = Estimator(cfg)
+    rng = np.random.default_rng(5)
+    yaws = []
+    for k in range(20 * 50):
+        t = k * 0.02
+        if k % 50 == 0:
+            est.handle(_fix(t, 0.6 * t, 0.0))
+        standing = 10.0 <= t < 10.0 + seconds_standing
+        left = 0.0 if standing else 0.6 + rng.normal(0, 0.01)
+        est.handle(WheelSpeeds(t, left, 0.6 + rng.normal(0, 0.01), None if k == 0 else 0.02))
+        yaws.append((t, est.ekf.yaw))
+    return est, dict(yaws)
+
+
+def test_a_dead_encoder_does_not_spin_the_heading_before_it_is_found():
+    # Without the hold, 3 s at 0.6/0.325 rad/s would have turned the heading 5.5 rad;
+    # the first hold_s of it (0.9 rad) is taken back once the side is held.
+    est, yaws = _pivot_then_dead(8.0)
+    assert est.stats["odometry_implausible:left"] == 1
+    assert max(abs(y) for t, y in yaws.items() if 10.6 <= t < 13.5) < math.radians(10.0)
+    assert est.stats["odometry_held_turns"] == 0  # dropped, never made good
+
+
+def test_a_pivot_on_one_track_is_made_good_when_the_track_moves_again():
+    est, yaws = _pivot_then_dead(1.5)
+    assert est.stats["odometry_implausible:left"] == 0
+    assert est.stats["odometry_held_turns"] == 1
+    turn = yaws[12.0] - yaws[9.9]
+    # The odometry's 1.5 s pivot (k = 1: 2.8 rad), held back and then applied.
+    assert turn == pytest.approx(0.6 / 0.325 * 1.5, rel=0.25)
 
 
 def test_the_estimator_falls_back_to_the_fixes_and_never_diverges():

@@ -45,9 +45,12 @@ class AidingMixin(EstimatorState):
         h = self.cfg.heading_aiding
         if not h.enabled or not self.initialised or speed is None:
             return
+        t_meas = t - self.cfg.gps.delay_s
+        if course_deg is not None and math.isfinite(speed) and math.isfinite(course_deg):
+            # Slow or turning too: a robot on one wheel needs it to tell a spin (standing).
+            self.fix_velocity.on_course(t_meas, speed, heading_to_yaw(course_deg))
         if not math.isfinite(speed) or speed < h.min_speed_mps:
             return
-        t_meas = t - self.cfg.gps.delay_s
         odo = self.history.event_before(t_meas, "odo")
         if odo is None:
             self.stats["course_late"] += 1
@@ -60,7 +63,6 @@ class AidingMixin(EstimatorState):
         if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0 and self.wheels.ok:
             self._speed(speed, v, w)
         if course_deg is not None and math.isfinite(course_deg):
-            self.fix_velocity.on_course(t_meas, speed, heading_to_yaw(course_deg))
             self._course(t, t_meas, speed, course_deg, v, w)
 
     def _mean_yaw_rate(self, t_meas: float, w: float) -> float:

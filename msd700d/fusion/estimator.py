@@ -63,7 +63,7 @@ from .learning import LearningMixin
 from .motion import heading_to_yaw, yaw_to_heading
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
-from .wheel_health import FixVelocity, WheelHealth
+from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import GsfParams, MotionYaw
 
 __all__ = ["Estimator", "heading_to_yaw", "yaw_to_heading"]
@@ -174,6 +174,7 @@ class Estimator(
         self.heading_events_total = 0
         self.implied_asymmetry = None
         self.odometry_turn_distrusted = False
+        self._course_opened = False
         rm = cfg.receiver_model
         self.receiver = ReceiverModel(
             cfg.gps.bias_fraction,
@@ -188,9 +189,14 @@ class Estimator(
         self._fix_nis = math.nan
         wh = cfg.wheel_health
         self.wheels = WheelHealth(
-            wh.stuck_s if wh.enabled else math.inf, wh.min_speed_mps, wh.recover_s
+            wh.stuck_s if wh.enabled else math.inf,
+            wh.min_speed_mps,
+            wh.recover_s,
+            wh.hold_s if wh.enabled else math.inf,
         )
         self.fix_velocity = FixVelocity()
+        self.pivot = Pivot(wh.min_speed_mps)
+        self._held_turn = 0.0
         self._wheels_were_ok = True
         self._heading_lost = False
         self._noise_fallback = AugmentedNoise(
@@ -284,9 +290,27 @@ class Estimator(
             if ok is not self._wheels_were_ok:
                 self._wheels_switch(ok)
             if not ok:
-                vl = vr = self._wheels_fallback(t, vr if self.wheels.bad == 0 else vl)
+                vl, vr = self._wheels_fallback(t, vl, vr)
             v = 0.5 * (vr + vl)
             w = (vr - vl) / self._l2
+            held = self.wheels.held
+            if held is not None:
+                # A side stands while the other drives: a pivot on that track, or an
+                # encoder dying (or stuck at its limit). Its turn is held back until the
+                # side moves again (a pivot: the turn is then made good) or is found
+                # implausible (dropped); the robot goes at the moving side's speed.
+                if not self._held_turn:
+                    # It was standing for hold_s already: take back the turn it made.
+                    back = w * (self.wheels.held_for(t) - dt)
+                    ekf = self.ekf
+                    ekf.set_yaw(ekf.yaw - ekf.s[IK] * back, ekf.cov3()[8])
+                    self.history.clear()
+                    self._held_turn = back
+                self._held_turn += w * dt
+                w = 0.0
+                v = vr if held == 0 else vl
+            elif self._held_turn:
+                self._release_held_turn()
             bp = self._bp
             if bp is not None:
                 a = w if w >= 0.0 else -w
@@ -317,26 +341,60 @@ class Estimator(
         if not ok:
             self.stats[f"odometry_implausible:{self.wheels.status().split()[2]}"] += 1
             self.chords.clear()  # its turn came from the wheels
+            # The turn it held back was its own, not the robot's; what the robot did
+            # meanwhile is as unknown as in the fallback.
+            self._held_turn = 0.0
+            ekf = self.ekf
+            ekf.set_yaw(
+                ekf.yaw,
+                ekf.cov3()[8] + self._noise_fallback.yaw_rate_density * self.wheels.stuck_s,
+            )
+            self.history.clear()
+            self.pivot.clear()
         self.receiver.restart()
         self.ekf.noise = self._noise_now()
         for t, side, state, reason in self.wheels.drain():  # for the daemon's log
             self.warnings.append((f"odometry side {side} {state}", {"t": t, "reason": reason}))
 
-    def _wheels_fallback(self, t: float, v_good: float) -> float:
-        """Both wheels' speed while a side is implausible: the fixes' velocity along the
+    def _release_held_turn(self) -> None:
+        """The standing side moved again before it was found implausible: it was a pivot
+        on that track, and the turn held back is made good, with its uncertainty."""
+        ekf = self.ekf
+        turn = ekf.s[IK] * self._held_turn
+        frac = self.ekf.noise.yaw_rate_frac
+        ekf.set_yaw(ekf.yaw + turn, ekf.cov3()[8] + (frac * turn) ** 2)
+        self.history.clear()
+        self._held_turn = 0.0
+        self.stats["odometry_held_turns"] += 1
+
+    def _wheels_fallback(self, t: float, vl: float, vr: float) -> tuple[float, float]:
+        """Both wheels' speeds while a side is implausible: the fixes' velocity along the
         heading (so no turn: the course, or the fixes through the heading's correlation
-        with the position, steer the heading). Along a heading half a turn off the
-        motion is the same backwards, so a good wheel driving one way while the fixes
-        go the other turns the heading round."""
+        with the position, steer the heading), or, while the robot spins on the spot
+        (``wheel_health.Pivot``), the good wheel and minus it. Along a heading half a
+        turn off the motion is the same backwards, so a good wheel driving one way while
+        the fixes go the other turns the heading round."""
         self.stats["odometry_fallback_steps"] += 1
         ekf = self.ekf
+        left_bad = self.wheels.bad == 0
+        v_good = vr if left_bad else vl
+        self.pivot.on_good(t, v_good)
+        if self.pivot.spinning(t, v_good, self.fix_velocity.sog(t), ekf.yaw):
+            self.stats["odometry_fallback_spin_steps"] += 1
+            return (-v_good, v_good) if left_bad else (v_good, -v_good)
         speed = self.fix_velocity.along(t, ekf.yaw)
         if speed * v_good < 0.0 and abs(speed) > 0.3 and abs(v_good) > 0.3:
             ekf.set_yaw(ekf.yaw + math.pi, ekf.cov3()[8])
             self.history.clear()
             self.stats["odometry_fallback_heading_flips"] += 1
             speed = -speed
-        return speed / ekf.s[IC]
+        sog = self.fix_velocity.sog(t)
+        if sog is not None and abs(v_good) >= self.cfg.wheel_health.min_speed_mps:
+            # The receiver's speed, in the good wheel's direction: along a heading that
+            # is off the projection would be short, and too slow a robot for the course.
+            speed = math.copysign(math.hypot(sog[1], sog[2]), v_good)
+        v = speed / ekf.s[IC]
+        return v, v
 
     def _noise_now(self) -> AugmentedNoise:
         if not self.wheels.ok:
@@ -375,6 +433,9 @@ class Estimator(
         self.history.clear()
         self.receiver.restart()
         self.fix_nis.clear()
+        # A learnt asymmetry (start_from) is known already: the course need not widen it.
+        self._course_opened = self.stats["started_from_learned"] > 0
+        self._held_turn = 0.0
         self.initialised = True
 
     # -- output ---------------------------------------------------------------------------

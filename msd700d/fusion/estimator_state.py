@@ -29,7 +29,7 @@ from .heading_watch import HeadingWatch
 from .history import Event, History
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
-from .wheel_health import FixVelocity, WheelHealth
+from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import MotionYaw
 
 # Heading variances (rad²) above which it counts as lost, and below which as found again.
@@ -77,11 +77,14 @@ class EstimatorState:
     heading_events_total: int
     implied_asymmetry: tuple[float, float | None] | None
     odometry_turn_distrusted: bool
+    _course_opened: bool  # the asymmetry was widened at the first course
     receiver: ReceiverModel
     fix_nis: NisMonitor
     _fix_nis: float
     wheels: WheelHealth
     fix_velocity: FixVelocity
+    pivot: Pivot
+    _held_turn: float  # rad of odometry turn held back while a side stands
     _wheels_were_ok: bool
     _heading_lost: bool
     cal: Calibration
@@ -100,6 +103,7 @@ class EstimatorState:
     _watch_lateral: Callable[[float], None]
     _motion_yaw: Callable[[bool, float, float, float, float, float], None]
     _seed_asymmetry: Callable[[float, float | None], None]
+    _open_asymmetry: Callable[[float], None]
     _mark_calibrated: Callable[[], None]
     _cal_status: Callable[[], dict[str, Any]]
     status: Callable[[], dict[str, Any]]

@@ -23,6 +23,9 @@ class HeadingTrustMixin(EstimatorState):
         returns its reason to reset the heading, if any."""
         innov = self.ekf.innovation
         reason = self.watch.on_innovation(source, innov[0] if innov else 0.0, self.ekf.nis, ok)
+        if ok and source == "course" and not self._course_opened:
+            self._course_opened = True
+            self._open_asymmetry(self.cfg.filter.wheel_asymmetry_course_sigma)
         self._check_calibrated()
         return reason
 

@@ -98,6 +98,28 @@ class LearningMixin(EstimatorState):
             elif not on and name in self.at_bound:
                 self.at_bound.discard(name)
 
+    def _open_asymmetry(self, sigma: float) -> None:
+        """Widen the wheel asymmetry's uncertainty to at least ``sigma`` (its value and
+        correlations kept). Its start sigma is small because, seen only through the
+        fixes, an open asymmetry lets the heading follow their wander; a course over
+        ground sees it within a straight, and with it a tight start makes the filter
+        explain the odometry's false turn on a straight by the yaw-rate scale instead
+        (k ran to 0.2-0.45 on robots with k = 0.7-1.0 and a 2-4 % asymmetry)."""
+        f = self.cfg.filter
+        if f.wheel_asymmetry_sigma <= 0:
+            return
+        sigma = min(sigma, 0.5 * f.wheel_asymmetry_max)  # the bound is 2 sigma out at least
+        if sigma <= 0:
+            return
+        ekf = self.ekf
+        P = ekf.P
+        if P[IASYM, IASYM] >= sigma * sigma:
+            return
+        P[IASYM, IASYM] = sigma * sigma  # a larger diagonal keeps P positive definite
+        ekf.P = P
+        self.history.clear()  # a rewind would restore the narrow one
+        self.stats["asymmetry_opened_by_course"] += 1
+
     def _standstill_turn(self, t: float) -> None:
         """The odometry turns a standing robot: a broken sensor, counted, warned once."""
         self.stats["odometry_turning_at_standstill"] += 1

@@ -16,7 +16,12 @@ or a quantised constant cruise, never a fault.
 
 While a side is implausible the estimator does not use the wheels for motion: it moves
 the pose at the speed the fixes show (:class:`FixVelocity`, or the receiver's speed over
-ground) along the current heading, with a noise set that lets the fixes steer it.
+ground) along the current heading, with a noise set that lets the fixes steer it. That
+knows no turn; the course over ground brings the heading back while the robot drives,
+but a spin on the spot has no course. The good wheel still turns in a spin, and the
+speed over ground says it is one (:class:`Pivot`): the robot stands while the good
+wheel drives, so the broken side is taken to run at minus the good one — a skid-steer's
+spin — and the heading turns at the good wheel's rate.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import math
 from collections import deque
 
 SIDES = ("left", "right")
+SOG_FRESH_S = 2.0  # a speed over ground older than this is not used
 
 
 class WheelHealth:
@@ -34,23 +40,37 @@ class WheelHealth:
         "_recovering",
         "bad",
         "events",
+        "held",
+        "hold_s",
         "min_speed_mps",
         "onsets",
         "recover_s",
         "stuck_s",
     )
 
-    def __init__(self, stuck_s: float = 3.0, min_speed_mps: float = 0.1, recover_s: float = 1.0):
+    def __init__(
+        self,
+        stuck_s: float = 3.0,
+        min_speed_mps: float = 0.1,
+        recover_s: float = 1.0,
+        hold_s: float = 0.5,
+    ):
         self.stuck_s = stuck_s
         self.min_speed_mps = min_speed_mps
         self.recover_s = recover_s
         self._last = [math.nan, math.nan]  # the last reading per side
         self._changed = [-math.inf, -math.inf]  # when it last changed
         self._recovering: float | None = None  # since when the bad side changes again
+        self.hold_s = hold_s
+        self.held: int | None = None  # a side stuck for hold_s, not yet found implausible
         self.bad: int | None = None  # 0 left, 1 right
         self.onsets = 0
         # What happened, for the log: (t, side, "implausible" | "plausible", reason).
         self.events: list[tuple[float, str, str, str]] = []
+
+    def held_for(self, t: float) -> float:
+        """How long the held side has stood (s), 0 if none."""
+        return 0.0 if self.held is None else t - self._changed[self.held]
 
     @property
     def ok(self) -> bool:
@@ -60,6 +80,7 @@ class WheelHealth:
         """Forget the readings (an odometry gap); a side found implausible stays so."""
         self._last = [math.nan, math.nan]
         self._changed = [-math.inf, -math.inf]
+        self.held = None
 
     def on_wheels(self, t: float, v_left: float, v_right: float) -> bool:
         """One odometry sample; True while both sides are plausible."""
@@ -73,7 +94,20 @@ class WheelHealth:
             changed[1] = t
         bad = self.bad
         if bad is None:
-            # Cheap first test: both sides changed within the stuck time.
+            # Cheap first test: both sides changed within the hold time.
+            hold = self.hold_s
+            if t - changed[0] < hold and t - changed[1] < hold:
+                self.held = None
+                return True
+            self.held = None
+            for side in (0, 1):
+                other = 1 - side
+                if (
+                    t - changed[side] >= hold
+                    and t - changed[other] < hold
+                    and abs(last[other]) >= self.min_speed_mps
+                ):
+                    self.held = side
             if t - changed[0] < self.stuck_s and t - changed[1] < self.stuck_s:
                 return True
             for side in (0, 1):
@@ -84,6 +118,7 @@ class WheelHealth:
                     and abs(last[other]) >= self.min_speed_mps
                 ):
                     self.bad = side
+                    self.held = None
                     self.onsets += 1
                     self._recovering = None
                     reason = (
@@ -162,9 +197,14 @@ class FixVelocity:
         vn = sum((p[0] - tm) * (p[2] - ym) for p in f) / stt
         return ve, vn, stt
 
-    def velocity(self, t: float) -> tuple[float, float]:
+    def sog(self, t: float) -> tuple[float, float, float] | None:
+        """The receiver's last (epoch, ve, vn) if at most :data:`SOG_FRESH_S` old."""
         sog = self._sog
-        if sog is not None and t - sog[0] <= 2.0:
+        return sog if sog is not None and t - sog[0] <= SOG_FRESH_S else None
+
+    def velocity(self, t: float) -> tuple[float, float]:
+        sog = self.sog(t)
+        if sog is not None:
             return sog[1], sog[2]
         fit = self._fit(t)
         return (0.0, 0.0) if fit is None else (fit[0], fit[1])
@@ -173,3 +213,57 @@ class FixVelocity:
         """The velocity's component along the heading ``yaw`` (m/s)."""
         ve, vn = self.velocity(t)
         return ve * math.cos(yaw) + vn * math.sin(yaw)
+
+
+class Pivot:
+    """Whether a robot with one implausible side is spinning on the spot.
+
+    At each speed over ground the good wheel's reading at that epoch (its own samples,
+    kept for ``span_s``, so the receiver's latency does not mistake a start for a spin)
+    is set against the speed along the heading: the good wheel moving at
+    ``min_speed_mps`` or more while the robot moves less than ``ratio`` of it is a spin.
+    The verdict holds until the next epoch, and only while the good wheel keeps doing
+    what it did then (same direction, not much faster): a spin that turns into a drive
+    between two epochs must not turn the heading at a drive's wheel speed.
+    """
+
+    __slots__ = ("_samples", "min_speed_mps", "ratio", "span_s")
+
+    def __init__(self, min_speed_mps: float = 0.1, ratio: float = 0.3, span_s: float = 3.0):
+        self.min_speed_mps = min_speed_mps
+        self.ratio = ratio
+        self.span_s = span_s
+        self._samples: deque[tuple[float, float]] = deque()
+
+    def clear(self) -> None:
+        self._samples.clear()
+
+    def on_good(self, t: float, v_good: float) -> None:
+        """The good wheel's reading (odometry units) at ``t``."""
+        s = self._samples
+        s.append((t, v_good))
+        while s and s[0][0] < t - self.span_s:
+            s.popleft()
+
+    def _good_at(self, t: float) -> float | None:
+        best = None
+        for ts, v in self._samples:
+            if ts > t:
+                break
+            best = v
+        return best
+
+    def spinning(
+        self, t: float, v_good: float, sog: tuple[float, float, float] | None, yaw: float
+    ) -> bool:
+        """``v_good`` the good wheel now; ``sog`` the receiver's (epoch, ve, vn) or None;
+        ``yaw`` the heading (the speed is taken along it)."""
+        if sog is None:
+            return False
+        then = self._good_at(sog[0])
+        if then is None or abs(then) < self.min_speed_mps:
+            return False
+        if v_good * then <= 0.0 or abs(v_good) > 2.0 * abs(then) + self.min_speed_mps:
+            return False  # the wheel does something else since the epoch
+        along = sog[1] * math.cos(yaw) + sog[2] * math.sin(yaw)
+        return abs(along) < self.ratio * abs(then)
