@@ -357,9 +357,10 @@ class CalibrationConfig:
         _positive,
     )
     asymmetry_sigma: float = _key(
-        0.012,
-        "Prior 1-sigma of the left/right wheel scale difference (a fraction of the speed); "
-        "what it can turn the odometry by over the baseline enters the turn's sigma.",
+        0.02,
+        "Prior 1-sigma of the left/right wheel scale difference (a fraction of the speed; "
+        "tyres and tracks differ by up to ~4 %); what it can turn the odometry by over "
+        "the baseline enters the turn's sigma.",
         "",
         _non_negative,
     )

@@ -132,7 +132,7 @@ class Calibration:
     gps_sigma_m: float = 2.0  # floor for the fixes' error when their spread looks too small
     odo_dyaw_frac: float = 0.1  # 1-sigma of Δψ as a fraction of |Δψ| (skid, scale)
     wheel_base_m: float = 0.325  # L2, for the asymmetry's effect on the turn
-    asymmetry_sigma: float = 0.012  # prior 1-sigma of the left/right scale difference
+    asymmetry_sigma: float = 0.02  # prior 1-sigma of the left/right scale difference
     max_sigma_deg: float = 15.0  # refuse a result less certain than this
     state: CalState = CalState.IDLE
     dyaw: float = 0.0
