@@ -29,6 +29,7 @@ from .heading_watch import HeadingWatch
 from .history import Event, History
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
+from .scale_regressor import ScaleRegressor
 from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import MotionYaw
 
@@ -85,6 +86,7 @@ class EstimatorState:
     fix_velocity: FixVelocity
     pivot: Pivot
     _held_turn: float  # rad of odometry turn held back while a side stands
+    scale_regressor: ScaleRegressor
     _wheels_were_ok: bool
     _heading_lost: bool
     cal: Calibration
