@@ -91,6 +91,12 @@ def test_a_side_standing_while_the_other_drives_is_held_before_it_is_implausible
     assert not h.ok and h.held is None  # found implausible: no longer merely held
 
 
+def test_a_hold_longer_than_the_stuck_time_still_finds_the_broken_side():
+    h = WheelHealth(stuck_s=3.0, hold_s=100.0)
+    _drive(h, 0.0, 3.5, lambda t: 0.0, _noisy(0.8, 4))
+    assert not h.ok and h.held is None
+
+
 def test_a_spin_is_told_by_the_speed_over_ground_at_the_good_wheels_epoch():
     p = Pivot(min_speed_mps=0.1, ratio=0.3)
     for k in range(100):

@@ -94,8 +94,8 @@ class WheelHealth:
             changed[1] = t
         bad = self.bad
         if bad is None:
-            # Cheap first test: both sides changed within the hold time.
-            hold = self.hold_s
+            # Cheap first test: both sides changed within the hold (or stuck) time.
+            hold = min(self.hold_s, self.stuck_s)
             if t - changed[0] < hold and t - changed[1] < hold:
                 self.held = None
                 return True
