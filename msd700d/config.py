@@ -552,6 +552,14 @@ class HeadingWatchConfig:
         "s",
         _positive,
     )
+    gsf_distrusted_variance_factor: float = _key(
+        25.0,
+        "While the odometry's turns are distrusted, the confident estimator's yaw is fused "
+        "into the heading alone with its variance times this (0: never): it keeps the "
+        "heading from drifting off while the before noise set is in use.",
+        "",
+        _non_negative,
+    )
     gsf_min_interval_s: float = _key(
         0.35,
         "Shortest time between two estimator updates (faster receivers are decimated: its "

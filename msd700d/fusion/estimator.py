@@ -65,6 +65,7 @@ from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
 from .wheel_health import FixVelocity, WheelHealth
 from .yaw_gsf import GsfParams, MotionYaw
+from .yaw_only import update_yaw_only
 
 __all__ = ["Estimator", "heading_to_yaw", "yaw_to_heading"]
 
@@ -255,6 +256,8 @@ class Estimator(
             return ekf.update_course(d[0], d[1], d[2], d[3], d[4])
         if kind == "yaw":
             return ekf.update_yaw(d[0], d[1], d[2])
+        if kind == "hdg":
+            return update_yaw_only(ekf, d[0], d[1], d[2])
         if kind == "spd":
             return ekf.update_speed(d[0], d[1], d[2], d[3], d[4])
         if kind == "wdr":

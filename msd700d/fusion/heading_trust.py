@@ -96,15 +96,35 @@ class HeadingTrustMixin(EstimatorState):
         if yaw is None:
             return
         self.stats["gsf_updates"] += 1
-        if self.odometry_turn_distrusted:
-            return  # its hypotheses turn with the odometry: no better than the filter's
         gvar = my.bank.var
         t_now = self._last_odo_t if self._last_odo_t is not None else t
+        if self.odometry_turn_distrusted:
+            # Its hypotheses turn with the odometry, so it cannot reset the heading it
+            # distrusts; but the filter, on the before noise set, soon knows nothing of
+            # its heading (tens of degrees), and the estimator still does.
+            self._gsf_floor(t_now, yaw, gvar)
+            return
         reason = self.watch.on_gsf(t_now, ekf.yaw, p[IYAW * (N + 1)], yaw, gvar)
         if reason is not None:
             self._reset_heading(t_now, "gsf", reason, yaw, gvar)
         else:
             self._check_calibrated()
+
+    def _gsf_floor(self, t: float, yaw: float, gvar: float) -> None:
+        """While the odometry's turns are distrusted, fuse the confident yaw estimator's
+        yaw into the heading alone, its variance times
+        ``heading_watch.gsf_distrusted_variance_factor``: a floor under a heading the
+        before noise set lets drift to tens of degrees, not a second copy of the fixes
+        the filter fused already (hence the inflation, and no move of the position,
+        ``fusion.yaw_only``). Counted as ``gsf_used`` / ``gsf_rejected``."""
+        hw = self.cfg.heading_watch
+        factor = hw.gsf_distrusted_variance_factor
+        if factor <= 0 or not gvar < math.radians(hw.gsf_confident_sigma_deg) ** 2:
+            return
+        if self.ekf.p_flat[IYAW * (N + 1)] <= gvar:
+            return  # the filter knows its heading as well as the estimator does
+        self._fuse_at(t, "hdg", (yaw, gvar * factor, self.cfg.heading_aiding.gate_nis), "gsf")
+        self._check_calibrated()
 
     def _check_calibrated(self) -> None:
         """Calibrated once the heading sigma is below ``calibration.calibrated_sigma_deg``,
