@@ -10,9 +10,17 @@ from __future__ import annotations
 
 import math
 
-from .augmented import IK, IYAW, N
+from .augmented import IASYM, IK, IYAW, N
 from .estimator_state import EstimatorState
 from .motion import yaw_to_heading
+
+# The yaw estimator's hypotheses turn with the filter's asymmetry-corrected odometry: a
+# wheel asymmetry the filter has not learnt (its sigma still near the prior's) turns the
+# bank as wrongly as the filter, steadily, while it looks confident. It floors a
+# distrusted heading only once the asymmetry's sigma is below this fraction of
+# ``filter.wheel_asymmetry_sigma`` (on the random preset, the runs where it made the
+# heading worse had 0.9-1.0 of the prior left, those where it helped 0.3-0.5).
+_ASYM_LEARNT = 0.6
 
 
 class HeadingTrustMixin(EstimatorState):
@@ -121,9 +129,15 @@ class HeadingTrustMixin(EstimatorState):
         factor = hw.gsf_distrusted_variance_factor
         if factor <= 0 or not gvar < math.radians(hw.gsf_confident_sigma_deg) ** 2:
             return
-        if self.ekf.p_flat[IYAW * (N + 1)] <= gvar:
+        p = self.ekf.p_flat
+        pyy = p[IYAW * (N + 1)]
+        if pyy <= gvar:
             return  # the filter knows its heading as well as the estimator does
-        self._fuse_at(t, "hdg", (yaw, gvar * factor, self.cfg.heading_aiding.gate_nis), "gsf")
+        prior = self.cfg.filter.wheel_asymmetry_sigma
+        if prior > 0 and p[IASYM * (N + 1)] > (_ASYM_LEARNT * prior) ** 2:
+            return
+        r_var = gvar * factor
+        self._fuse_at(t, "hdg", (yaw, r_var, self.cfg.heading_aiding.gate_nis), "gsf")
         self._check_calibrated()
 
     def _check_calibrated(self) -> None:

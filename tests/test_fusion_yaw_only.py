@@ -1,0 +1,58 @@
+"""The heading-only (Schmidt) yaw update against the general Joseph-form update with the
+other states' gains held at zero, on both cores."""
+
+import math
+
+import numpy as np
+import pytest
+
+from msd700d.fusion import augmented
+from msd700d.fusion.augmented import IYAW, AugmentedNoise, N
+from msd700d.fusion.yaw_only import update_yaw_only
+
+NOISE = AugmentedNoise(0.01, 0.01, 1e-5, 0.1, 0.1)
+CORES = [augmented.PyAugmentedEkf]
+if augmented.IMPLEMENTATION == "c":
+    CORES.append(augmented.CAugmentedEkf)
+
+
+def _filter(core):
+    ekf = core(0.325, 0.3, NOISE)
+    state = [1.0, 2.0, 3.0, 0.8, 1.0, 0.5, -0.4, 0.01]
+    ekf.reset(state, [1.0, 1.2, 0.6, 0.04, 0.01, 2.0, 2.0, 1e-4])
+    # Drive an arc so the heading is correlated with position and scales.
+    for _ in range(200):
+        ekf.predict(1.0, 0.3, 0.02, 0.95, 1.05)
+    return ekf
+
+
+@pytest.mark.parametrize("core", CORES)
+def test_only_the_heading_moves_and_the_covariance_is_the_schmidt_joseph_form(core):
+    ekf = _filter(core)
+    s0, p0 = list(ekf.s), np.array(ekf.p_flat).reshape(N, N)
+    z, r = ekf.s[IYAW] + 0.4, math.radians(20.0) ** 2
+    assert update_yaw_only(ekf, z, r)
+    # The reference: the pure-Python core's general update, every other state frozen.
+    ref = augmented.PyAugmentedEkf(0.325, 0.3, NOISE)
+    ref.s, ref.p_flat = list(s0), p0.ravel().tolist()
+    H = np.zeros((1, N))
+    H[0, IYAW] = 1.0
+    frozen = tuple(i for i in range(N) if i != IYAW)
+    assert ref._update(np.array([0.4]), H, np.array([[r]]), math.inf, frozen)
+    assert ekf.s == pytest.approx(ref.s, abs=1e-12)
+    assert np.array(ekf.p_flat) == pytest.approx(np.array(ref.p_flat), abs=1e-12)
+    assert [v for i, v in enumerate(ekf.s) if i != IYAW] == [
+        v for i, v in enumerate(s0) if i != IYAW
+    ]
+    g = p0[IYAW, IYAW] / (p0[IYAW, IYAW] + r)
+    assert ekf.s[IYAW] == pytest.approx(s0[IYAW] + g * 0.4)
+    assert np.all(np.linalg.eigvalsh(np.array(ekf.p_flat).reshape(N, N)) > 0)
+
+
+@pytest.mark.parametrize("core", CORES)
+def test_a_measurement_beyond_the_gate_changes_nothing(core):
+    ekf = _filter(core)
+    s0, p0 = list(ekf.s), list(ekf.p_flat)
+    z = ekf.s[IYAW] + 3.0  # ~170° off
+    assert not update_yaw_only(ekf, z, math.radians(2.0) ** 2, gate=9.0)
+    assert ekf.s == s0 and ekf.p_flat == p0
