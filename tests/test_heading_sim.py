@@ -38,3 +38,33 @@ def test_asymmetric_wheels_calibration_sigma_covers_the_error():
     err = abs(math.remainder(r.yaw + est.cal.dyaw_since_b - tyaw[0], 2 * math.pi))
     assert err <= 2.0 * r.sigma_yaw
     assert math.degrees(err) < 30.0  # the odometry alone says ~60° more than the truth
+
+
+def test_distrusted_odometry_heading_is_floored_by_the_yaw_estimator():
+    """carpark seed 7004, 150 s: the odometry's turns are distrusted (skid 1.6, a 1 %
+    asymmetry); the before noise set lets the heading swing by tens of degrees (~30°
+    RMS) unless the yaw estimator's yaw is fused into it (~8°)."""
+    run = simulate(presets.preset("carpark", seed=7004, duration_s=150.0))
+    errs = {}
+    for factor in (0.0, 25.0):
+        data = {
+            "datum": run.datum_section(),
+            "heading_watch": {"gsf_distrusted_variance_factor": factor},
+        }
+        for section, key, value in run.scenario.operator:
+            data.setdefault(section, {})[key] = value
+        if run.scenario.robot.gps_offset_m:
+            data["robot"] = {"gps_offset_m": run.scenario.robot.gps_offset_m}
+        cfg = config.from_dict(data)
+        res = replay_frames(run.frames, cfg, keep=True)
+        counters = res.estimator["counters"]
+        assert counters["odometry_turn_distrusted"] == 1
+        t_from = evaluation.scoring_start(run)
+        errs[factor] = evaluation.pose_errors("fused", run, res.poses, t_from)
+        if factor:
+            assert counters["gsf_used"] > 20
+        else:
+            assert counters.get("gsf_used", 0) == 0
+    assert errs[25.0].heading_rmse_deg < 12.0
+    assert errs[25.0].heading_rmse_deg < 0.5 * errs[0.0].heading_rmse_deg
+    assert errs[25.0].rmse < 1.2 * errs[0.0].rmse
