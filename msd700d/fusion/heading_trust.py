@@ -16,11 +16,13 @@ from .motion import yaw_to_heading
 
 # The yaw estimator's hypotheses turn with the filter's asymmetry-corrected odometry: a
 # wheel asymmetry the filter has not learnt (its sigma still near the prior's) turns the
-# bank as wrongly as the filter, steadily, while it looks confident. It floors a
-# distrusted heading only once the asymmetry's sigma is below this fraction of
-# ``filter.wheel_asymmetry_sigma`` (on the random preset, the runs where it made the
-# heading worse had 0.9-1.0 of the prior left, those where it helped 0.3-0.5).
-_ASYM_LEARNT = 0.6
+# bank as wrongly as the filter, steadily, while it looks confident, and a heading held
+# to it makes the position worse. It floors a distrusted heading only once the
+# asymmetry's sigma is below this fraction of ``filter.wheel_asymmetry_sigma``. On the
+# simulator (seeds 6000-8011) the runs where flooring helped had 0.3-0.4 of the prior
+# left; 0.5-0.6 let in runs whose position it made worse (carpark 6002/6003, random
+# 6002, by 20-30 %).
+_ASYM_LEARNT = 0.4
 
 
 class HeadingTrustMixin(EstimatorState):
