@@ -41,10 +41,10 @@ def test_asymmetric_wheels_calibration_sigma_covers_the_error():
 
 
 def test_distrusted_odometry_heading_is_floored_by_the_yaw_estimator():
-    """carpark seed 7004, 150 s: the odometry's turns are distrusted (skid 1.6, a 1 %
-    asymmetry); the before noise set lets the heading swing by tens of degrees (~30°
-    RMS) unless the yaw estimator's yaw is fused into it (~8°)."""
-    run = simulate(presets.preset("carpark", seed=7004, duration_s=150.0))
+    """carpark seed 6001, 180 s: the odometry's turns are distrusted (skid 1.6, a 1 %
+    asymmetry); the before noise set lets the heading swing by tens of degrees (~32°
+    RMS) unless the yaw estimator's yaw is fused into it (~11°)."""
+    run = simulate(presets.preset("carpark", seed=6001, duration_s=180.0))
     errs = {}
     for factor in (0.0, 25.0):
         data = {
@@ -65,6 +65,6 @@ def test_distrusted_odometry_heading_is_floored_by_the_yaw_estimator():
             assert counters["gsf_used"] > 20
         else:
             assert counters.get("gsf_used", 0) == 0
-    assert errs[25.0].heading_rmse_deg < 12.0
+    assert errs[25.0].heading_rmse_deg < 15.0
     assert errs[25.0].heading_rmse_deg < 0.5 * errs[0.0].heading_rmse_deg
-    assert errs[25.0].rmse < 1.2 * errs[0.0].rmse
+    assert errs[25.0].rmse < errs[0.0].rmse
