@@ -19,9 +19,9 @@ from .motion import yaw_to_heading
 # bank as wrongly as the filter, steadily, while it looks confident, and a heading held
 # to it makes the position worse. It floors a distrusted heading only once the
 # asymmetry's sigma is below this fraction of ``filter.wheel_asymmetry_sigma``. On the
-# simulator (seeds 6000-8011) the runs where flooring helped had 0.3-0.4 of the prior
-# left; 0.5-0.6 let in runs whose position it made worse (carpark 6002/6003, random
-# 6002, by 20-30 %).
+# simulator (seeds 6000-8011) 0.5-0.6 let in runs whose position it made 20-30 % worse
+# (carpark 6002/6003, random 6002); at 0.4 all but one of the runs it changes end with
+# both a better heading and a better position (docs/accuracy.md).
 _ASYM_LEARNT = 0.4
 
 
