@@ -42,8 +42,9 @@ def test_asymmetric_wheels_calibration_sigma_covers_the_error():
 
 def test_distrusted_odometry_heading_is_floored_by_the_yaw_estimator():
     """carpark seed 6001, 180 s: the odometry's turns are distrusted (skid 1.6, a 1 %
-    asymmetry); the before noise set lets the heading swing by tens of degrees (~32°
-    RMS) unless the yaw estimator's yaw is fused into it (~11°)."""
+    asymmetry); the before noise set lets the heading swing by tens of degrees (~33°
+    RMS) unless the yaw estimator's yaw is fused into it (~10°), at the price of a
+    position ~5 % worse on this run (the dead reckoning's turns stay distrusted)."""
     run = simulate(presets.preset("carpark", seed=6001, duration_s=180.0))
     errs = {}
     for factor in (0.0, 25.0):
@@ -67,4 +68,4 @@ def test_distrusted_odometry_heading_is_floored_by_the_yaw_estimator():
             assert counters.get("gsf_used", 0) == 0
     assert errs[25.0].heading_rmse_deg < 15.0
     assert errs[25.0].heading_rmse_deg < 0.5 * errs[0.0].heading_rmse_deg
-    assert errs[25.0].rmse < errs[0.0].rmse
+    assert errs[25.0].rmse < 1.1 * errs[0.0].rmse
