@@ -203,6 +203,14 @@ class FilterConfig:
         "",
         _non_negative,
     )
+    wheel_asymmetry_course_sigma: float = _key(
+        0.02,
+        "1-sigma the wheel asymmetry is widened to (if still below) when the first course "
+        "over ground is fused: a course sees it within a straight, and a tight start then "
+        "makes the yaw-rate scale absorb the odometry's false turn. 0 = not widened.",
+        "",
+        _non_negative,
+    )
     wheel_asymmetry_density: float = _key(
         1e-8,
         "Random walk of the wheel asymmetry (tyre wear and pressure change it slowly).",
@@ -349,9 +357,10 @@ class CalibrationConfig:
         _positive,
     )
     asymmetry_sigma: float = _key(
-        0.012,
-        "Prior 1-sigma of the left/right wheel scale difference (a fraction of the speed); "
-        "what it can turn the odometry by over the baseline enters the turn's sigma.",
+        0.02,
+        "Prior 1-sigma of the left/right wheel scale difference (a fraction of the speed; "
+        "tyres and tracks differ by up to ~4 %); what it can turn the odometry by over "
+        "the baseline enters the turn's sigma.",
         "",
         _non_negative,
     )
@@ -561,6 +570,14 @@ class HeadingWatchConfig:
         "heading_aiding.gate_nis for this long.",
         "s",
         _positive,
+    )
+    gsf_distrusted_variance_factor: float = _key(
+        25.0,
+        "While the odometry's turns are distrusted, the confident estimator's yaw is fused "
+        "into the heading alone with its variance times this (0: never): it keeps the "
+        "heading from drifting off while the before noise set is in use.",
+        "",
+        _non_negative,
     )
     gsf_min_interval_s: float = _key(
         0.35,
@@ -828,6 +845,14 @@ class WheelHealthConfig:
     recover_s: float = _key(
         1.0,
         "An implausible side is believed again after its reading has changed for this long.",
+        "s",
+        _positive,
+    )
+    hold_s: float = _key(
+        0.5,
+        "A side standing this long while the other drives (a pivot on that track, or an "
+        "encoder dying) has its turn held back until it moves again (then made good) or "
+        "is found implausible after stuck_s (then dropped).",
         "s",
         _positive,
     )

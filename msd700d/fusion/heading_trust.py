@@ -10,9 +10,19 @@ from __future__ import annotations
 
 import math
 
-from .augmented import IK, IYAW, N
+from .augmented import IASYM, IK, IYAW, N
 from .estimator_state import EstimatorState
 from .motion import yaw_to_heading
+
+# The yaw estimator's hypotheses turn with the filter's asymmetry-corrected odometry: a
+# wheel asymmetry the filter has not learnt (its sigma still near the prior's) turns the
+# bank as wrongly as the filter, steadily, while it looks confident, and a heading held
+# to it makes the position worse. It floors a distrusted heading only once the
+# asymmetry's sigma is below this fraction of ``filter.wheel_asymmetry_sigma``. On the
+# simulator (seeds 6000-8011) 0.5-0.6 let in runs whose position it made 20-30 % worse
+# (carpark 6002/6003, random 6002); at 0.4 all but one of the runs it changes end with
+# both a better heading and a better position (docs/accuracy.md).
+_ASYM_LEARNT = 0.4
 
 
 class HeadingTrustMixin(EstimatorState):
@@ -23,6 +33,9 @@ class HeadingTrustMixin(EstimatorState):
         returns its reason to reset the heading, if any."""
         innov = self.ekf.innovation
         reason = self.watch.on_innovation(source, innov[0] if innov else 0.0, self.ekf.nis, ok)
+        if ok and source == "course" and not self._course_opened:
+            self._course_opened = True
+            self._open_asymmetry(self.cfg.filter.wheel_asymmetry_course_sigma)
         self._check_calibrated()
         return reason
 
@@ -96,15 +109,41 @@ class HeadingTrustMixin(EstimatorState):
         if yaw is None:
             return
         self.stats["gsf_updates"] += 1
-        if self.odometry_turn_distrusted:
-            return  # its hypotheses turn with the odometry: no better than the filter's
         gvar = my.bank.var
         t_now = self._last_odo_t if self._last_odo_t is not None else t
+        if self.odometry_turn_distrusted:
+            # Its hypotheses turn with the odometry, so it cannot reset the heading it
+            # distrusts; but the filter, on the before noise set, soon knows nothing of
+            # its heading (tens of degrees), and the estimator still does.
+            self._gsf_floor(t_now, yaw, gvar)
+            return
         reason = self.watch.on_gsf(t_now, ekf.yaw, p[IYAW * (N + 1)], yaw, gvar)
         if reason is not None:
             self._reset_heading(t_now, "gsf", reason, yaw, gvar)
         else:
             self._check_calibrated()
+
+    def _gsf_floor(self, t: float, yaw: float, gvar: float) -> None:
+        """While the odometry's turns are distrusted, fuse the confident yaw estimator's
+        yaw into the heading alone, its variance times
+        ``heading_watch.gsf_distrusted_variance_factor``: a floor under a heading the
+        before noise set lets drift to tens of degrees, not a second copy of the fixes
+        the filter fused already (hence the inflation, and no move of the position,
+        ``fusion.yaw_only``). Counted as ``gsf_used`` / ``gsf_rejected``."""
+        hw = self.cfg.heading_watch
+        factor = hw.gsf_distrusted_variance_factor
+        if factor <= 0 or not gvar < math.radians(hw.gsf_confident_sigma_deg) ** 2:
+            return
+        p = self.ekf.p_flat
+        pyy = p[IYAW * (N + 1)]
+        if pyy <= gvar:
+            return  # the filter knows its heading as well as the estimator does
+        prior = self.cfg.filter.wheel_asymmetry_sigma
+        if prior > 0 and p[IASYM * (N + 1)] > (_ASYM_LEARNT * prior) ** 2:
+            return
+        r_var = gvar * factor
+        self._fuse_at(t, "hdg", (yaw, r_var, self.cfg.heading_aiding.gate_nis), "gsf")
+        self._check_calibrated()
 
     def _check_calibrated(self) -> None:
         """Calibrated once the heading sigma is below ``calibration.calibrated_sigma_deg``,
