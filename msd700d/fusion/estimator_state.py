@@ -109,3 +109,4 @@ class EstimatorState:
     _mark_calibrated: Callable[[], None]
     _cal_status: Callable[[], dict[str, Any]]
     status: Callable[[], dict[str, Any]]
+    _fuse_at: Callable[[float, str, tuple[Any, ...], str], bool | None]
