@@ -5,9 +5,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import make_cfg, make_fix
 
 from msd700d.fusion import augmented
-from msd700d.fusion.augmented import IYAW, AugmentedNoise, N
+from msd700d.fusion.augmented import IASYM, IYAW, AugmentedNoise, N
+from msd700d.fusion.estimator import Estimator
 from msd700d.fusion.yaw_only import update_yaw_only
 
 NOISE = AugmentedNoise(0.01, 0.01, 1e-5, 0.1, 0.1)
@@ -56,3 +58,38 @@ def test_a_measurement_beyond_the_gate_changes_nothing(core):
     z = ekf.s[IYAW] + 3.0  # ~170° off
     assert not update_yaw_only(ekf, z, math.radians(2.0) ** 2, gate=9.0)
     assert ekf.s == s0 and ekf.p_flat == p0
+
+
+def _distrusted_estimator(asym_sigma_fraction: float):
+    """An estimator past its first fix whose heading is lost (60° sigma), its wheel
+    asymmetry known to ``asym_sigma_fraction`` of its prior."""
+    est = Estimator(make_cfg())
+    est.on_fix(make_fix(0.0))
+    assert est.initialised
+    ekf = est.ekf
+    ekf.set_yaw(0.0, math.radians(60.0) ** 2)
+    p = list(ekf.p_flat)
+    p[IASYM * (N + 1)] = (asym_sigma_fraction * est.cfg.filter.wheel_asymmetry_sigma) ** 2
+    ekf.p_flat = p
+    return est
+
+
+@pytest.mark.parametrize(
+    ("asym_fraction", "gsf_sigma_deg", "used"),
+    [
+        (0.1, 3.0, True),  # asymmetry learnt, estimator confident: the floor is fused
+        (1.0, 3.0, False),  # asymmetry not learnt: the estimator's yaw drifts with it
+        (0.1, 60.0, False),  # the estimator itself is not confident
+    ],
+)
+def test_the_floor_under_a_distrusted_heading_needs_a_learnt_asymmetry(
+    asym_fraction, gsf_sigma_deg, used
+):
+    est = _distrusted_estimator(asym_fraction)
+    yaw0, var0 = est.ekf.yaw, est.ekf.cov3()[8]
+    est._gsf_floor(0.0, 0.5, math.radians(gsf_sigma_deg) ** 2)
+    assert (est.stats["gsf_used"] == 1) is used
+    if used:
+        assert 0.0 < est.ekf.yaw < 0.5 and est.ekf.cov3()[8] < var0
+    else:
+        assert est.ekf.yaw == yaw0 and est.ekf.cov3()[8] == var0
