@@ -1,5 +1,6 @@
 """The heading-only (Schmidt) yaw update against the general Joseph-form update with the
-other states' gains held at zero, on both cores."""
+other states' gains held at zero, on both cores; and when the estimator uses it (the floor
+under a distrusted heading)."""
 
 import math
 
