@@ -38,3 +38,26 @@ def test_the_generated_code_never_divides_by_the_yaw_rate():
     body = re.sub(r"/\*.*?\*/", "", body[body.index("static inline void") :], flags=re.S)
     for m in re.finditer(r"/\s*\(?([A-Za-z_][A-Za-z0-9_]*)", body):
         assert m.group(1) in {"tau_b", "dt", "l2"}, body[m.start() - 60 : m.end() + 20]
+
+
+def test_the_scalar_yaw_rate_variance_is_bitwise_the_covariances_third():
+    """The estimator reads var_w from ``wheel_yaw_rate_var`` each odometry sample instead
+    of the whole input covariance: the same expression, so the same bits (a replay stays
+    byte-identical)."""
+    import random
+
+    from msd700d.fusion._generated import wheel_input_covariance, wheel_yaw_rate_var
+
+    rng = random.Random(7)
+    for _ in range(2000):
+        args = (
+            rng.uniform(-2.0, 2.0),
+            rng.choice([0.0, rng.uniform(-2.0, 2.0)]),
+            rng.choice([0.01, 0.02, rng.uniform(1e-3, 0.5)]),
+            rng.uniform(0.2, 0.6),
+            rng.uniform(0.0, 0.05),
+            rng.uniform(0.0, 0.1),
+            rng.uniform(0.0, 1e-3),
+            rng.uniform(0.0, 0.3),
+        )
+        assert wheel_yaw_rate_var(*args) == wheel_input_covariance(*args)[2], args

@@ -679,6 +679,13 @@ def py_plain(name: str, doc: str, params: list[sp.Symbol], exprs: list[sp.Expr])
     return py_function(name, [f"{p}: float" for p in params], ret, doc, body)
 
 
+def py_scalar(name: str, doc: str, params: list[sp.Symbol], expr: sp.Expr) -> str:
+    """One expression as a function returning a float (no tuple built per call)."""
+    assigns, out = plain_code([expr])
+    body = [*_py_assigns(assigns), f"    return {PP.doprint(out[0])}"]
+    return py_function(name, [f"{p}: float" for p in params], "float", doc, body)
+
+
 def generate_py() -> str:
     parts = [
         PY_HEAD.format(
@@ -762,6 +769,16 @@ def generate_py() -> str:
             "(var_v, cov_vw, var_w) of the odometry over a step of dt.",
             wargs,
             wexprs,
+        )
+    )
+    # The estimator needs var_w alone for every odometry sample (the scale regressor's
+    # shrinkage), also when the compiled core does the predict: the same expression.
+    parts.append(
+        py_scalar(
+            "wheel_yaw_rate_var",
+            "var_w of the odometry over a step of dt (wheel_input_covariance's third).",
+            wargs,
+            wexprs[2],
         )
     )
     dargs, dexprs = document_noise()

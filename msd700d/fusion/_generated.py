@@ -175,6 +175,13 @@ def wheel_input_covariance(v_left: float, v_right: float, dt: float, l2: float, 
     return ((0.25)*m1 + (0.25)*m3, (0.5)*(-m1 + m0*m2)/l2, m0*(yaw_rate_density + m4*(yaw_rate_frac*yaw_rate_frac)*((v_right - v_left)*(v_right - v_left))) + m4*(m1 + m3))
 
 
+def wheel_yaw_rate_var(v_left: float, v_right: float, dt: float, l2: float, sigma_floor: float, sigma_frac: float, yaw_rate_density: float, yaw_rate_frac: float) -> float:
+    """var_w of the odometry over a step of dt (wheel_input_covariance's third)."""
+    m0 = 1.0/(dt)
+    m1 = 1.0/(l2*l2)
+    return m0*(yaw_rate_density + m1*(yaw_rate_frac*yaw_rate_frac)*((v_right - v_left)*(v_right - v_left))) + m1*(m0*((sigma_floor + sigma_frac*abs(v_left))*(sigma_floor + sigma_frac*abs(v_left))) + m0*((sigma_floor + sigma_frac*abs(v_right))*(sigma_floor + sigma_frac*abs(v_right))))
+
+
 def document_noise(sigma: float, l2: float, dt: float) -> tuple[float, float, float]:
     """The document's Q diagonal on (x, y, yaw)."""
     m0 = (sigma*sigma)

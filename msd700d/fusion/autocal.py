@@ -33,6 +33,10 @@ class AutoState(Enum):
     DONE = "done"
 
 
+_OFF = AutoState.OFF
+_DONE = AutoState.DONE
+
+
 class AutoCalibration:
     __slots__ = (
         "_finish",
@@ -75,7 +79,9 @@ class AutoCalibration:
 
     @property
     def active(self) -> bool:
-        return self.state not in (AutoState.OFF, AutoState.DONE)
+        # Read once per odometry sample: identity tests, no tuple of enum members.
+        state = self.state
+        return state is not _OFF and state is not _DONE
 
     def start(self) -> None:
         self.state = AutoState.WAITING

@@ -30,7 +30,7 @@ from typing import Any
 
 from ..config import Config, NoiseConfig
 from ..messages import Command, GpsEpoch, GpsFix, Heading, Message, Pose, WheelSpeeds
-from ._generated import body_rates, wheel_input_covariance
+from ._generated import body_rates, wheel_yaw_rate_var
 from .aiding import AidingMixin
 from .augmented import (
     C_RANGE,
@@ -68,6 +68,8 @@ from .yaw_gsf import GsfParams, MotionYaw
 from .yaw_only import update_yaw_only
 
 __all__ = ["Estimator", "heading_to_yaw", "yaw_to_heading"]
+
+_CAL_IDLE = CalState.IDLE  # read per odometry sample: a global, not the enum's attribute
 
 
 def _noise(n: NoiseConfig) -> AugmentedNoise:
@@ -292,14 +294,15 @@ class Estimator(
         else:
             vl = m.v_left
             vr = m.v_right
-            ok = self.wheels.on_wheels(t, vl, vr)
+            wheels = self.wheels
+            ok = wheels.on_wheels(t, vl, vr)
             if ok is not self._wheels_were_ok:
                 self._wheels_switch(ok)
             if not ok:
                 vl, vr = self._wheels_fallback(t, vl, vr)
             v = 0.5 * (vr + vl)
             w = (vr - vl) / self._l2
-            held = self.wheels.held
+            held = wheels.held
             if held is not None:
                 # A side stands while the other drives: a pivot on that track, or an
                 # encoder dying (or stuck at its limit). Its turn is held back until the
@@ -307,7 +310,7 @@ class Estimator(
                 # implausible (dropped); the robot goes at the moving side's speed.
                 if not self._held_turn:
                     # It was standing for hold_s already: take back the turn it made.
-                    back = w * (self.wheels.held_for(t) - dt)
+                    back = w * (wheels.held_for(t) - dt)
                     ekf = self.ekf
                     ekf.set_yaw(ekf.yaw - ekf.s[IK] * back, ekf.cov3()[8])
                     self.history.clear()
@@ -323,17 +326,32 @@ class Estimator(
                 if a < bp[0] or a > bp[1]:
                     w *= bp[2]
             ekf = self.ekf
-            w_avg, w_var = self.scale_regressor.on_sample(w, dt, self._yaw_rate_var(vl, vr, dt))
+            l2 = self._l2
+            n = ekf.noise
+            # var_w alone (not the whole input covariance: the core makes its own).
+            var_w = wheel_yaw_rate_var(
+                vl,
+                vr,
+                dt,
+                l2,
+                n.wheel_sigma_mps,
+                n.wheel_sigma_frac,
+                n.yaw_rate_density,
+                n.yaw_rate_frac,
+            )
+            w_avg, w_var = self.scale_regressor.on_sample(w, dt, var_w)
             self.history.append(ekf, t, "odo", (v, w, dt, vl, vr, w_avg, w_var))
+            # One copy of the state for both readers (``s`` copies all the states);
+            # nothing changes the filter between here and the predict.
+            s = ekf.s
+            asym = s[IASYM]
             if self._chords_live(t):
-                s = ekf.s
-                self.chords.on_odometry(t, *body_rates(s[IK], s[IC], s[IASYM], v, w, self._l2), dt)
-            turn = shrunk(w_avg - ekf.s[IASYM] * v / self._l2, w_var)
-            ekf.predict(v, w, dt, vl, vr, turn)
+                self.chords.on_odometry(t, *body_rates(s[IK], s[IC], asym, v, w, l2), dt)
+            ekf.predict(v, w, dt, vl, vr, shrunk(w_avg - asym * v / l2, w_var))
             self.stats["odometry_integrated"] += 1
-            if self.standstill.on_wheels(vl, vr, dt, self._l2):
-                self._standstill_turn(m.t)
-            if self.cal.state is not CalState.IDLE:
+            if self.standstill.on_wheels(vl, vr, dt, l2):
+                self._standstill_turn(t)
+            if self.cal.state is not _CAL_IDLE:
                 self.cal.on_motion(w * dt, abs(v) * dt)
         self._last_odo_t = t
         if self.auto.active:
@@ -403,20 +421,6 @@ class Estimator(
             speed = math.copysign(math.hypot(sog[1], sog[2]), v_good)
         v = speed / ekf.s[IC]
         return v, v
-
-    def _yaw_rate_var(self, vl: float, vr: float, dt: float) -> float:
-        """The variance of one odometry sample's yaw rate by the noise set in use."""
-        n = self.ekf.noise
-        return wheel_input_covariance(
-            vl,
-            vr,
-            dt,
-            self._l2,
-            n.wheel_sigma_mps,
-            n.wheel_sigma_frac,
-            n.yaw_rate_density,
-            n.yaw_rate_frac,
-        )[2]
 
     def _noise_now(self) -> AugmentedNoise:
         if not self.wheels.ok:

@@ -56,10 +56,12 @@ class LocalFrame:
         """
         ref = self._ref
         if ref is not None:
-            de = east - ref[0]
-            dn = north - ref[1]
+            # Once per pose: one unpacking, not eight subscripts.
+            e0, n0, lat0, lon0, lat_e, lat_n, lon_e, lon_n = ref
+            de = east - e0
+            dn = north - n0
             if -_RELINEARISE_M < de < _RELINEARISE_M and -_RELINEARISE_M < dn < _RELINEARISE_M:
-                return ref[2] + ref[4] * de + ref[5] * dn, ref[3] + ref[6] * de + ref[7] * dn
+                return lat0 + lat_e * de + lat_n * dn, lon0 + lon_e * de + lon_n * dn
         lat, lon = self.to_geodetic_exact(east, north)
         # Central differences over ±1 m: exact to rounding for a function this smooth.
         la_e1, lo_e1 = self.to_geodetic_exact(east + 1.0, north)

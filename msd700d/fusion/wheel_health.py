@@ -36,6 +36,7 @@ SOG_FRESH_S = 2.0  # a speed over ground older than this is not used
 class WheelHealth:
     __slots__ = (
         "_changed",
+        "_hold",
         "_last",
         "_recovering",
         "bad",
@@ -62,6 +63,8 @@ class WheelHealth:
         self._changed = [-math.inf, -math.inf]  # when it last changed
         self._recovering: float | None = None  # since when the bad side changes again
         self.hold_s = hold_s
+        # The shorter of the two, for the per-sample first test (both are fixed).
+        self._hold = min(hold_s, stuck_s)
         self.held: int | None = None  # a side stuck for hold_s, not yet found implausible
         self.bad: int | None = None  # 0 left, 1 right
         self.onsets = 0
@@ -95,7 +98,7 @@ class WheelHealth:
         bad = self.bad
         if bad is None:
             # Cheap first test: both sides changed within the hold (or stuck) time.
-            hold = min(self.hold_s, self.stuck_s)
+            hold = self._hold
             if t - changed[0] < hold and t - changed[1] < hold:
                 self.held = None
                 return True
