@@ -67,6 +67,14 @@ def _grid(center: float, step: float, lo: int, hi: int) -> np.ndarray:
     return center * step ** np.arange(lo, hi + 1, dtype=float)
 
 
+# The check's constant matrices, built once: allocating them per fix cost more than the
+# arithmetic (it runs once a second of fixes, on 6x6 and 2x2 arrays).
+_H = np.array([[1.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 1.0, 0.0, 0.0]])
+_HT = _H.T
+_EYE2 = np.eye(2)
+_EYE2.flags.writeable = _H.flags.writeable = False
+
+
 class _DeadReckoningCheck:
     """One Kalman filter over the residuals with the current receiver model and two
     more states, the dead reckoning's speed-scale error ε and heading error δ: the
@@ -109,9 +117,9 @@ class _DeadReckoningCheck:
             P[3, 3] += qa
             P[4, 4] += _SCALE_DENSITY * dt
             P[5, 5] += _HEADING_DENSITY * dt
-        H = np.array([[1.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 1.0, 0.0, 0.0]])
-        PHt = P @ H.T
-        S = H @ PHt + qw * var * np.eye(2)
+        H = _H
+        PHt = P @ _HT
+        S = H @ PHt + qw * var * _EYE2
         K = PHt @ np.linalg.inv(S)
         x = x + K @ (np.asarray(r) - H @ x)
         P = P - K @ PHt.T
