@@ -145,11 +145,12 @@ class AidingMixin(EstimatorState):
         # (speed × period × correction), ~3 cm for a 2° correction at 1 m/s.
         turn = 0.0  # predicted by the odometry alone, not by updates since then
         snap = self.ekf.snapshot_value
+        l2 = self._l2
         for e in self.history.events_after(t_meas):
             if e.kind == "odo":
-                ev, ew, edt = e.data[0], e.data[1], e.data[2]
-                k, a = snap(e.snapshot, IK), snap(e.snapshot, IASYM)
-                turn += body_rates(k, 1.0, a, ev, ew, self._l2)[1] * edt
+                ev, ew, edt = e.data[:3]
+                s = e.snapshot
+                turn += body_rates(snap(s, IK), 1.0, snap(s, IASYM), ev, ew, l2)[1] * edt
         z = wrap_angle(heading_to_yaw(course_deg) + turn)
         if w != 0.0 and self.cfg.robot.gps_offset_m:
             z, w = self._course_at_axle(z, v, w)

@@ -66,8 +66,11 @@ class History:
 
     def event_before(self, t: float, kind: str) -> Event | None:
         """The latest event of ``kind`` at or before ``t``."""
-        i = bisect_right(self._times, t)
-        for e in reversed(self._events[:i]):
+        # Walked by index, not over a slice: the match is nearly always one of the last
+        # few events, and a slice would copy the whole history (~200 events) first.
+        events = self._events
+        for i in range(bisect_right(self._times, t) - 1, -1, -1):
+            e = events[i]
             if e.kind == kind:
                 return e
         return None
@@ -108,7 +111,8 @@ class History:
         events.insert(i, new)
         times.insert(i, t)
         result: bool | None = apply(new, True)
+        copy = ekf.copy_state  # bound once: a fix re-applies tens of events
         for e in events[i + 1 :]:
-            e.snapshot = ekf.copy_state()
+            e.snapshot = copy()
             apply(e, False)
         return result

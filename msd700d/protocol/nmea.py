@@ -51,7 +51,6 @@ import datetime as _dt
 import math
 import re
 from collections.abc import Callable
-from typing import Any
 
 from msd700d.messages import GpsEpoch, GpsFix, Message
 from msd700d.protocol.checksum import xor_checksum
@@ -226,23 +225,53 @@ class _Epoch:
     def best_hdop(self) -> float | None:
         return self.hdop if self.hdop is not None else self.gsa_hdop
 
-    def known(self) -> dict[str, Any]:
-        """What the epoch knows so far, as the fields GpsFix and GpsEpoch share."""
-        return {
-            "utc": self.utc,
-            "date": self.date,
-            "lat": self.lat,
-            "lon": self.lon,
-            "alt": self.alt,
-            "quality": self.quality(),
-            "satellites": self.satellites(),
-            "hdop": self.best_hdop(),
-            "speed_mps": self.speed,
-            "course_deg": self.course,
-            "sigma_lat": self.sigma_lat,
-            "sigma_lon": self.sigma_lon,
-            "sigma_alt": self.sigma_alt,
-        }
+    # The messages are built with the fields spelt out rather than from a shared dict
+    # unpacked with **: that halves the cost of building them (~2.5 µs each, twice an
+    # epoch), a tenth of a GPS line's decode.
+
+    def fix(self, t: float, lat: float, lon: float, talker: str, sentence: str) -> GpsFix:
+        """The epoch's position ``lat``/``lon`` as a GpsFix received at ``t``."""
+        return GpsFix(
+            t=t,
+            utc=self.utc,
+            date=self.date,
+            lat=lat,
+            lon=lon,
+            alt=self.alt,
+            quality=self.quality(),
+            satellites=self.satellites(),
+            hdop=self.best_hdop(),
+            speed_mps=self.speed,
+            course_deg=self.course,
+            sigma_lat=self.sigma_lat,
+            sigma_lon=self.sigma_lon,
+            sigma_alt=self.sigma_alt,
+            geoid_sep=self.geoid_sep,
+            talker=talker,
+            sentence=sentence,
+        )
+
+    def epoch(self) -> GpsEpoch:
+        """Everything the epoch knows, as the GpsEpoch that closes it."""
+        return GpsEpoch(
+            t=self.t,
+            utc=self.utc,
+            date=self.date,
+            lat=self.lat,
+            lon=self.lon,
+            alt=self.alt,
+            quality=self.quality(),
+            satellites=self.satellites(),
+            hdop=self.best_hdop(),
+            speed_mps=self.speed,
+            course_deg=self.course,
+            sigma_lat=self.sigma_lat,
+            sigma_lon=self.sigma_lon,
+            sigma_alt=self.sigma_alt,
+            status=self.status,
+            mode=self.mode,
+            sentences=tuple(self.sentences),
+        )
 
 
 class NmeaDecoder:
@@ -405,15 +434,7 @@ class NmeaDecoder:
         if ep is None:
             return
         self._ep = None
-        out.append(
-            GpsEpoch(
-                t=ep.t,
-                **ep.known(),
-                status=ep.status,
-                mode=ep.mode,
-                sentences=tuple(ep.sentences),
-            )
-        )
+        out.append(ep.epoch())
 
     def _position(
         self, t: float, ep: _Epoch, lat: float, lon: float, f0: bytes, out: list[Message]
@@ -424,15 +445,7 @@ class NmeaDecoder:
         if ep.fix_sent:
             return
         ep.fix_sent = True
-        out.append(
-            GpsFix(
-                t=t,
-                **ep.known(),
-                geoid_sep=ep.geoid_sep,
-                talker=f0[:2].decode("ascii"),
-                sentence=f0[2:].decode("ascii"),
-            )
-        )
+        out.append(ep.fix(t, lat, lon, f0[:2].decode("ascii"), f0[2:].decode("ascii")))
 
     # ------------------------------------------------------------------ sentences
     # Each handler parses every field into locals first (raising ValueError /
