@@ -72,7 +72,8 @@ def _grid(center: float, step: float, lo: int, hi: int) -> np.ndarray:
 _H = np.array([[1.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 1.0, 0.0, 0.0]])
 _HT = _H.T
 _EYE2 = np.eye(2)
-_EYE2.flags.writeable = _H.flags.writeable = False
+_EYE6 = np.eye(6)  # copied, not rebuilt, for each step's transition matrix
+_EYE2.flags.writeable = _EYE6.flags.writeable = _H.flags.writeable = False
 
 
 class _DeadReckoningCheck:
@@ -103,7 +104,7 @@ class _DeadReckoningCheck:
         else:
             dx, dy = move
             phi = math.exp(-dt / tau)
-            F = np.eye(6)
+            F = _EYE6.copy()
             F[0, 0] = F[1, 1] = phi
             F[2, 4] = F[3, 5] = dx
             F[2, 5] = -dy
@@ -252,13 +253,17 @@ class ReceiverModel:
             ny = np.minimum(ey * ey / s, _CAP)
             self._loglik -= np.log(s) + 0.5 * (nx + ny)
             self.fixes += 1
-        kb = (pbb + pba) / s
-        ka = (pba + paa) / s
+        # Each sum once (each is used twice below): on 729 hypotheses every numpy
+        # operation costs microseconds; the values are the same either way.
+        b_sum = pbb + pba
+        a_sum = pba + paa
+        kb = b_sum / s
+        ka = a_sum / s
         st[0] += kb * ex
         st[1] += ka * ex
         st[2] += kb * ey
         st[3] += ka * ey
-        bb, ba, aa = pbb - kb * (pbb + pba), pba - kb * (pba + paa), paa - ka * (pba + paa)
+        bb, ba, aa = pbb - kb * b_sum, pba - kb * a_sum, paa - ka * a_sum
         self._pbb, self._pba, self._paa = bb, ba, aa
         if self.learning_done and t - self._estimated_t >= _ESTIMATE_EVERY_S:
             self._estimated_t = t
