@@ -67,6 +67,15 @@ def _grid(center: float, step: float, lo: int, hi: int) -> np.ndarray:
     return center * step ** np.arange(lo, hi + 1, dtype=float)
 
 
+# The check's constant matrices, built once: allocating them per fix cost more than the
+# arithmetic (it runs once a second of fixes, on 6x6 and 2x2 arrays).
+_H = np.array([[1.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 1.0, 0.0, 0.0]])
+_HT = _H.T
+_EYE2 = np.eye(2)
+_EYE6 = np.eye(6)  # copied, not rebuilt, for each step's transition matrix
+_EYE2.flags.writeable = _EYE6.flags.writeable = _H.flags.writeable = False
+
+
 class _DeadReckoningCheck:
     """One Kalman filter over the residuals with the current receiver model and two
     more states, the dead reckoning's speed-scale error ε and heading error δ: the
@@ -95,7 +104,7 @@ class _DeadReckoningCheck:
         else:
             dx, dy = move
             phi = math.exp(-dt / tau)
-            F = np.eye(6)
+            F = _EYE6.copy()
             F[0, 0] = F[1, 1] = phi
             F[2, 4] = F[3, 5] = dx
             F[2, 5] = -dy
@@ -109,9 +118,9 @@ class _DeadReckoningCheck:
             P[3, 3] += qa
             P[4, 4] += _SCALE_DENSITY * dt
             P[5, 5] += _HEADING_DENSITY * dt
-        H = np.array([[1.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 1.0, 0.0, 0.0]])
-        PHt = P @ H.T
-        S = H @ PHt + qw * var * np.eye(2)
+        H = _H
+        PHt = P @ _HT
+        S = H @ PHt + qw * var * _EYE2
         K = PHt @ np.linalg.inv(S)
         x = x + K @ (np.asarray(r) - H @ x)
         P = P - K @ PHt.T
@@ -244,13 +253,17 @@ class ReceiverModel:
             ny = np.minimum(ey * ey / s, _CAP)
             self._loglik -= np.log(s) + 0.5 * (nx + ny)
             self.fixes += 1
-        kb = (pbb + pba) / s
-        ka = (pba + paa) / s
+        # Each sum once (each is used twice below): on 729 hypotheses every numpy
+        # operation costs microseconds; the values are the same either way.
+        b_sum = pbb + pba
+        a_sum = pba + paa
+        kb = b_sum / s
+        ka = a_sum / s
         st[0] += kb * ex
         st[1] += ka * ex
         st[2] += kb * ey
         st[3] += ka * ey
-        bb, ba, aa = pbb - kb * (pbb + pba), pba - kb * (pba + paa), paa - ka * (pba + paa)
+        bb, ba, aa = pbb - kb * b_sum, pba - kb * a_sum, paa - ka * a_sum
         self._pbb, self._pba, self._paa = bb, ba, aa
         if self.learning_done and t - self._estimated_t >= _ESTIMATE_EVERY_S:
             self._estimated_t = t
