@@ -9,6 +9,7 @@ before it re-applies it; the heading measurements are shown to the heading watch
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from typing import Any
 
 from ..messages import GpsEpoch, Heading
@@ -16,6 +17,7 @@ from ._generated import body_rates
 from .augmented import IASYM, IC, IK
 from .chord import Chord
 from .estimator_state import EstimatorState
+from .history import Event
 from .motion import heading_to_yaw, wrap_angle
 
 # How long the odometry's yaw rate is averaged for the antenna's sideways speed in the
@@ -82,12 +84,7 @@ class AidingMixin(EstimatorState):
         that noise in the regressor drags the yaw-rate scale towards 0 (errors in
         variables) and puts degrees into the heading. The receiver's Doppler velocity is
         itself smoothed; so is the predicted ω·l."""
-        num = den = 0.0
-        for e in self.history.events_between(t_meas - _LEVER_RATE_SPAN_S, t_meas):
-            if e.kind == "odo":
-                num += e.data[1] * e.data[2]
-                den += e.data[2]
-        return num / den if den > 0 else w
+        return _mean_odo_rate(self.history.events_between(t_meas - _LEVER_RATE_SPAN_S, t_meas), w)
 
     def _mean_yaw_rate_since(self, t_meas: float) -> float:
         """The odometry's mean yaw rate from ``t_meas`` to now (0 without samples).
@@ -98,12 +95,7 @@ class AidingMixin(EstimatorState):
         the epoch does not see. Believed to 1.6°, such a course put 9° into the heading
         and, through the turn's correlation, moved the yaw-rate scale by 40 % (rtk
         preset, seed 7005). The samples since the epoch (a GPS delay's worth) show it."""
-        num = den = 0.0
-        for e in self.history.events_after(t_meas):
-            if e.kind == "odo":
-                num += e.data[1] * e.data[2]
-                den += e.data[2]
-        return num / den if den > 0 else 0.0
+        return _mean_odo_rate(self.history.events_after(t_meas), 0.0)
 
     def _speed(self, speed: float, v: float, w: float, sigma: float) -> None:
         """The speed over ground (from Doppler: free of the position's wander) against
@@ -246,3 +238,13 @@ class AidingMixin(EstimatorState):
         ok = self._fuse_at(t, "yaw", (z, var, gate), "compass")
         if ok is not None:
             self._watch("compass", ok)
+
+
+def _mean_odo_rate(events: Iterable[Event], default: float) -> float:
+    """The odometry events' yaw rate averaged by their dt (``default`` without any)."""
+    num = den = 0.0
+    for e in events:
+        if e.kind == "odo":
+            num += e.data[1] * e.data[2]
+            den += e.data[2]
+    return num / den if den > 0 else default

@@ -62,7 +62,7 @@ from .learning import LearningMixin
 from .motion import heading_to_yaw, yaw_to_heading
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
-from .scale_regressor import ScaleRegressor, shrunk
+from .scale_regressor import ScaleRegressor, regressor_turn
 from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import GsfParams, MotionYaw
 from .yaw_only import update_yaw_only
@@ -254,7 +254,7 @@ class Estimator(
         ekf = self.ekf
         d = e.data
         if kind == "odo":
-            turn = shrunk(d[5] - ekf.s[IASYM] * d[0] / self._l2, d[6])
+            turn = regressor_turn(d[5], d[6], ekf.s[IASYM], d[0], self._l2)
             ekf.predict(d[0], d[1], d[2], d[3], d[4], turn)
             return None
         if kind == "pos":
@@ -347,7 +347,7 @@ class Estimator(
             asym = s[IASYM]
             if self._chords_live(t):
                 self.chords.on_odometry(t, *body_rates(s[IK], s[IC], asym, v, w, l2), dt)
-            ekf.predict(v, w, dt, vl, vr, shrunk(w_avg - asym * v / l2, w_var))
+            ekf.predict(v, w, dt, vl, vr, regressor_turn(w_avg, w_var, asym, v, l2))
             self.stats["odometry_integrated"] += 1
             if self.standstill.on_wheels(vl, vr, dt, l2):
                 self._standstill_turn(t)

@@ -36,13 +36,20 @@ class ScaleRegressor:
 
     def on_sample(self, w: float, dt: float, var_w: float) -> tuple[float, float]:
         """(the average, its noise variance) after the sample ``w`` (rad/s) over ``dt`` s
-        whose variance by the noise model is ``var_w`` (rad²/s²); :func:`shrunk` of the
-        average less the asymmetry's share is the turn for this step."""
+        whose variance by the noise model is ``var_w`` (rad²/s²); :func:`regressor_turn`
+        of them is the turn for this step."""
         a = dt / (_TAU_S + dt)
         m = self._mean + a * (w - self._mean)
         self._mean = m
         # The average's variance for white samples: a·var_w/(2 − a) in steady state.
         return m, a * var_w / (2.0 - a)
+
+
+def regressor_turn(w_avg: float, w_var: float, asym: float, v: float, l2: float) -> float:
+    """The turn the core takes k's Jacobian at: the average ``w_avg`` less the wheel
+    asymmetry's share ``asym``·``v``/``l2``, :func:`shrunk` by the average's noise
+    ``w_var``. One spelling for the step as it is made and as a rewind re-applies it."""
+    return shrunk(w_avg - asym * v / l2, w_var)
 
 
 def shrunk(turn: float, noise_var: float) -> float:
