@@ -102,35 +102,23 @@ class WheelHealth:
             if t - changed[0] < hold and t - changed[1] < hold:
                 self.held = None
                 return True
-            self.held = None
-            for side in (0, 1):
-                other = 1 - side
-                if (
-                    t - changed[side] >= hold
-                    and t - changed[other] < hold
-                    and abs(last[other]) >= self.min_speed_mps
-                ):
-                    self.held = side
+            self.held = self._standing(t, hold)
             if t - changed[0] < self.stuck_s and t - changed[1] < self.stuck_s:
                 return True
-            for side in (0, 1):
-                other = 1 - side
-                if (
-                    t - changed[side] >= self.stuck_s
-                    and t - changed[other] < self.stuck_s
-                    and abs(last[other]) >= self.min_speed_mps
-                ):
-                    self.bad = side
-                    self.held = None
-                    self.onsets += 1
-                    self._recovering = None
-                    reason = (
-                        f"reads {last[side]:g} m/s unchanged for {t - changed[side]:.1f} s "
-                        f"while the {SIDES[other]} wheel moves at {last[other]:.2f} m/s"
-                    )
-                    self._event(t, SIDES[side], "implausible", reason)
-                    return False
-            return True
+            side = self._standing(t, self.stuck_s)
+            if side is None:
+                return True
+            other = 1 - side
+            self.bad = side
+            self.held = None
+            self.onsets += 1
+            self._recovering = None
+            reason = (
+                f"reads {last[side]:g} m/s unchanged for {t - changed[side]:.1f} s "
+                f"while the {SIDES[other]} wheel moves at {last[other]:.2f} m/s"
+            )
+            self._event(t, SIDES[side], "implausible", reason)
+            return False
         if changed[bad] == t:  # the bad side moves again
             if self._recovering is None:
                 self._recovering = t
@@ -143,6 +131,21 @@ class WheelHealth:
             self._recovering = None
             return True
         return False
+
+    def _standing(self, t: float, limit: float) -> int | None:
+        """The side whose reading has not changed for ``limit`` s while the other's has
+        and that other moves (at most one side can be so), or None."""
+        last = self._last
+        changed = self._changed
+        for side in (0, 1):
+            other = 1 - side
+            if (
+                t - changed[side] >= limit
+                and t - changed[other] < limit
+                and abs(last[other]) >= self.min_speed_mps
+            ):
+                return side
+        return None
 
     def _event(self, t: float, side: str, state: str, reason: str) -> None:
         if len(self.events) >= 100:  # nobody drains them (a replay): keep the latest
