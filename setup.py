@@ -15,6 +15,14 @@ setup(
             libraries=["m"],  # sin, cos, exp, remainder: not every libpython pulls libm in
             optional=True,
         ),
+        # The receiver model's per-fix grid arithmetic; it falls back to numpy. No
+        # contraction into fused multiply-adds (baseline on ARM): numpy rounds each step.
+        Extension(
+            "msd700d.fusion._receiver_grid",
+            ["msd700d/fusion/_receiver_grid.c"],
+            extra_compile_args=["-O2", "-Wall", "-Wextra", "-ffp-contract=off"],
+            optional=True,
+        ),
         # The per-sample codecs ($ODOM line, pose JSON); protocol/ falls back to Python.
         Extension(
             "msd700d.protocol._fastcodec",

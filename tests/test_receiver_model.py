@@ -156,3 +156,65 @@ def test_a_wrong_heading_is_not_learnt_as_receiver_wander():
     assert not st["dead_reckoning_ok"]
     assert st["dead_reckoning_heading_error_deg"] == pytest.approx(-20.0, abs=4.0)
     assert m.value == (pytest.approx(0.3), 0.7, 30.0)
+
+
+def _grid_case(seed: int, n: int = 97) -> tuple[list[np.ndarray], dict[str, float]]:
+    """Arrays as the model holds them mid-run (nan and inf among them: a non-finite fix
+    that got this far must come out of both versions alike), and the scalars of a fix."""
+    rng = np.random.default_rng(seed)
+    st = rng.normal(0.0, 3.0, (4, n))
+    pbb, pba = rng.uniform(0.0, 5.0, n), rng.normal(0.0, 1.0, n)
+    paa = rng.uniform(0.1, 1e8, n)
+    qw, qb = rng.uniform(1e-3, 3.0, n), rng.uniform(1e-3, 3.0, n)
+    loglik = rng.normal(0.0, 50.0, n)
+    st[0, 3], pbb[5], paa[7] = math.nan, math.inf, 0.0
+    scalars = {
+        "var": float(rng.uniform(0.01, 9.0)),
+        "qa": float(rng.uniform(0.0, 0.1)),
+        "rx": float(rng.normal(0.0, 5.0)),
+        "ry": float(rng.normal(0.0, 5.0)),
+    }
+    return [st, pbb, pba, paa, qw, qb, loglik], scalars
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("first", [False, True])
+def test_the_compiled_grid_arithmetic_is_numpys_bit_for_bit(seed: int, first: bool) -> None:
+    rm = pytest.importorskip("msd700d.fusion.receiver_model")
+    fast = pytest.importorskip("msd700d.fusion._receiver_grid")
+    assert rm.grid_update is fast.grid_update  # the compiled one is in use
+    results = []
+    for predict, innovation, update in (
+        (fast.grid_predict, fast.grid_innovation, fast.grid_update),
+        (rm.grid_predict_py, rm.grid_innovation_py, rm.grid_update_py),
+    ):
+        (st, pbb, pba, paa, qw, qb, loglik), c = _grid_case(seed)
+        phi = None if first else np.exp(-np.random.default_rng(seed).uniform(0.01, 3.0, len(qb)))
+        predict(st, pbb, pba, paa, qb, phi, c["var"], c["qa"])
+        s = np.empty(len(qw))
+        innovation(s, pbb, pba, paa, qw, c["var"])
+        with np.errstate(all="ignore"):
+            log_s = None if first else np.log(s)
+            update(st, pbb, pba, paa, s, log_s, loglik, c["rx"], c["ry"], not first, 25.0)
+        results.append(np.concatenate([st.ravel(), pbb, pba, paa, s, loglik]))
+    assert results[0].tobytes() == results[1].tobytes()
+
+
+def test_the_compiled_grid_refuses_arrays_it_cannot_use() -> None:
+    fast = pytest.importorskip("msd700d.fusion._receiver_grid")
+    n = 5
+    good = [np.zeros((4, n)), np.zeros(n), np.zeros(n), np.zeros(n), np.ones(n)]
+    with pytest.raises(ValueError, match="pba"):
+        fast.grid_predict(good[0], good[1], np.zeros(n + 1), good[3], good[4], None, 1.0, 0.0)
+    with pytest.raises(TypeError, match="float64"):
+        fast.grid_predict(
+            good[0], good[1], good[2], good[3], np.ones(n, np.float32), None, 1.0, 0.0
+        )
+    with pytest.raises(ValueError, match="st"):
+        fast.grid_predict(np.zeros((3, n)), *good[1:], None, 1.0, 0.0)
+    with pytest.raises(ValueError):  # a read-only array is not written to
+        ro = np.zeros(n)
+        ro.flags.writeable = False
+        fast.grid_innovation(ro, *good[1:], 1.0)
+    with pytest.raises(TypeError):
+        fast.grid_update(*good[:4])

@@ -67,6 +67,82 @@ def _grid(center: float, step: float, lo: int, hi: int) -> np.ndarray:
     return center * step ** np.arange(lo, hi + 1, dtype=float)
 
 
+def grid_predict_py(
+    st: np.ndarray,
+    pbb: np.ndarray,
+    pba: np.ndarray,
+    paa: np.ndarray,
+    qb: np.ndarray,
+    phi: np.ndarray | None,
+    var: float,
+    qa: float,
+) -> None:
+    """Carry every hypothesis's wander ``st[0]``, ``st[2]`` and covariances over one fix
+    interval (``phi`` = exp(−dt/τ) per hypothesis, ``qa`` the offset's added variance),
+    in place; ``phi`` None: the first fix after a restart, the wander at its stationary
+    variance (``qb``·``var``)."""
+    if phi is None:
+        pbb[:] = qb * var
+        return
+    phi2 = phi * phi
+    st[0] *= phi
+    st[2] *= phi
+    pbb *= phi2
+    pbb += qb * var * (1.0 - phi2)
+    pba *= phi
+    paa += qa
+
+
+def grid_innovation_py(
+    s: np.ndarray, pbb: np.ndarray, pba: np.ndarray, paa: np.ndarray, qw: np.ndarray, var: float
+) -> None:
+    """Every hypothesis's residual variance (wander + offset + white) into ``s``."""
+    s[:] = pbb + 2.0 * pba + paa + qw * var
+
+
+def grid_update_py(
+    st: np.ndarray,
+    pbb: np.ndarray,
+    pba: np.ndarray,
+    paa: np.ndarray,
+    s: np.ndarray,
+    log_s: np.ndarray | None,
+    loglik: np.ndarray,
+    rx: float,
+    ry: float,
+    score: bool,
+    cap: float,
+) -> None:
+    """The residual (``rx``, ``ry``) scored into ``loglik`` (``log_s`` = log ``s``; each
+    NIS capped at ``cap``), unless ``score`` is false, then fused, all in place."""
+    ex = rx - st[0] - st[1]
+    ey = ry - st[2] - st[3]
+    if score:
+        nx = np.minimum(ex * ex / s, cap)
+        ny = np.minimum(ey * ey / s, cap)
+        loglik -= log_s + 0.5 * (nx + ny)
+    b_sum = pbb + pba
+    a_sum = pba + paa
+    kb = b_sum / s
+    ka = a_sum / s
+    st[0] += kb * ex
+    st[1] += ka * ex
+    st[2] += kb * ey
+    st[3] += ka * ey
+    bb, ba, aa = pbb - kb * b_sum, pba - kb * a_sum, paa - ka * a_sum
+    pbb[:], pba[:], paa[:] = bb, ba, aa
+
+
+try:  # the same in C (fusion/_receiver_grid.c), held to these bit for bit by the tests
+    from ._receiver_grid import (  # type: ignore[import-not-found]
+        grid_innovation,
+        grid_predict,
+        grid_update,
+    )
+except ImportError:  # pragma: no cover - no compiler at install
+    grid_predict, grid_innovation, grid_update = grid_predict_py, grid_innovation_py, grid_update_py
+
+
 # The check's constant matrices, built once: allocating them per fix cost more than the
 # arithmetic (it runs once a second of fixes, on 6x6 and 2x2 arrays).
 _H = np.array([[1.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 1.0, 0.0, 0.0]])
@@ -176,6 +252,8 @@ class ReceiverModel:
         self._pbb = np.zeros(n)
         self._pba = np.zeros(n)
         self._paa = np.full(n, _BIG)
+        self._s = np.empty(n)  # the innovation variances and their logs, per fix
+        self._log_s = np.empty(n)
         self._t: float | None = None
         self._estimated_t = -math.inf
         self._check = _DeadReckoningCheck()
@@ -217,7 +295,6 @@ class ReceiverModel:
         move = (0.0, 0.0) if last is None else (dr[0] - last[0], dr[1] - last[1])
         moved = math.hypot(*move)
         self._last_dr = dr
-        st, pbb, pba, paa = self._st, self._pbb, self._pba, self._paa
         prev_t = self._t
         first = prev_t is None
         if prev_t is not None:
@@ -225,17 +302,12 @@ class ReceiverModel:
             if not dt > 0:
                 return
             phi = np.exp(-dt / self._tau)
-            phi2 = phi * phi
-            st[0] *= phi
-            st[2] *= phi
-            pbb *= phi2
-            pbb += self._qb * var * (1.0 - phi2)
-            pba *= phi
-            paa += (self.drift_frac * moved) ** 2 + _FLOOR
+            qa = (self.drift_frac * moved) ** 2 + _FLOOR
+            grid_predict(self._st, self._pbb, self._pba, self._paa, self._qb, phi, var, qa)
             self._learnt_s += dt
             self._loglik *= math.exp(-dt / self.window_s)
         else:
-            pbb[:] = self._qb * var
+            grid_predict(self._st, self._pbb, self._pba, self._paa, self._qb, None, var, 0.0)
         self._check.step(
             None if prev_t is None else t - prev_t,
             move,
@@ -245,26 +317,25 @@ class ReceiverModel:
             self.drift_frac,
         )
         self._t = t
-        s = pbb + 2.0 * pba + paa + self._qw * var
-        ex = rx - st[0] - st[1]
-        ey = ry - st[2] - st[3]
-        if not first:  # the first residual after a restart only places the offset
-            nx = np.minimum(ex * ex / s, _CAP)
-            ny = np.minimum(ey * ey / s, _CAP)
-            self._loglik -= np.log(s) + 0.5 * (nx + ny)
+        s = self._s
+        grid_innovation(s, self._pbb, self._pba, self._paa, self._qw, var)
+        log_s = None if first else np.log(s, out=self._log_s)
+        # The first residual after a restart only places the offset: it is not scored.
+        grid_update(
+            self._st,
+            self._pbb,
+            self._pba,
+            self._paa,
+            s,
+            log_s,
+            self._loglik,
+            rx,
+            ry,
+            not first,
+            _CAP,
+        )
+        if not first:
             self.fixes += 1
-        # Each sum once (each is used twice below): on 729 hypotheses every numpy
-        # operation costs microseconds; the values are the same either way.
-        b_sum = pbb + pba
-        a_sum = pba + paa
-        kb = b_sum / s
-        ka = a_sum / s
-        st[0] += kb * ex
-        st[1] += ka * ex
-        st[2] += kb * ey
-        st[3] += ka * ey
-        bb, ba, aa = pbb - kb * b_sum, pba - kb * a_sum, paa - ka * a_sum
-        self._pbb, self._pba, self._paa = bb, ba, aa
         if self.learning_done and t - self._estimated_t >= _ESTIMATE_EVERY_S:
             self._estimated_t = t
             self.dr_error = (float(self._check.x[4]), float(self._check.x[5]))

@@ -1,0 +1,230 @@
+/* The receiver model's per-fix arithmetic over its grid of hypotheses, compiled.
+ *
+ * fusion.receiver_model runs one two-state Kalman filter per hypothesis (white share,
+ * wander share, wander τ) and axis on the residuals of the fixes against the dead
+ * reckoning. In numpy that is ~25 whole-array operations a fix on 729 hypotheses, each
+ * paying numpy's call overhead for a few hundred nanoseconds of arithmetic; here it is
+ * two loops. Every element is computed with the same operations in the same order as
+ * the numpy code (receiver_model.grid_predict_py / grid_update_py), so the results are
+ * the same doubles: no reduction is involved, and the exponentials and logarithms stay
+ * numpy's (the caller passes them in). The tests hold the two to each other bit for bit.
+ * Pure like the rest of fusion/: no I/O, no clock, no allocation. Built as an optional
+ * extension: without a compiler receiver_model runs its numpy versions.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+/* The arrays a call works on: writable (where it writes), C-contiguous float64, all of
+ * one length. Views are released by release(). */
+#define MAX_VIEWS 8
+
+typedef struct {
+    Py_buffer v[MAX_VIEWS];
+    int n;
+} Views;
+
+static void release(Views *vs)
+{
+    for (int i = 0; i < vs->n; i++)
+        PyBuffer_Release(&vs->v[i]);
+    vs->n = 0;
+}
+
+/* The float64 array ``o`` of ``len`` elements (``len`` < 0: any, set to its length). */
+static double *array(Views *vs, PyObject *o, Py_ssize_t *len, int writable, const char *what)
+{
+    Py_buffer *b = &vs->v[vs->n];
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(o, b, flags) < 0)
+        return NULL;
+    vs->n++;
+    if (b->itemsize != 8 || b->format == NULL || strcmp(b->format, "d") != 0) {
+        PyErr_Format(PyExc_TypeError, "%s: a float64 array expected", what);
+        return NULL;
+    }
+    Py_ssize_t n = b->len / 8;
+    if (*len < 0) {
+        *len = n;
+    } else if (n != *len) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd elements, %zd expected", what, n, *len);
+        return NULL;
+    }
+    return (double *)b->buf;
+}
+
+static int doubles(PyObject *const *args, Py_ssize_t from, Py_ssize_t count, double *out)
+{
+    for (Py_ssize_t i = 0; i < count; i++) {
+        out[i] = PyFloat_AsDouble(args[from + i]);
+        if (out[i] == -1.0 && PyErr_Occurred())
+            return -1;
+    }
+    return 0;
+}
+
+/* grid_predict(st, pbb, pba, paa, qb, phi, var, qa): the hypotheses carried over dt
+ * (phi = exp(−dt/τ) per hypothesis; qa the offset's added variance); phi None: the
+ * first fix after a restart, the wander starts at its stationary variance. */
+static PyObject *grid_predict(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 8) {
+        PyErr_Format(PyExc_TypeError, "grid_predict() takes 8 arguments (%zd given)", nargs);
+        return NULL;
+    }
+    double sc[2];
+    if (doubles(args, 6, 2, sc) < 0)
+        return NULL;
+    const double var = sc[0], qa = sc[1];
+    Views vs = {.n = 0};
+    Py_ssize_t n = -1, n4 = -1;
+    double *pbb = array(&vs, args[1], &n, 1, "pbb");
+    double *pba = pbb ? array(&vs, args[2], &n, 1, "pba") : NULL;
+    double *paa = pba ? array(&vs, args[3], &n, 1, "paa") : NULL;
+    const double *qb = paa ? array(&vs, args[4], &n, 0, "qb") : NULL;
+    double *st = qb ? array(&vs, args[0], &n4, 1, "st") : NULL;
+    if (st && n4 != 4 * n) {
+        PyErr_SetString(PyExc_ValueError, "st: 4 rows of the grid's length expected");
+        st = NULL;
+    }
+    const double *phi = NULL;
+    if (st && args[5] != Py_None)
+        phi = array(&vs, args[5], &n, 0, "phi");
+    if (!st || (args[5] != Py_None && !phi)) {
+        release(&vs);
+        return NULL;
+    }
+    if (phi == NULL) {
+        for (Py_ssize_t i = 0; i < n; i++)
+            pbb[i] = qb[i] * var;
+    } else {
+        double *bx = st, *by = st + 2 * n;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            double f = phi[i];
+            double f2 = f * f;
+            bx[i] *= f;
+            by[i] *= f;
+            pbb[i] = pbb[i] * f2 + qb[i] * var * (1.0 - f2);
+            pba[i] *= f;
+            paa[i] += qa;
+        }
+    }
+    release(&vs);
+    Py_RETURN_NONE;
+}
+
+/* grid_innovation(s, pbb, pba, paa, qw, var): each hypothesis's innovation variance
+ * into ``s``; its log is the caller's (numpy's), for grid_update. */
+static PyObject *grid_innovation(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 6) {
+        PyErr_Format(PyExc_TypeError, "grid_innovation() takes 6 arguments (%zd given)", nargs);
+        return NULL;
+    }
+    double var = PyFloat_AsDouble(args[5]);
+    if (var == -1.0 && PyErr_Occurred())
+        return NULL;
+    Views vs = {.n = 0};
+    Py_ssize_t n = -1;
+    double *s = array(&vs, args[0], &n, 1, "s");
+    const double *pbb = s ? array(&vs, args[1], &n, 0, "pbb") : NULL;
+    const double *pba = pbb ? array(&vs, args[2], &n, 0, "pba") : NULL;
+    const double *paa = pba ? array(&vs, args[3], &n, 0, "paa") : NULL;
+    const double *qw = paa ? array(&vs, args[4], &n, 0, "qw") : NULL;
+    if (!qw) {
+        release(&vs);
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < n; i++)
+        s[i] = pbb[i] + 2.0 * pba[i] + paa[i] + qw[i] * var;
+    release(&vs);
+    Py_RETURN_NONE;
+}
+
+/* grid_update(st, pbb, pba, paa, s, log_s, loglik, rx, ry, score, cap): the residual
+ * (rx, ry) scored into ``loglik`` (unless ``score`` is false: the first residual after a
+ * restart only places the offset), each NIS capped at ``cap``, then fused. */
+static PyObject *grid_update(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 11) {
+        PyErr_Format(PyExc_TypeError, "grid_update() takes 11 arguments (%zd given)", nargs);
+        return NULL;
+    }
+    double sc[2], cap;
+    if (doubles(args, 7, 2, sc) < 0 || doubles(args, 10, 1, &cap) < 0)
+        return NULL;
+    int score = PyObject_IsTrue(args[9]);
+    if (score < 0)
+        return NULL;
+    const double rx = sc[0], ry = sc[1];
+    Views vs = {.n = 0};
+    Py_ssize_t n = -1, n4 = -1;
+    double *pbb = array(&vs, args[1], &n, 1, "pbb");
+    double *pba = pbb ? array(&vs, args[2], &n, 1, "pba") : NULL;
+    double *paa = pba ? array(&vs, args[3], &n, 1, "paa") : NULL;
+    const double *s = paa ? array(&vs, args[4], &n, 0, "s") : NULL;
+    const double *log_s = s && score ? array(&vs, args[5], &n, 0, "log_s") : NULL;
+    double *loglik = log_s ? array(&vs, args[6], &n, 1, "loglik") : NULL;
+    double *st = (s && !score) || loglik ? array(&vs, args[0], &n4, 1, "st") : NULL;
+    if (st && n4 != 4 * n) {
+        PyErr_SetString(PyExc_ValueError, "st: 4 rows of the grid's length expected");
+        st = NULL;
+    }
+    if (!st) {
+        release(&vs);
+        return NULL;
+    }
+    double *bx = st, *ax = st + n, *by = st + 2 * n, *ay = st + 3 * n;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double si = s[i];
+        double ex = rx - bx[i] - ax[i];
+        double ey = ry - by[i] - ay[i];
+        if (score) {
+            /* np.minimum: a NaN stays NaN */
+            double nx = ex * ex / si, ny = ey * ey / si;
+            if (!isnan(nx) && !(nx < cap))
+                nx = cap;
+            if (!isnan(ny) && !(ny < cap))
+                ny = cap;
+            loglik[i] -= log_s[i] + 0.5 * (nx + ny);
+        }
+        double b_sum = pbb[i] + pba[i];
+        double a_sum = pba[i] + paa[i];
+        double kb = b_sum / si;
+        double ka = a_sum / si;
+        bx[i] += kb * ex;
+        ax[i] += ka * ex;
+        by[i] += kb * ey;
+        ay[i] += ka * ey;
+        pbb[i] = pbb[i] - kb * b_sum;
+        pba[i] = pba[i] - kb * a_sum;
+        paa[i] = paa[i] - ka * a_sum;
+    }
+    release(&vs);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"grid_predict", (PyCFunction)(void (*)(void))grid_predict, METH_FASTCALL,
+     "grid_predict(st, pbb, pba, paa, qb, phi, var, qa): carry the hypotheses over dt."},
+    {"grid_innovation", (PyCFunction)(void (*)(void))grid_innovation, METH_FASTCALL,
+     "grid_innovation(s, pbb, pba, paa, qw, var): the innovation variances into s."},
+    {"grid_update", (PyCFunction)(void (*)(void))grid_update, METH_FASTCALL,
+     "grid_update(st, pbb, pba, paa, s, log_s, loglik, rx, ry, score, cap): score, fuse."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_receiver_grid",
+    "The receiver model's per-fix grid arithmetic, compiled.", -1, methods,
+    NULL, NULL, NULL, NULL,
+};
+
+PyMODINIT_FUNC PyInit__receiver_grid(void)
+{
+    return PyModule_Create(&module);
+}
