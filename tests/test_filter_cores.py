@@ -36,3 +36,20 @@ def test_replay_on_both_cores_agrees(preset, tmp_path):
     assert fast.estimator["counters"] == slow.estimator["counters"]
     assert fast.estimator["counters"]["fixes_used"] > 100
     assert [p.calibrated for p in fast.poses] == [p.calibrated for p in slow.poses]
+
+
+@pytest.mark.parametrize("cls", ["CAugmentedEkf", "PyAugmentedEkf"])
+def test_the_averaged_predict_is_the_predict_at_the_regressor_turn(cls):
+    from msd700d.fusion.scale_regressor import regressor_turn
+
+    noise = augmented.AugmentedNoise(0.003, 0.005, 1e-5, 0.03, 0.1)
+    a, b = (getattr(augmented, cls)(0.6, 0.3, noise, asym_density=1e-8) for _ in range(2))
+    start = [1.0, 2.0, 0.5, 1.02, 0.98, 0.1, -0.1, 0.004]
+    for e in (a, b):
+        e.reset(start, [1.0, 1.0, 0.1, 0.01, 0.01, 1.0, 1.0, 1e-4])
+    steps = [(0.7, 0.3, 0.02, 0.55, 0.73, 0.25, 1e-3), (0.7, 0.0, 0.02, 0.7, 0.7, 0.0, 0.0)]
+    steps += [(-0.4, -0.8, 0.01, -0.16, -0.64, -0.7, 0.02)]
+    for v, w, dt, vl, vr, w_avg, w_var in steps:
+        a.predict_averaged(v, w, dt, vl, vr, w_avg, w_var)
+        b.predict(v, w, dt, vl, vr, regressor_turn(w_avg, w_var, b.s[7], v, b.l2))
+        assert a.s == b.s and a.p_flat == b.p_flat  # the same doubles

@@ -122,6 +122,21 @@ static PyObject *Core_predict(Core *self, PyObject *const *args, Py_ssize_t narg
     Py_RETURN_NONE;
 }
 
+/* predict_averaged(v, w, dt, v_left, v_right, w_avg, w_var): predict with k's Jacobian at
+ * the averaged turn (fusion.scale_regressor.regressor_turn, the asymmetry the state's
+ * now), so a step and its re-application after a late fix cost one call each. */
+static PyObject *Core_predict_averaged(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a[7];
+    if (get_doubles(args, nargs, 7, a, "predict_averaged") < 0)
+        return NULL;
+    double turn = a[5] - self->s[IASYM] * a[0] / self->l2;
+    double tt = turn * turn;
+    double d = tt + a[6];
+    predict(self, a[0], a[1], a[2], a[3], a[4], d > 0.0 ? turn * tt / d : 0.0);
+    Py_RETURN_NONE;
+}
+
 /* -- updates ------------------------------------------------------------------------ */
 
 /* The EKF update for m (1 or 2) measurements: innovation y, Jacobian H (m×N), noise R
@@ -563,6 +578,9 @@ static PyMethodDef Core_methods[] = {
     {"predict", (PyCFunction)(void (*)(void))Core_predict, METH_FASTCALL,
      "predict(v_odo, w_odo, dt, v_left, v_right[, w_reg]): one odometry step; k's "
      "Jacobian at the turn w_reg (default w_odo - asym*v_odo/l2, the exact one)."},
+    {"predict_averaged", (PyCFunction)(void (*)(void))Core_predict_averaged, METH_FASTCALL,
+     "predict_averaged(v_odo, w_odo, dt, v_left, v_right, w_avg, w_var): predict with k's "
+     "Jacobian at scale_regressor.regressor_turn of the averaged turn."},
     {"update_position", (PyCFunction)(void (*)(void))Core_update_position,
      METH_FASTCALL | METH_KEYWORDS,
      "update_position(zx, zy, r_var, gate=inf, heading_from_position=True) -> bool"},

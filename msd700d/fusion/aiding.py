@@ -181,15 +181,14 @@ class AidingMixin(EstimatorState):
         """Whether a course over ground was fused within ``course_recent_s`` before ``t``:
         it then observes the heading, and the weaker heading sources stand aside."""
         last = self._last_course_t
-        return last is not None and t - last <= self.cfg.heading_aiding.course_recent_s
+        return last is not None and t - last <= self._course_recent_s
 
     def _chords_live(self, t: float) -> bool:
         """Whether the chord tracker follows the drive: only while a chord or the yaw
         estimator could be used (no course fused for ``course_recent_s``), so a receiver
         with a course pays nothing for it. It starts afresh each time it comes on."""
-        h = self.cfg.heading_aiding
-        used = h.chord_enabled or self.motion_yaw is not None
-        live = h.enabled and used and not self._course_recent(t)
+        last = self._last_course_t
+        live = self._chords_wanted and (last is None or not t - last <= self._course_recent_s)
         if live and not self._chords_were_live:
             self.chords.clear()
         self._chords_were_live = live

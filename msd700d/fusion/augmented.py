@@ -45,6 +45,7 @@ import numpy as np
 from . import _generated as _gen
 from ._generated import IASYM, IBX, IBY, IC, IK, IX, IY, IYAW, N
 from .motion import wrap_angle
+from .scale_regressor import regressor_turn
 
 try:
     from . import _ekf7  # type: ignore[attr-defined]
@@ -237,6 +238,22 @@ class PyCore:
         if yaw > _PI or yaw <= -_PI:
             s[IYAW] = wrap_angle(yaw)
         self.s = s
+
+    def predict_averaged(
+        self,
+        v_odo: float,
+        w_odo: float,
+        dt: float,
+        v_left: float,
+        v_right: float,
+        w_avg: float,
+        w_var: float,
+    ) -> None:
+        """:meth:`predict` with k's Jacobian at the averaged turn ``w_avg`` (of noise
+        variance ``w_var``) less the asymmetry's share now: ``regressor_turn``
+        (``fusion.scale_regressor``), the step as it is made and as a rewind re-applies it."""
+        turn = regressor_turn(w_avg, w_var, self.s[IASYM], v_odo, self.l2)
+        self.predict(v_odo, w_odo, dt, v_left, v_right, turn)
 
     # -- updates ------------------------------------------------------------------------
 

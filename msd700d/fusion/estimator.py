@@ -62,7 +62,7 @@ from .learning import LearningMixin
 from .motion import heading_to_yaw, yaw_to_heading
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
-from .scale_regressor import ScaleRegressor, regressor_turn
+from .scale_regressor import ScaleRegressor
 from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import GsfParams, MotionYaw
 from .yaw_only import update_yaw_only
@@ -173,6 +173,9 @@ class Estimator(
         self.motion_yaw = (
             MotionYaw(gsf, hw.gsf_min_interval_s, cfg.gps.bias_tau_s) if hw.gsf_enabled else None
         )
+        # What _chords_live asks per odometry sample, from the (frozen) config once.
+        self._chords_wanted = h.enabled and (h.chord_enabled or self.motion_yaw is not None)
+        self._course_recent_s = h.course_recent_s
         self.heading_events = []
         self.heading_events_total = 0
         self.implied_asymmetry = None
@@ -254,8 +257,7 @@ class Estimator(
         ekf = self.ekf
         d = e.data
         if kind == "odo":
-            turn = regressor_turn(d[5], d[6], ekf.s[IASYM], d[0], self._l2)
-            ekf.predict(d[0], d[1], d[2], d[3], d[4], turn)
+            ekf.predict_averaged(*d)
             return None
         if kind == "pos":
             ok = ekf.update_position(d[0], d[1], d[2], d[3], d[4])
@@ -347,7 +349,7 @@ class Estimator(
             asym = s[IASYM]
             if self._chords_live(t):
                 self.chords.on_odometry(t, *body_rates(s[IK], s[IC], asym, v, w, l2), dt)
-            ekf.predict(v, w, dt, vl, vr, regressor_turn(w_avg, w_var, asym, v, l2))
+            ekf.predict_averaged(v, w, dt, vl, vr, w_avg, w_var)
             self.stats["odometry_integrated"] += 1
             if self.standstill.on_wheels(vl, vr, dt, l2):
                 self._standstill_turn(t)

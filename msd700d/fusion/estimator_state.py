@@ -72,6 +72,8 @@ class EstimatorState:
     _last_course_t: float | None
     chords: ChordTracker
     _chords_were_live: bool
+    _chords_wanted: bool  # heading aiding on, and chords or the yaw estimator to feed
+    _course_recent_s: float
     watch: HeadingWatch
     motion_yaw: MotionYaw | None
     heading_events: list[str]  # the latest few, for status and the log
