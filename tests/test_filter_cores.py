@@ -53,3 +53,14 @@ def test_the_averaged_predict_is_the_predict_at_the_regressor_turn(cls):
         a.predict_averaged(v, w, dt, vl, vr, w_avg, w_var)
         b.predict(v, w, dt, vl, vr, regressor_turn(w_avg, w_var, b.s[7], v, b.l2))
         assert a.s == b.s and a.p_flat == b.p_flat  # the same doubles
+
+
+@pytest.mark.parametrize("cls", ["CAugmentedEkf", "PyAugmentedEkf"])
+def test_the_cores_yaw_rate_variance_is_the_generated_one(cls):
+    from msd700d.fusion._generated import wheel_yaw_rate_var
+
+    noise = augmented.AugmentedNoise(0.003, 0.005, 1e-5, 0.03, 0.1)
+    e = getattr(augmented, cls)(0.6, 0.3, noise)
+    for vl, vr, dt in [(0.5, 0.7, 0.02), (-1.2, 0.0, 0.01), (0.0, 0.0, 1e-6), (3.0, -3.0, 0.5)]:
+        want = wheel_yaw_rate_var(vl, vr, dt, 0.6, 0.003, 0.005, 1e-5, 0.03)
+        assert e.yaw_rate_var(vl, vr, dt) == want

@@ -569,6 +569,16 @@ def generate_c() -> str:
             wexprs,
         )
     )
+    # var_w alone, as _generated.wheel_yaw_rate_var: the estimator's scale regressor
+    # needs it for every odometry sample, before the predict.
+    parts.append(
+        c_plain(
+            "ekf_wheel_yaw_rate_var",
+            "out[0] = var_w of the odometry over a step of dt (wheel_input_covariance's third).",
+            wargs,
+            [wexprs[2]],
+        )
+    )
     dargs, dexprs = document_noise()
     parts.append(
         c_plain(

@@ -137,6 +137,19 @@ static PyObject *Core_predict_averaged(Core *self, PyObject *const *args, Py_ssi
     Py_RETURN_NONE;
 }
 
+/* yaw_rate_var(v_left, v_right, dt): the odometry's yaw-rate variance over the step by the
+ * noise set in use (the scale regressor's, before the predict). */
+static PyObject *Core_yaw_rate_var(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a[3], out[1];
+    if (get_doubles(args, nargs, 3, a, "yaw_rate_var") < 0)
+        return NULL;
+    ekf_wheel_yaw_rate_var(a[0], a[1], a[2], self->l2, self->wheel_sigma_mps,
+                           self->wheel_sigma_frac, self->yaw_rate_density, self->yaw_rate_frac,
+                           out);
+    return PyFloat_FromDouble(out[0]);
+}
+
 /* -- updates ------------------------------------------------------------------------ */
 
 /* The EKF update for m (1 or 2) measurements: innovation y, Jacobian H (m×N), noise R
@@ -581,6 +594,8 @@ static PyMethodDef Core_methods[] = {
     {"predict_averaged", (PyCFunction)(void (*)(void))Core_predict_averaged, METH_FASTCALL,
      "predict_averaged(v_odo, w_odo, dt, v_left, v_right, w_avg, w_var): predict with k's "
      "Jacobian at scale_regressor.regressor_turn of the averaged turn."},
+    {"yaw_rate_var", (PyCFunction)(void (*)(void))Core_yaw_rate_var, METH_FASTCALL,
+     "yaw_rate_var(v_left, v_right, dt): var_w of the step by the noise set in use."},
     {"update_position", (PyCFunction)(void (*)(void))Core_update_position,
      METH_FASTCALL | METH_KEYWORDS,
      "update_position(zx, zy, r_var, gate=inf, heading_from_position=True) -> bool"},

@@ -225,6 +225,14 @@ static inline void ekf_wheel_input_covariance(double v_left, double v_right, dou
     out[2] = m0*(yaw_rate_density + m4*(yaw_rate_frac*yaw_rate_frac)*((v_right - v_left)*(v_right - v_left))) + m4*(m1 + m3);
 }
 
+/* out[0] = var_w of the odometry over a step of dt (wheel_input_covariance's third). */
+static inline void ekf_wheel_yaw_rate_var(double v_left, double v_right, double dt, double l2, double sigma_floor, double sigma_frac, double yaw_rate_density, double yaw_rate_frac, double *out)
+{
+    const double m0 = 1.0/(dt);
+    const double m1 = 1.0/(l2*l2);
+    out[0] = m0*(yaw_rate_density + m1*(yaw_rate_frac*yaw_rate_frac)*((v_right - v_left)*(v_right - v_left))) + m1*(m0*((sigma_floor + sigma_frac*fabs(v_left))*(sigma_floor + sigma_frac*fabs(v_left))) + m0*((sigma_floor + sigma_frac*fabs(v_right))*(sigma_floor + sigma_frac*fabs(v_right))));
+}
+
 /* out = the document's Q diagonal on (x, y, yaw). */
 static inline void ekf_document_noise(double sigma, double l2, double dt, double *out)
 {

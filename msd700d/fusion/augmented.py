@@ -239,6 +239,12 @@ class PyCore:
             s[IYAW] = wrap_angle(yaw)
         self.s = s
 
+    def yaw_rate_var(self, v_left: float, v_right: float, dt: float) -> float:
+        """The odometry's yaw-rate variance over a step of ``dt`` (rad²/s², dt > 0) by the
+        noise set in use (``wheel_yaw_rate_var``)."""
+        n = self._noise
+        return _gen.wheel_yaw_rate_var(v_left, v_right, dt, self.l2, n[0], n[1], n[2], n[3])
+
     def predict_averaged(
         self,
         v_odo: float,

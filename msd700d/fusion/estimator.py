@@ -30,7 +30,7 @@ from typing import Any
 
 from ..config import Config, NoiseConfig
 from ..messages import Command, GpsEpoch, GpsFix, Heading, Message, Pose, WheelSpeeds
-from ._generated import body_rates, wheel_yaw_rate_var
+from ._generated import body_rates
 from .aiding import AidingMixin
 from .augmented import (
     C_RANGE,
@@ -329,19 +329,8 @@ class Estimator(
                     w *= bp[2]
             ekf = self.ekf
             l2 = self._l2
-            n = ekf.noise
             # var_w alone (not the whole input covariance: the core makes its own).
-            var_w = wheel_yaw_rate_var(
-                vl,
-                vr,
-                dt,
-                l2,
-                n.wheel_sigma_mps,
-                n.wheel_sigma_frac,
-                n.yaw_rate_density,
-                n.yaw_rate_frac,
-            )
-            w_avg, w_var = self.scale_regressor.on_sample(w, dt, var_w)
+            w_avg, w_var = self.scale_regressor.on_sample(w, dt, ekf.yaw_rate_var(vl, vr, dt))
             self.history.append(ekf, t, "odo", (v, w, dt, vl, vr, w_avg, w_var))
             # One copy of the state for both readers (``s`` copies all the states);
             # nothing changes the filter between here and the predict.
