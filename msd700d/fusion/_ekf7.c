@@ -124,17 +124,19 @@ static PyObject *Core_predict(Core *self, PyObject *const *args, Py_ssize_t narg
 
 /* predict_averaged(v, w, dt, v_left, v_right, w_avg, w_var): predict with k's Jacobian at
  * the averaged turn (fusion.scale_regressor.regressor_turn, the asymmetry the state's
- * now), so a step and its re-application after a late fix cost one call each. */
+ * now), so a step and its re-application after a late fix cost one call each. Returns
+ * the step's odometry turn by the state before it, k·(ω − asym·v/L2)·dt (body_rates). */
 static PyObject *Core_predict_averaged(Core *self, PyObject *const *args, Py_ssize_t nargs)
 {
     double a[7];
     if (get_doubles(args, nargs, 7, a, "predict_averaged") < 0)
         return NULL;
+    double step_turn = self->s[IK] * (a[1] - self->s[IASYM] * a[0] / self->l2) * a[2];
     double turn = a[5] - self->s[IASYM] * a[0] / self->l2;
     double tt = turn * turn;
     double d = tt + a[6];
     predict(self, a[0], a[1], a[2], a[3], a[4], d > 0.0 ? turn * tt / d : 0.0);
-    Py_RETURN_NONE;
+    return PyFloat_FromDouble(step_turn);
 }
 
 /* yaw_rate_var(v_left, v_right, dt): the odometry's yaw-rate variance over the step by the

@@ -136,13 +136,9 @@ class AidingMixin(EstimatorState):
         # and a yaw correction fused now instead of then moves the position by
         # (speed × period × correction), ~3 cm for a 2° correction at 1 m/s.
         turn = 0.0  # predicted by the odometry alone, not by updates since then
-        snap = self.ekf.snapshot_value
-        l2 = self._l2
         for e in self.history.events_after(t_meas):
             if e.kind == "odo":
-                ev, ew, edt = e.data[:3]
-                s = e.snapshot
-                turn += body_rates(snap(s, IK), 1.0, snap(s, IASYM), ev, ew, l2)[1] * edt
+                turn += e.turn  # k·(ω − asym·v/L2)·dt by the state before the step
         z = wrap_angle(heading_to_yaw(course_deg) + turn)
         if w != 0.0 and self.cfg.robot.gps_offset_m:
             z, w = self._course_at_axle(z, v, w)

@@ -254,12 +254,18 @@ class PyCore:
         v_right: float,
         w_avg: float,
         w_var: float,
-    ) -> None:
+    ) -> float:
         """:meth:`predict` with k's Jacobian at the averaged turn ``w_avg`` (of noise
         variance ``w_var``) less the asymmetry's share now: ``regressor_turn``
-        (``fusion.scale_regressor``), the step as it is made and as a rewind re-applies it."""
-        turn = regressor_turn(w_avg, w_var, self.s[IASYM], v_odo, self.l2)
-        self.predict(v_odo, w_odo, dt, v_left, v_right, turn)
+        (``fusion.scale_regressor``), the step as it is made and as a rewind re-applies it.
+        Returns the step's odometry turn by the state before it, k·(ω − asym·v/L2)·dt."""
+        s = self.s
+        l2 = self.l2
+        step_turn = _gen.body_rates(s[IK], 1.0, s[IASYM], v_odo, w_odo, l2)[1] * dt
+        self.predict(
+            v_odo, w_odo, dt, v_left, v_right, regressor_turn(w_avg, w_var, s[IASYM], v_odo, l2)
+        )
+        return step_turn
 
     # -- updates ------------------------------------------------------------------------
 

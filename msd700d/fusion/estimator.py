@@ -257,7 +257,7 @@ class Estimator(
         ekf = self.ekf
         d = e.data
         if kind == "odo":
-            ekf.predict_averaged(*d)
+            e.turn = ekf.predict_averaged(*d)
             return None
         if kind == "pos":
             ok = ekf.update_position(d[0], d[1], d[2], d[3], d[4])
@@ -331,14 +331,14 @@ class Estimator(
             l2 = self._l2
             # var_w alone (not the whole input covariance: the core makes its own).
             w_avg, w_var = self.scale_regressor.on_sample(w, dt, ekf.yaw_rate_var(vl, vr, dt))
-            self.history.append(ekf, t, "odo", (v, w, dt, vl, vr, w_avg, w_var))
+            step = self.history.append(ekf, t, "odo", (v, w, dt, vl, vr, w_avg, w_var))
             # One copy of the state for both readers (``s`` copies all the states);
             # nothing changes the filter between here and the predict.
             s = ekf.s
             asym = s[IASYM]
             if self._chords_live(t):
                 self.chords.on_odometry(t, *body_rates(s[IK], s[IC], asym, v, w, l2), dt)
-            ekf.predict_averaged(v, w, dt, vl, vr, w_avg, w_var)
+            step.turn = ekf.predict_averaged(v, w, dt, vl, vr, w_avg, w_var)
             self.stats["odometry_integrated"] += 1
             if self.standstill.on_wheels(vl, vr, dt, l2):
                 self._standstill_turn(t)

@@ -23,12 +23,15 @@ from .augmented import PyAugmentedEkf as Filter  # the static type of either cor
 class Event:
     """One filter input: its time, its kind (the caller's apply reads it), its data and
     the filter state before it (``copy_state``; rewritten when an earlier event is
-    inserted, since what follows is re-applied on top)."""
+    inserted, since what follows is re-applied on top). ``turn``: what the caller keeps
+    of its application (an odometry step's turn by that state, which the course carries
+    forward), set again whenever the event is re-applied."""
 
     t: float
     kind: str
     data: Any
     snapshot: Any
+    turn: float = 0.0
 
 
 class History:
@@ -50,12 +53,13 @@ class History:
     def oldest(self) -> float | None:
         return self._times[0] if self._times else None
 
-    def append(self, ekf: Filter, t: float, kind: str, data: Any) -> None:
+    def append(self, ekf: Filter, t: float, kind: str, data: Any) -> Event:
         """Record an event applied now (the caller applies it after this call)."""
         times = self._times
         if times and t < times[-1]:
             t = times[-1]  # keep the list sorted even if a clock steps back
-        self._events.append(Event(t, kind, data, ekf.copy_state()))
+        e = Event(t, kind, data, ekf.copy_state())
+        self._events.append(e)
         times.append(t)
         cut = t - self.span_s
         if times[0] < cut:
@@ -63,6 +67,7 @@ class History:
             n = 1 if times[1] >= cut else bisect_right(times, cut)
             del self._events[:n]
             del times[:n]
+        return e
 
     def event_before(self, t: float, kind: str) -> Event | None:
         """The latest event of ``kind`` at or before ``t``."""
