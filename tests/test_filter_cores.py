@@ -40,6 +40,7 @@ def test_replay_on_both_cores_agrees(preset, tmp_path):
 
 @pytest.mark.parametrize("cls", ["CAugmentedEkf", "PyAugmentedEkf"])
 def test_the_averaged_predict_is_the_predict_at_the_regressor_turn(cls):
+    from msd700d.fusion._generated import body_rates
     from msd700d.fusion.scale_regressor import regressor_turn
 
     noise = augmented.AugmentedNoise(0.003, 0.005, 1e-5, 0.03, 0.1)
@@ -50,7 +51,9 @@ def test_the_averaged_predict_is_the_predict_at_the_regressor_turn(cls):
     steps = [(0.7, 0.3, 0.02, 0.55, 0.73, 0.25, 1e-3), (0.7, 0.0, 0.02, 0.7, 0.7, 0.0, 0.0)]
     steps += [(-0.4, -0.8, 0.01, -0.16, -0.64, -0.7, 0.02)]
     for v, w, dt, vl, vr, w_avg, w_var in steps:
-        a.predict_averaged(v, w, dt, vl, vr, w_avg, w_var)
+        k, asym = a.s[3], a.s[7]
+        turn = a.predict_averaged(v, w, dt, vl, vr, w_avg, w_var)
+        assert turn == body_rates(k, 1.0, asym, v, w, a.l2)[1] * dt  # by the state before
         b.predict(v, w, dt, vl, vr, regressor_turn(w_avg, w_var, b.s[7], v, b.l2))
         assert a.s == b.s and a.p_flat == b.p_flat  # the same doubles
 
