@@ -332,12 +332,9 @@ class Estimator(
             # var_w alone (not the whole input covariance: the core makes its own).
             w_avg, w_var = self.scale_regressor.on_sample(w, dt, ekf.yaw_rate_var(vl, vr, dt))
             step = self.history.append(ekf, t, "odo", (v, w, dt, vl, vr, w_avg, w_var))
-            # One copy of the state for both readers (``s`` copies all the states);
-            # nothing changes the filter between here and the predict.
-            s = ekf.s
-            asym = s[IASYM]
-            if self._chords_live(t):
-                self.chords.on_odometry(t, *body_rates(s[IK], s[IC], asym, v, w, l2), dt)
+            if self._chords_live(t):  # the state copied (``s``) only for them
+                s = ekf.s
+                self.chords.on_odometry(t, *body_rates(s[IK], s[IC], s[IASYM], v, w, l2), dt)
             step.turn = ekf.predict_averaged(v, w, dt, vl, vr, w_avg, w_var)
             self.stats["odometry_integrated"] += 1
             if self.standstill.on_wheels(vl, vr, dt, l2):
