@@ -523,9 +523,20 @@ static int Core_set_c_range(Core *self, PyObject *v, void *c) { (void)c; return 
 static PyObject *Core_cov3(Core *self, PyObject *unused)
 {
     (void)unused;
+    /* Once per pose: the tuple filled directly, not through Py_BuildValue's format. */
     const double *p = self->p;
-    return Py_BuildValue("(ddddddddd)", p[0], p[1], p[2], p[N], p[N + 1], p[N + 2], p[2 * N],
-                         p[2 * N + 1], p[2 * N + 2]);
+    PyObject *t = PyTuple_New(9);
+    if (!t)
+        return NULL;
+    for (int i = 0; i < 9; i++) {
+        PyObject *f = PyFloat_FromDouble(p[(i / 3) * N + i % 3]);
+        if (!f) {
+            Py_DECREF(t);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(t, i, f);
+    }
+    return t;
 }
 
 /* A snapshot is the raw state and covariance as bytes: cheap to take per odometry
