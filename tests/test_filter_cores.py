@@ -67,3 +67,46 @@ def test_the_cores_yaw_rate_variance_is_the_generated_one(cls):
     for vl, vr, dt in [(0.5, 0.7, 0.02), (-1.2, 0.0, 0.01), (0.0, 0.0, 1e-6), (3.0, -3.0, 0.5)]:
         want = wheel_yaw_rate_var(vl, vr, dt, 0.6, 0.003, 0.005, 1e-5, 0.03)
         assert e.yaw_rate_var(vl, vr, dt) == want
+
+
+@pytest.mark.parametrize("cls", ["CAugmentedEkf", "PyAugmentedEkf"])
+def test_reapply_is_each_event_applied_in_turn(cls):
+    from msd700d.fusion.history import Event
+
+    noise = augmented.AugmentedNoise(0.003, 0.005, 1e-5, 0.03, 0.1)
+    a, b = (getattr(augmented, cls)(0.6, 0.3, noise, asym_density=1e-8) for _ in range(2))
+    for e in (a, b):
+        e.reset([1.0, 2.0, 0.5, 1.02, 0.98, 0.1, -0.1, 0.004], [1.0] * 3 + [0.01] * 5)
+
+    def events():
+        odo = (0.7, 0.3, 0.02, 0.55, 0.73, 0.25, 1e-3)
+        out = [Event(0.02 * i, "odo", odo, None) for i in range(5)]
+        out.insert(2, Event(0.03, "pos", (1.5, 2.2, 1.0), None))
+        return out
+
+    def apply(core):
+        def fn(e, first):
+            assert first is False
+            if e.kind == "odo":
+                e.turn = core.predict_averaged(*e.data)
+            else:
+                core.update_position(*e.data)
+
+        return fn
+
+    fast, slow = events(), events()
+    a.reapply(fast, apply(a))
+    for e in slow:
+        e.snapshot = b.copy_state()
+        apply(b)(e, False)
+    assert a.s == b.s and a.p_flat == b.p_flat
+    assert [(e.snapshot, e.turn) for e in fast] == [(e.snapshot, e.turn) for e in slow]
+    assert fast[0].turn != 0.0 and fast[2].turn == 0.0
+    with pytest.raises(TypeError):
+        a.reapply([Event(0.0, "odo", (1.0, 2.0), None)], apply(a))  # not seven numbers
+    with pytest.raises(ZeroDivisionError):  # what apply raises comes through
+
+        def broken(e, first):
+            raise ZeroDivisionError
+
+        a.reapply([Event(0.0, "pos", (1.0, 2.0, 1.0), None)], broken)

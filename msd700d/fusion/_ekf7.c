@@ -126,17 +126,74 @@ static PyObject *Core_predict(Core *self, PyObject *const *args, Py_ssize_t narg
  * the averaged turn (fusion.scale_regressor.regressor_turn, the asymmetry the state's
  * now), so a step and its re-application after a late fix cost one call each. Returns
  * the step's odometry turn by the state before it, k·(ω − asym·v/L2)·dt (body_rates). */
-static PyObject *Core_predict_averaged(Core *self, PyObject *const *args, Py_ssize_t nargs)
+static double predict_averaged(Core *self, const double *a)
 {
-    double a[7];
-    if (get_doubles(args, nargs, 7, a, "predict_averaged") < 0)
-        return NULL;
     double step_turn = self->s[IK] * (a[1] - self->s[IASYM] * a[0] / self->l2) * a[2];
     double turn = a[5] - self->s[IASYM] * a[0] / self->l2;
     double tt = turn * turn;
     double d = tt + a[6];
     predict(self, a[0], a[1], a[2], a[3], a[4], d > 0.0 ? turn * tt / d : 0.0);
-    return PyFloat_FromDouble(step_turn);
+    return step_turn;
+}
+
+static PyObject *Core_predict_averaged(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a[7];
+    if (get_doubles(args, nargs, 7, a, "predict_averaged") < 0)
+        return NULL;
+    return PyFloat_FromDouble(predict_averaged(self, a));
+}
+
+static PyObject *Core_copy_state(Core *self, PyObject *unused);
+
+/* The attribute names reapply reads and writes, interned once. */
+static PyObject *str_kind, *str_data, *str_snapshot, *str_turn, *str_odo;
+
+/* reapply(events, apply): the history's events (fusion.history.Event, oldest first)
+ * applied again on top of the state, each with a fresh snapshot first, as
+ * History.insert does after a late measurement. An odometry step (kind "odo", data
+ * predict_averaged's seven arguments) is predicted here and its turn kept; any other
+ * event goes through apply(event, False). One call for the tens of steps a late fix
+ * re-applies, instead of three Python calls each. */
+static PyObject *Core_reapply(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 2 || !PyList_Check(args[0])) {
+        PyErr_SetString(PyExc_TypeError, "reapply(events: list, apply) expected");
+        return NULL;
+    }
+    PyObject *events = args[0], *apply = args[1];
+    for (Py_ssize_t i = 0; i < PyList_GET_SIZE(events); i++) {
+        PyObject *e = PyList_GET_ITEM(events, i);
+        Py_INCREF(e); /* apply may run anything */
+        PyObject *snap = Core_copy_state(self, NULL);
+        int bad = !snap || PyObject_SetAttr(e, str_snapshot, snap) < 0;
+        Py_XDECREF(snap);
+        PyObject *kind = bad ? NULL : PyObject_GetAttr(e, str_kind);
+        bad = bad || !kind;
+        int odo = !bad && PyUnicode_Check(kind) && PyUnicode_Compare(kind, str_odo) == 0;
+        Py_XDECREF(kind);
+        if (!bad && odo) {
+            PyObject *data = PyObject_GetAttr(e, str_data);
+            double a[7];
+            bad = !data || !PyTuple_Check(data) ||
+                  get_doubles(&PyTuple_GET_ITEM(data, 0), PyTuple_GET_SIZE(data), 7, a,
+                              "an odometry event's data") < 0;
+            if (data && !PyTuple_Check(data))
+                PyErr_SetString(PyExc_TypeError, "an odometry event's data is a tuple");
+            Py_XDECREF(data);
+            PyObject *turn = bad ? NULL : PyFloat_FromDouble(predict_averaged(self, a));
+            bad = bad || !turn || PyObject_SetAttr(e, str_turn, turn) < 0;
+            Py_XDECREF(turn);
+        } else if (!bad) {
+            PyObject *r = PyObject_CallFunctionObjArgs(apply, e, Py_False, NULL);
+            bad = !r;
+            Py_XDECREF(r);
+        }
+        Py_DECREF(e);
+        if (bad)
+            return NULL;
+    }
+    Py_RETURN_NONE;
 }
 
 /* yaw_rate_var(v_left, v_right, dt): the odometry's yaw-rate variance over the step by the
@@ -607,6 +664,8 @@ static PyMethodDef Core_methods[] = {
     {"predict_averaged", (PyCFunction)(void (*)(void))Core_predict_averaged, METH_FASTCALL,
      "predict_averaged(v_odo, w_odo, dt, v_left, v_right, w_avg, w_var): predict with k's "
      "Jacobian at scale_regressor.regressor_turn of the averaged turn."},
+    {"reapply", (PyCFunction)(void (*)(void))Core_reapply, METH_FASTCALL,
+     "reapply(events, apply): history events applied again, each with a fresh snapshot."},
     {"yaw_rate_var", (PyCFunction)(void (*)(void))Core_yaw_rate_var, METH_FASTCALL,
      "yaw_rate_var(v_left, v_right, dt): var_w of the step by the noise set in use."},
     {"update_position", (PyCFunction)(void (*)(void))Core_update_position,
@@ -682,6 +741,12 @@ static struct PyModuleDef module = {
 
 PyMODINIT_FUNC PyInit__ekf7(void)
 {
+    if (!(str_kind = PyUnicode_InternFromString("kind")) ||
+        !(str_data = PyUnicode_InternFromString("data")) ||
+        !(str_snapshot = PyUnicode_InternFromString("snapshot")) ||
+        !(str_turn = PyUnicode_InternFromString("turn")) ||
+        !(str_odo = PyUnicode_InternFromString("odo")))
+        return NULL;
     if (PyType_Ready(&CoreType) < 0)
         return NULL;
     PyObject *m = PyModule_Create(&module);

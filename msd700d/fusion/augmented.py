@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -238,6 +238,18 @@ class PyCore:
         if yaw > _PI or yaw <= -_PI:
             s[IYAW] = wrap_angle(yaw)
         self.s = s
+
+    def reapply(self, events: list[Any], apply: Callable[[Any, bool], Any]) -> None:
+        """The history's events (``fusion.history.Event``, oldest first) applied again on
+        top of the state, each with a fresh snapshot first: an odometry step (kind
+        ``"odo"``, data :meth:`predict_averaged`'s arguments) here, with its turn kept,
+        any other through ``apply(event, False)``."""
+        for e in events:
+            e.snapshot = self.copy_state()
+            if e.kind == "odo":
+                e.turn = self.predict_averaged(*e.data)
+            else:
+                apply(e, False)
 
     def yaw_rate_var(self, v_left: float, v_right: float, dt: float) -> float:
         """The odometry's yaw-rate variance over a step of ``dt`` (rad²/s², dt > 0) by the

@@ -99,8 +99,10 @@ class History:
         """Fuse an event at time ``t`` in the past (or now) and re-apply what followed.
 
         ``apply(event, first)`` applies one event to ``ekf``; ``first`` is True only for
-        the new event, whose result is returned. Returns None without applying anything
-        when ``t`` is older than the history (the caller counts it).
+        the new event, whose result is returned. The events after it are re-applied by
+        ``ekf.reapply``, which predicts odometry events (kind ``"odo"``) itself. Returns
+        None without applying anything when ``t`` is older than the history (the caller
+        counts it).
         """
         times = self._times
         i = bisect_right(times, t)
@@ -116,8 +118,7 @@ class History:
         events.insert(i, new)
         times.insert(i, t)
         result: bool | None = apply(new, True)
-        copy = ekf.copy_state  # bound once: a fix re-applies tens of events
-        for e in events[i + 1 :]:
-            e.snapshot = copy()
-            apply(e, False)
+        # What followed, each with a fresh snapshot (the core steps the odometry itself,
+        # ``apply`` the rest): a late fix re-applies tens of events.
+        ekf.reapply(events[i + 1 :], apply)
         return result
