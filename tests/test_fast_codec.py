@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from msd700d.messages import Pose
-from msd700d.protocol import odom, pose_json
+from msd700d.protocol import checksum, odom, pose_json
 from msd700d.protocol.checksum import xor_checksum
 from msd700d.protocol.odom import encode_odom
 from msd700d.recording import rawlog
@@ -26,6 +26,15 @@ fast = pytest.importorskip("msd700d.protocol._fastcodec")
 def test_the_codecs_in_use_are_the_compiled_ones() -> None:
     assert odom.canonical_odom is fast.canonical_odom
     assert pose_json.encode_pose is fast.encode_pose
+    assert checksum.xor_checksum is fast.xor_checksum
+
+
+@settings(max_examples=500, deadline=None)
+@given(data=st.binary(max_size=300))
+def test_xor_checksum_matches_python(data: bytes) -> None:
+    want = checksum.xor_checksum_py(data)
+    assert fast.xor_checksum(data) == want
+    assert fast.xor_checksum(bytearray(data)) == fast.xor_checksum(memoryview(data)) == want
 
 
 def _with_checksum(body: bytes) -> bytes:

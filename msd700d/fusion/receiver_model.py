@@ -134,11 +134,7 @@ def grid_update_py(
 
 
 try:  # the same in C (fusion/_receiver_grid.c), held to these bit for bit by the tests
-    from ._receiver_grid import (  # type: ignore[import-not-found]
-        grid_innovation,
-        grid_predict,
-        grid_update,
-    )
+    from ._receiver_grid import grid_innovation, grid_predict, grid_update
 except ImportError:  # pragma: no cover - no compiler at install
     grid_predict, grid_innovation, grid_update = grid_predict_py, grid_innovation_py, grid_update_py
 

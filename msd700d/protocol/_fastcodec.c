@@ -492,7 +492,25 @@ static PyObject *encode_pose(PyObject *module, PyObject *const *args, Py_ssize_t
     return PyBytes_FromStringAndSize(o.buf, o.len);
 }
 
+/* The NMEA XOR checksum of a bytes-like object (checksum.xor_checksum_py): every GPS
+ * line's, where the Python version folds a big integer. */
+static PyObject *xor_checksum(PyObject *self, PyObject *arg)
+{
+    (void)self;
+    Py_buffer b;
+    if (PyObject_GetBuffer(arg, &b, PyBUF_SIMPLE) < 0)
+        return NULL;
+    const unsigned char *p = b.buf;
+    unsigned x = 0;
+    for (Py_ssize_t i = 0; i < b.len; i++)
+        x ^= p[i];
+    PyBuffer_Release(&b);
+    return PyLong_FromUnsignedLong(x);
+}
+
 static PyMethodDef methods[] = {
+    {"xor_checksum", (PyCFunction)xor_checksum, METH_O,
+     "XOR of all bytes of a bytes-like object (the NMEA checksum)."},
     {"canonical_odom", (PyCFunction)canonical_odom, METH_O,
      "(t_ms, v_left, v_right) of a canonical $ODOM line with a right checksum, else None."},
     {"odo_log_line", (PyCFunction)odo_log_line, METH_O,

@@ -10,7 +10,7 @@ _M32 = (1 << 32) - 1
 _M1024 = (1 << 1024) - 1
 
 
-def xor_checksum(data: bytes) -> int:
+def xor_checksum_py(data: bytes) -> int:
     """XOR of all bytes, by folding them as one big integer: about 1.3x faster than a
     per-byte loop and 1.7x faster than ``functools.reduce`` for an 80-byte sentence."""
     x = int.from_bytes(data, "little")
@@ -23,3 +23,9 @@ def xor_checksum(data: bytes) -> int:
     x = (x >> 32) ^ (x & _M32)
     x = (x >> 16) ^ (x & 0xFFFF)
     return (x >> 8) ^ (x & 0xFF)
+
+
+try:  # the same in C (protocol/_fastcodec.c), held to this one by the tests
+    from ._fastcodec import xor_checksum as xor_checksum
+except ImportError:  # pragma: no cover - the build without a compiler
+    xor_checksum = xor_checksum_py
