@@ -218,3 +218,5 @@ def test_the_compiled_grid_refuses_arrays_it_cannot_use() -> None:
         fast.grid_innovation(ro, *good[1:], 1.0)
     with pytest.raises(TypeError):
         fast.grid_update(*good[:4])
+    with pytest.raises(TypeError, match="log_s"):  # scoring needs the logs
+        fast.grid_update(*good[:4], np.ones(n), None, np.zeros(n), 0.0, 0.0, True, 25.0)

@@ -64,38 +64,57 @@ static int doubles(PyObject *const *args, Py_ssize_t from, Py_ssize_t count, dou
     return 0;
 }
 
+/* The arrays among ``args`` by ``spec``, one letter each: 'w' a writable array of the
+ * grid's length, 'r' a read-only one, 'o' the same or None (out NULL), 's' the writable
+ * 4-row state (bx, ax, by, ay). The grid's length into ``n``; 0, or -1 with the error set
+ * (the views taken so far are in ``vs`` for release()). */
+static int grid_arrays(Views *vs, PyObject *const *args, const char *spec,
+                       const char *const *names, double **out, Py_ssize_t *n)
+{
+    Py_ssize_t n_st = -1;
+    *n = -1;
+    for (int i = 0; spec[i]; i++) {
+        char c = spec[i];
+        out[i] = NULL;
+        if (c == 'o' && args[i] == Py_None)
+            continue;
+        out[i] = array(vs, args[i], c == 's' ? &n_st : n, c == 'w' || c == 's', names[i]);
+        if (!out[i])
+            return -1;
+    }
+    if (n_st >= 0 && n_st != 4 * *n) {
+        PyErr_SetString(PyExc_ValueError, "st: 4 rows of the grid's length expected");
+        return -1;
+    }
+    return 0;
+}
+
+static int check_nargs(Py_ssize_t nargs, Py_ssize_t want, const char *name)
+{
+    if (nargs == want)
+        return 0;
+    PyErr_Format(PyExc_TypeError, "%s() takes %zd arguments (%zd given)", name, want, nargs);
+    return -1;
+}
+
 /* grid_predict(st, pbb, pba, paa, qb, phi, var, qa): the hypotheses carried over dt
  * (phi = exp(−dt/τ) per hypothesis; qa the offset's added variance); phi None: the
  * first fix after a restart, the wander starts at its stationary variance. */
 static PyObject *grid_predict(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 8) {
-        PyErr_Format(PyExc_TypeError, "grid_predict() takes 8 arguments (%zd given)", nargs);
-        return NULL;
-    }
-    double sc[2];
-    if (doubles(args, 6, 2, sc) < 0)
-        return NULL;
-    const double var = sc[0], qa = sc[1];
+    static const char *const names[] = {"st", "pbb", "pba", "paa", "qb", "phi"};
+    double sc[2], *a[6];
+    Py_ssize_t n;
     Views vs = {.n = 0};
-    Py_ssize_t n = -1, n4 = -1;
-    double *pbb = array(&vs, args[1], &n, 1, "pbb");
-    double *pba = pbb ? array(&vs, args[2], &n, 1, "pba") : NULL;
-    double *paa = pba ? array(&vs, args[3], &n, 1, "paa") : NULL;
-    const double *qb = paa ? array(&vs, args[4], &n, 0, "qb") : NULL;
-    double *st = qb ? array(&vs, args[0], &n4, 1, "st") : NULL;
-    if (st && n4 != 4 * n) {
-        PyErr_SetString(PyExc_ValueError, "st: 4 rows of the grid's length expected");
-        st = NULL;
-    }
-    const double *phi = NULL;
-    if (st && args[5] != Py_None)
-        phi = array(&vs, args[5], &n, 0, "phi");
-    if (!st || (args[5] != Py_None && !phi)) {
+    if (check_nargs(nargs, 8, "grid_predict") < 0 || doubles(args, 6, 2, sc) < 0 ||
+        grid_arrays(&vs, args, "swwwro", names, a, &n) < 0) {
         release(&vs);
         return NULL;
     }
+    const double var = sc[0], qa = sc[1];
+    double *st = a[0], *pbb = a[1], *pba = a[2], *paa = a[3];
+    const double *qb = a[4], *phi = a[5];
     if (phi == NULL) {
         for (Py_ssize_t i = 0; i < n; i++)
             pbb[i] = qb[i] * var;
@@ -120,24 +139,17 @@ static PyObject *grid_predict(PyObject *self, PyObject *const *args, Py_ssize_t 
 static PyObject *grid_innovation(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 6) {
-        PyErr_Format(PyExc_TypeError, "grid_innovation() takes 6 arguments (%zd given)", nargs);
-        return NULL;
-    }
-    double var = PyFloat_AsDouble(args[5]);
-    if (var == -1.0 && PyErr_Occurred())
-        return NULL;
+    static const char *const names[] = {"s", "pbb", "pba", "paa", "qw"};
+    double var, *a[5];
+    Py_ssize_t n;
     Views vs = {.n = 0};
-    Py_ssize_t n = -1;
-    double *s = array(&vs, args[0], &n, 1, "s");
-    const double *pbb = s ? array(&vs, args[1], &n, 0, "pbb") : NULL;
-    const double *pba = pbb ? array(&vs, args[2], &n, 0, "pba") : NULL;
-    const double *paa = pba ? array(&vs, args[3], &n, 0, "paa") : NULL;
-    const double *qw = paa ? array(&vs, args[4], &n, 0, "qw") : NULL;
-    if (!qw) {
+    if (check_nargs(nargs, 6, "grid_innovation") < 0 || doubles(args, 5, 1, &var) < 0 ||
+        grid_arrays(&vs, args, "wrrrr", names, a, &n) < 0) {
         release(&vs);
         return NULL;
     }
+    double *s = a[0];
+    const double *pbb = a[1], *pba = a[2], *paa = a[3], *qw = a[4];
     for (Py_ssize_t i = 0; i < n; i++)
         s[i] = pbb[i] + 2.0 * pba[i] + paa[i] + qw[i] * var;
     release(&vs);
@@ -146,38 +158,30 @@ static PyObject *grid_innovation(PyObject *self, PyObject *const *args, Py_ssize
 
 /* grid_update(st, pbb, pba, paa, s, log_s, loglik, rx, ry, score, cap): the residual
  * (rx, ry) scored into ``loglik`` (unless ``score`` is false: the first residual after a
- * restart only places the offset), each NIS capped at ``cap``, then fused. */
+ * restart only places the offset; log_s may then be None), each NIS capped at ``cap``,
+ * then fused. */
 static PyObject *grid_update(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 11) {
-        PyErr_Format(PyExc_TypeError, "grid_update() takes 11 arguments (%zd given)", nargs);
-        return NULL;
-    }
-    double sc[2], cap;
-    if (doubles(args, 7, 2, sc) < 0 || doubles(args, 10, 1, &cap) < 0)
-        return NULL;
-    int score = PyObject_IsTrue(args[9]);
-    if (score < 0)
-        return NULL;
-    const double rx = sc[0], ry = sc[1];
+    static const char *const names[] = {"st", "pbb", "pba", "paa", "s", "log_s", "loglik"};
+    double sc[2], cap, *a[7];
+    Py_ssize_t n;
+    int score = -1;
     Views vs = {.n = 0};
-    Py_ssize_t n = -1, n4 = -1;
-    double *pbb = array(&vs, args[1], &n, 1, "pbb");
-    double *pba = pbb ? array(&vs, args[2], &n, 1, "pba") : NULL;
-    double *paa = pba ? array(&vs, args[3], &n, 1, "paa") : NULL;
-    const double *s = paa ? array(&vs, args[4], &n, 0, "s") : NULL;
-    const double *log_s = s && score ? array(&vs, args[5], &n, 0, "log_s") : NULL;
-    double *loglik = log_s ? array(&vs, args[6], &n, 1, "loglik") : NULL;
-    double *st = (s && !score) || loglik ? array(&vs, args[0], &n4, 1, "st") : NULL;
-    if (st && n4 != 4 * n) {
-        PyErr_SetString(PyExc_ValueError, "st: 4 rows of the grid's length expected");
-        st = NULL;
-    }
-    if (!st) {
+    if (check_nargs(nargs, 11, "grid_update") < 0 || doubles(args, 7, 2, sc) < 0 ||
+        doubles(args, 10, 1, &cap) < 0 || (score = PyObject_IsTrue(args[9])) < 0 ||
+        grid_arrays(&vs, args, "swwwrow", names, a, &n) < 0) {
         release(&vs);
         return NULL;
     }
+    if (score && a[5] == NULL) {
+        release(&vs);
+        PyErr_SetString(PyExc_TypeError, "log_s: an array expected when scoring");
+        return NULL;
+    }
+    const double rx = sc[0], ry = sc[1];
+    double *st = a[0], *pbb = a[1], *pba = a[2], *paa = a[3], *loglik = a[6];
+    const double *s = a[4], *log_s = a[5];
     double *bx = st, *ax = st + n, *by = st + 2 * n, *ay = st + 3 * n;
     for (Py_ssize_t i = 0; i < n; i++) {
         double si = s[i];
