@@ -11,12 +11,14 @@ setup(
             "msd700d.fusion._ekf7",
             ["msd700d/fusion/_ekf7.c"],
             depends=["msd700d/fusion/_ekf_generated.h"],
-            extra_compile_args=["-O2", "-Wall", "-Wextra"],
+            # No fused multiply-adds (baseline on ARM): the Python core rounds each step,
+            # and the averaged turn and the variances here must be its doubles.
+            extra_compile_args=["-O2", "-Wall", "-Wextra", "-ffp-contract=off"],
             libraries=["m"],  # sin, cos, exp, remainder: not every libpython pulls libm in
             optional=True,
         ),
         # The receiver model's per-fix grid arithmetic; it falls back to numpy. No
-        # contraction into fused multiply-adds (baseline on ARM): numpy rounds each step.
+        # fused multiply-adds either: numpy rounds each step.
         Extension(
             "msd700d.fusion._receiver_grid",
             ["msd700d/fusion/_receiver_grid.c"],
