@@ -51,8 +51,15 @@ class LineFramer:
             self._extend(data)
             return []
         out: list[bytes] = []
-        self._end_pending(parts[0], out)
         limit = self.max_line
+        head = parts[0]
+        if self._pending or self._discarding:
+            self._end_pending(head, out)
+        elif head:  # the usual chunk: starts a line and ends one (nothing pending)
+            if len(head) > limit:
+                self._reject(len(head))
+            else:
+                out.append(head)
         for part in parts[1:-1]:
             if not part:
                 continue
@@ -62,7 +69,8 @@ class LineFramer:
                 out.append(part)
         if out:
             self.tally["used"] += len(out)
-        self._extend(parts[-1])
+        if parts[-1]:
+            self._extend(parts[-1])
         return out
 
     def flush(self) -> list[bytes]:

@@ -30,7 +30,7 @@ from typing import Any
 from .. import __version__
 from ..config import Config
 from ..fusion.augmented import IMPLEMENTATION as FILTER_CORE
-from ..messages import Command, Frame
+from ..messages import Command, Frame, WheelSpeeds
 from ..pipeline import Pipeline
 from ..protocol.control import encode
 from ..protocol.nmea import looks_like_nmea
@@ -302,16 +302,17 @@ class Daemon:
             self.inbox.open = False
 
     def _handle_message(self, item: Any) -> None:
-        """One decoded message through the estimator, its pose out (EKF loop or inbox)."""
+        """One decoded message through the estimator, its pose out (EKF loop or inbox).
+        An odometry sample, most lines, goes to ``on_wheels`` directly (what
+        ``Estimator.handle`` does with one, a call fewer per line)."""
         try:
-            pose = self.pipeline.estimator.handle(item)
+            est = self.pipeline.estimator
+            pose = est.on_wheels(item) if type(item) is WheelSpeeds else est.handle(item)
             if pose is not None:
                 # A pose comes only from an odometry sample: its speed feeds RMC.
-                self.output.publish(
-                    pose, self.pipeline.estimator.last_fix, 0.5 * (item.v_left + item.v_right)
-                )
+                self.output.publish(pose, est.last_fix, 0.5 * (item.v_left + item.v_right))
             if self.view is not None:
-                self.view.feed(item, pose, self.pipeline.estimator)
+                self.view.feed(item, pose, est)
         except Exception:
             self._internal_error(item)
 

@@ -64,11 +64,13 @@ class UdpSender:
                 # may answer an ephemeral port) the smallest buffer the kernel allows.
                 s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1)
                 self._socks[family] = s
+        # Each destination's bound sendto, looked up once: send runs at every pose.
+        self._sends = [(self._socks[family].sendto, addr) for family, addr in self.dests]
 
     def send(self, data: bytes) -> None:
-        for family, addr in self.dests:
+        for sendto, addr in self._sends:
             try:
-                self._socks[family].sendto(data, addr)
+                sendto(data, addr)
                 self.counts["sent"] += 1
             except BlockingIOError:
                 self.counts["dropped:busy"] += 1
@@ -80,6 +82,7 @@ class UdpSender:
         for s in self._socks.values():
             s.close()
         self._socks.clear()
+        self._sends.clear()
 
 
 class PoseOutput:
@@ -95,12 +98,10 @@ class PoseOutput:
         self._fix_timeout = cfg.gps.timeout_s
         self._next_json = -math.inf
         self._next_nmea = -math.inf
+        #: Whether fused NMEA goes anywhere (an attribute: it is read at every pose).
+        self.wants_nmea = self.nmea is not None or serial_queue is not None
         self.height = FixHeight(cfg)
         self.counts: Counter[str] = Counter()
-
-    @property
-    def wants_nmea(self) -> bool:
-        return self.nmea is not None or self.serial_queue is not None
 
     def publish(self, pose: Pose, last_fix: GpsFix | None, speed: float = 0.0) -> None:
         """``speed``: the odometry's forward speed (m/s, negative reversing) for RMC."""

@@ -65,10 +65,10 @@ class PortSource:
         record = self.record
         decode = self.decode
         put = self.queue.put_nowait
+        counts["frames"] += len(lines)
+        self.last_frame_t = t
         for line in lines:
             record(Frame(t, stream, line))
-            counts["frames"] += 1
-            self.last_frame_t = t
             for msg in decode(t, line):
                 try:
                     put(msg)

@@ -138,11 +138,20 @@ class _Transport(serial_asyncio_fast.SerialTransport):
     ``read`` on a non-blocking port costs a ``select`` and a timeout object besides the
     ``read``; the event loop has already said the fd is readable. Errors are pyserial's:
     a failed read or a zero-length one (a hang-up) closes the link with a
-    ``SerialException``, which the port reports and reopens after."""
+    ``SerialException``, which the port reports and reopens after.
+
+    A chunk goes straight to the link's ``deliver`` when one is set (the daemon's
+    path): this runs at every line, from caches the 10 ms since the last one have
+    cooled, so each Python call it saves is worth more than it looks."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, protocol: _Link, device: serial.Serial):
+        super().__init__(loop, protocol, device)
+        self._link = protocol
+        self._fd: int = device.fileno()  # fixed for the transport's life
 
     def _read_ready(self) -> None:
         try:
-            data = os.read(self._serial.fileno(), _READ_SIZE)
+            data = os.read(self._fd, _READ_SIZE)
         except (BlockingIOError, InterruptedError):
             return
         except (OSError, serial.SerialException) as exc:
@@ -156,7 +165,11 @@ class _Transport(serial_asyncio_fast.SerialTransport):
                 )
             )
             return
-        self._protocol.data_received(data)
+        deliver = self._link.deliver
+        if deliver is not None:
+            deliver(data)
+        else:
+            self._link.data_received(data)
 
 
 _REPROBE = b""  # queued by the read callback: the data stopped passing the probe
