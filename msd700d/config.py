@@ -995,6 +995,29 @@ class LogConfig:
     )
 
 
+def _uvloop_installed(v: Any) -> str | None:
+    if v != "uvloop":
+        return None
+    import importlib.util
+
+    if importlib.util.find_spec("uvloop") is None:
+        return "\"asyncio\", or uvloop installed first: pip install 'msd700d[uvloop]'"
+    return None
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    """The daemon process."""
+
+    event_loop: Literal["asyncio", "uvloop"] = _key(
+        "asyncio",
+        '"uvloop": run on uvloop (the `uvloop` extra), a compiled event loop: about 7 % less '
+        "CPU at 100 Hz odometry (docs/decisions.md); the daemon and its ports behave the same.",
+        "",
+        _uvloop_installed,
+    )
+
+
 @dataclass(frozen=True)
 class Config:
     robot: RobotConfig = field(default_factory=RobotConfig)
@@ -1014,6 +1037,7 @@ class Config:
     control: ControlConfig = field(default_factory=ControlConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
     log: LogConfig = field(default_factory=LogConfig)
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
 
 
 # -- loading --------------------------------------------------------------------------------

@@ -110,3 +110,17 @@ def test_check_config_cli(tmp_path, capsys):
     bad.write_text("[robot]\ngps_offset = 0.35\n")
     assert main(["check-config", str(bad)]) == 2
     assert "unknown key 'robot.gps_offset'" in capsys.readouterr().err
+
+
+def test_uvloop_event_loop_needs_uvloop(monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "uvloop" else real(name, *a)
+    )
+    with pytest.raises(
+        cfgmod.ConfigError, match=r"daemon\.event_loop = \"uvloop\": .*msd700d\[uvloop\]"
+    ):
+        cfgmod.from_dict({"daemon": {"event_loop": "uvloop"}})
+    assert cfgmod.from_dict({"daemon": {"event_loop": "asyncio"}}).daemon.event_loop == "asyncio"

@@ -179,6 +179,7 @@ async def test_control_protocol_errors_and_many_clients(running):
     assert st["ok"] and "uptime_s" in st and "queue_depth" in st
     # The daemon runs the compiled filter core the install built (the status says so).
     assert st["filter_core"] == augmented.IMPLEMENTATION
+    assert st["event_loop"] == "asyncio"  # the default [daemon] event_loop
 
 
 async def test_msd700ctl_status_and_set_heading(running, sim_run):

@@ -89,6 +89,11 @@ class _Request:
     reply: asyncio.Future[dict[str, Any]]
 
 
+def _loop_name() -> str:
+    """The event loop the daemon runs on, as ``[daemon] event_loop`` names it."""
+    return type(asyncio.get_running_loop()).__module__.split(".")[0]
+
+
 class Daemon:
     def __init__(self, cfg: Config, notifier: Notifier | None = None) -> None:
         self.cfg = cfg
@@ -432,6 +437,7 @@ class Daemon:
         return {
             "version": __version__,
             "filter_core": FILTER_CORE,
+            "event_loop": _loop_name(),
             "uptime_s": round(now - self.started, 3),
             "ports": ports,
             "fix": None
@@ -529,6 +535,7 @@ class Daemon:
             "started",
             version=__version__,
             filter_core=FILTER_CORE,
+            event_loop=_loop_name(),
             gps=self.cfg.gps.device,
             odometry=self.cfg.odometry.device,
             control=self.cfg.control.socket,
@@ -599,4 +606,11 @@ def run_daemon(cfg: Config) -> int:
     async def main() -> int:
         return await Daemon(cfg).run()
 
+    if cfg.daemon.event_loop == "uvloop":
+        # The same asyncio program on libuv's loop: the loop's own work per line (the
+        # poll, the ready callback) in C instead of Python (docs/decisions.md).
+        import uvloop
+
+        with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
+            return runner.run(main())
     return asyncio.run(main())
