@@ -50,6 +50,8 @@ def test_bench_live_measures_latency_cpu_and_start_up():
     )
     assert re.search(r"peak RSS [\d.]+ MB", out)
     assert re.search(r"floor, measured alongside: .* takes [\d.]+ % of one core", out), out
+    wakeups = re.search(r"per input line: daemon ([\d.]+) wake-ups, ([\d.]+) reads", out)
+    assert wakeups and float(wakeups[1]) > 0 and float(wakeups[2]) > 0, out
     stages = [line.split()[0] for line in out.split("µs/frame", 1)[1].splitlines()[1:]]
     assert stages[:7] == ["frame", "decode", "filter", "pose", "encode", "send", "record"], out
 

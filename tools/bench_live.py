@@ -11,7 +11,9 @@ to READY=1, and the budget per stage of the same lines (tools/stage_budget.py; t
 of the daemon's CPU is its reads, event loop and wake-ups), and alongside it, on the same
 lines at the same moments, the floor: a bare asyncio process that reads each line and
 sends a datagram per odometry line (what handling lines as they come costs before any
-work; the machine's load moves both alike). Targets on a 2-core machine:
+work; the machine's load moves both alike), with the wake-ups (voluntary context
+switches) and reads per input line of both from /proc. ``--event-loop uvloop`` runs the
+daemon on uvloop. Targets on a 2-core machine:
 p50 ≤ 0.5 ms, p99 ≤ 2 ms, CPU ≤ 1 %, RSS ≤ 60 MB, READY ≤ 1 s. A benchmark, not a test.
 """
 
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import dataclasses
 import os
 import socket
@@ -73,6 +76,23 @@ def _sys_seconds(pid: int) -> float:
     return int(fields[12]) / os.sysconf("SC_CLK_TCK")  # stime: the kernel's share
 
 
+def _switches(pid: int) -> tuple[int, int, int]:
+    """(voluntary context switches over all threads, read-type and write-type syscalls):
+    a voluntary switch is the process going to sleep, so each is one wake-up after it;
+    /proc/PID/io's syscr counts read(2) and its kin (not epoll_wait, not sendto)."""
+    vol = 0
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):  # a thread that ended meanwhile
+            for line in (task / "status").read_text().splitlines():
+                if line.startswith("voluntary_ctxt_switches:"):
+                    vol += int(line.split()[1])
+    try:
+        io = dict(line.split(": ") for line in Path(f"/proc/{pid}/io").read_text().splitlines())
+        return vol, int(io["syscr"]), int(io["syscw"])
+    except (OSError, KeyError, ValueError):  # not readable here: the wake-ups only
+        return vol, 0, 0
+
+
 def _rss_mb(pid: int, key: str = "VmHWM") -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith(key + ":"):
@@ -85,7 +105,9 @@ def _pct(values: list[float], q: float) -> float:
     return s[min(len(s) - 1, round(q / 100 * (len(s) - 1)))]
 
 
-async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> None:
+async def bench(
+    seconds: float, odo_hz: float, gps_hz: float, record: bool, event_loop: str = "asyncio"
+) -> None:
     sc = presets.nominal(seed=2, duration_s=seconds + 5)
     sc = dataclasses.replace(
         sc,
@@ -96,7 +118,7 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
     sc_datum = run.datum_section()
     frames = [f for f in run.frames if f.stream != "ctl"]
     with tempfile.TemporaryDirectory() as d:
-        sections = {"datum": run.datum_section()}
+        sections = {"datum": run.datum_section(), "daemon": {"event_loop": event_loop}}
         if record:
             sections["record"] = {"dir": str(Path(d) / "rec")}
         bench = Bench(Path(d), sections)
@@ -129,6 +151,8 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
             cpu0 = _cpu_seconds(pid)
             sys0 = _sys_seconds(pid)
             floor0 = _cpu_seconds(floor.pid)
+            sw0 = _switches(pid)
+            floor_sw0 = _switches(floor.pid)
             wall0 = time.monotonic()
             t0_log = frames[0].t
             t0 = loop.time()
@@ -150,6 +174,8 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
             cpu = _cpu_seconds(pid) - cpu0
             kernel = _sys_seconds(pid) - sys0
             floor_cpu = _cpu_seconds(floor.pid) - floor0
+            sw = [b - a for a, b in zip(sw0, _switches(pid), strict=True)]
+            floor_sw = [b - a for a, b in zip(floor_sw0, _switches(floor.pid), strict=True)]
             wall = time.monotonic() - wall0
             rss = _rss_mb(pid)
         finally:
@@ -187,6 +213,12 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
         f"sends a datagram per odometry line takes {floor_cpu / wall * 100:.2f} % of one core "
         f"({floor_cpu / len(played) * 1e6:.0f} µs per line): the wake-ups alone"
     )
+    lines = len(played)
+    print(
+        f"per input line: daemon {sw[0] / lines:.2f} wake-ups, {sw[1] / lines:.2f} reads, "
+        f"{sw[2] / lines:.3f} writes (the recording's; a UDP send per pose is not counted); "
+        f"floor {floor_sw[0] / lines:.2f} wake-ups, {floor_sw[1] / lines:.2f} reads"
+    )
     # The same lines through the daemon's components one stage at a time; what the daemon
     # spent beyond their sum is its reads, event loop and wake-ups.
     cfg = config.from_dict({"datum": sc_datum})
@@ -202,8 +234,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--odo-hz", type=float, default=100.0)
     ap.add_argument("--gps-hz", type=float, default=10.0)
     ap.add_argument("--no-record", action="store_true", help="run with recording off")
+    ap.add_argument(
+        "--event-loop",
+        choices=["asyncio", "uvloop"],
+        default="asyncio",
+        help="the daemon's [daemon] event_loop (uvloop: the uvloop extra)",
+    )
     args = ap.parse_args(argv)
-    asyncio.run(bench(args.seconds, args.odo_hz, args.gps_hz, not args.no_record))
+    asyncio.run(bench(args.seconds, args.odo_hz, args.gps_hz, not args.no_record, args.event_loop))
     return 0
 
 
