@@ -13,7 +13,8 @@ lines at the same moments, the floor: a bare asyncio process that reads each lin
 sends a datagram per odometry line (what handling lines as they come costs before any
 work; the machine's load moves both alike), with the wake-ups (voluntary context
 switches) and reads per input line of both from /proc. ``--event-loop uvloop`` runs the
-daemon on uvloop. Targets on a 2-core machine:
+daemon on uvloop. The daemon runs with the ``Environment=`` of the shipped systemd unit
+(``--no-unit-env``: without it). Targets on a 2-core machine:
 p50 ≤ 0.5 ms, p99 ≤ 2 ms, CPU ≤ 1 %, RSS ≤ 60 MB, READY ≤ 1 s. A benchmark, not a test.
 """
 
@@ -24,6 +25,7 @@ import asyncio
 import contextlib
 import dataclasses
 import os
+import shlex
 import socket
 import subprocess
 import sys
@@ -63,6 +65,17 @@ async def main():
     await asyncio.Event().wait()
 asyncio.run(main())
 """
+
+
+def unit_environment(unit: Path = ROOT / "systemd" / "msd700d.service") -> dict[str, str]:
+    """The ``Environment=`` the shipped systemd unit runs the daemon with."""
+    env: dict[str, str] = {}
+    for line in unit.read_text().splitlines():
+        if line.startswith("Environment="):
+            for item in shlex.split(line.removeprefix("Environment=")):
+                key, _, value = item.partition("=")
+                env[key] = value
+    return env
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -106,7 +119,12 @@ def _pct(values: list[float], q: float) -> float:
 
 
 async def bench(
-    seconds: float, odo_hz: float, gps_hz: float, record: bool, event_loop: str = "asyncio"
+    seconds: float,
+    odo_hz: float,
+    gps_hz: float,
+    record: bool,
+    event_loop: str = "asyncio",
+    env: dict[str, str] | None = None,
 ) -> None:
     sc = presets.nominal(seed=2, duration_s=seconds + 5)
     sc = dataclasses.replace(
@@ -122,7 +140,7 @@ async def bench(
         if record:
             sections["record"] = {"dir": str(Path(d) / "rec")}
         bench = Bench(Path(d), sections)
-        daemon = DaemonProcess(bench.config_path)
+        daemon = DaemonProcess(bench.config_path, env=env)
         floor_pty = FakePty(Path(d) / "floor")
         floor_rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         floor_rx.bind(("127.0.0.1", 0))
@@ -240,8 +258,17 @@ def main(argv: list[str] | None = None) -> int:
         default="asyncio",
         help="the daemon's [daemon] event_loop (uvloop: the uvloop extra)",
     )
+    ap.add_argument(
+        "--no-unit-env",
+        action="store_true",
+        help="run the daemon without the systemd unit's Environment= (its malloc settings)",
+    )
     args = ap.parse_args(argv)
-    asyncio.run(bench(args.seconds, args.odo_hz, args.gps_hz, not args.no_record, args.event_loop))
+    env = {} if args.no_unit_env else unit_environment()
+    print(f"daemon environment: {' '.join(f'{k}={v}' for k, v in env.items()) or '(inherited)'}")
+    asyncio.run(
+        bench(args.seconds, args.odo_hz, args.gps_hz, not args.no_record, args.event_loop, env)
+    )
     return 0
 
 

@@ -120,7 +120,12 @@ class DaemonProcess:
     """``msd700d run`` as a subprocess, with systemd's notify protocol on our side."""
 
     def __init__(
-        self, config_path: Path, *, watchdog_s: float | None = None, log_path: Path | None = None
+        self,
+        config_path: Path,
+        *,
+        watchdog_s: float | None = None,
+        log_path: Path | None = None,
+        env: dict[str, str] | None = None,
     ) -> None:
         self.config_path = config_path
         self.notify_path = config_path.parent / "notify.sock"
@@ -130,7 +135,9 @@ class DaemonProcess:
         self.notify.bind(str(self.notify_path))
         self.notify.setblocking(False)
         self.messages: list[tuple[float, str]] = []
-        env = dict(os.environ, NOTIFY_SOCKET=str(self.notify_path), PYTHONUNBUFFERED="1")
+        env = dict(
+            os.environ, **(env or {}), NOTIFY_SOCKET=str(self.notify_path), PYTHONUNBUFFERED="1"
+        )
         if watchdog_s:
             env["WATCHDOG_USEC"] = str(int(watchdog_s * 1e6))
         self.log_path = log_path or config_path.parent / "daemon.log"
