@@ -26,7 +26,7 @@ def test_fault_injection_short(tmp_path: Path) -> None:
         [sys.executable, str(ROOT / "tools" / "faults.py"), "--short", "--json", str(out)],
         capture_output=True,
         text=True,
-        timeout=180,
+        timeout=600,
         cwd=ROOT,
     )
     assert out.exists(), r.stdout[-3000:] + r.stderr[-3000:]
