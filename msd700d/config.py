@@ -297,12 +297,25 @@ def _noise_before() -> NoiseConfig:
     )
 
 
+def _noise_rtk() -> NoiseConfig:
+    # RTK fixes (and the course at RTK precision) learn the scales and see the heading
+    # within seconds, so the heading's process noise can come down to near the wheels'
+    # own (the simulated 0.01 m/s per 50 Hz sample is 0.0014 m/s averaged over 1 s).
+    return NoiseConfig(
+        wheel_sigma_mps=0.0015,
+        wheel_sigma_frac=0.002,
+        yaw_rate_density=1e-6,
+        yaw_rate_frac=0.01,
+    )
+
+
 @dataclass(frozen=True)
 class NoiseSets:
-    """Two noise sets: ``before`` is used until the heading is calibrated, then ``after``."""
+    """Noise sets: ``before`` until the heading is calibrated, ``after``, ``rtk`` on RTK fixes."""
 
     before: NoiseConfig = field(default_factory=_noise_before)
     after: NoiseConfig = field(default_factory=NoiseConfig)
+    rtk: NoiseConfig = field(default_factory=_noise_rtk)
 
 
 @dataclass(frozen=True)
@@ -414,6 +427,19 @@ class HeadingAidingConfig:
         "heading noise is above the wheels' too.",
         "m/s",
         _positive,
+    )
+    rtk_fix_heading_max_sigma_deg: float = _key(
+        10.0,
+        "RTK fixed fixes (GGA quality 4) correct the heading, through its correlation "
+        "with the position, while the heading's 1-sigma is below this, even while the "
+        "course is fused (other fixes then only move the position and the wander: their "
+        "slow error would be read as a heading error). Centimetre fixes 5 times a second "
+        "say as much about the heading as the course does. Never while both wheels "
+        "stand: the fixes then cannot tell the heading, only the lever arm's guess of "
+        "it. Above it (a heading not yet known) the EKF's linearisation would settle "
+        "on a wrong heading. 0: never.",
+        "deg",
+        _non_negative,
     )
     speed_enabled: bool = _key(
         True,

@@ -89,6 +89,7 @@ class Estimator(
         f = cfg.filter
         self._noise_before = _noise(cfg.noise.before)
         self._noise_after = _noise(cfg.noise.after)
+        self._noise_rtk = _noise(cfg.noise.rtk)
         self.ekf = (AugmentedEkf if core is None else core)(
             r.wheel_base_m,
             r.gps_offset_m,
@@ -427,7 +428,9 @@ class Estimator(
             return self._noise_fallback
         if self._heading_lost or self.odometry_turn_distrusted:
             return self._noise_before
-        return self._noise_after if self.calibrated else self._noise_before
+        if not self.calibrated:
+            return self._noise_before
+        return self._noise_rtk if self._regime_q in (4, 5) else self._noise_after
 
     # -- the first fix ------------------------------------------------------------------
 

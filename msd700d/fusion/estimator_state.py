@@ -49,6 +49,7 @@ class EstimatorState:
     # Noise sets: before and after the heading calibration, and on the fixes alone.
     _noise_before: AugmentedNoise
     _noise_after: AugmentedNoise
+    _noise_rtk: AugmentedNoise  # while the fixes are RTK fixed
     _noise_fallback: AugmentedNoise
     _bp: tuple[float, float, float] | None  # yaw-rate band-pass (low, high, gain)
     _l2: float  # wheel base, m

@@ -16,6 +16,7 @@ from ._generated import body_rates
 from .augmented import IASYM, IBX, IBY, IC, IK, IX, IY, IYAW, N
 from .estimator_state import FOUND_YAW_VAR, EstimatorState
 from .geodesy import Datum, LocalFrame
+from .rtk_heading import fix_corrects_heading, standing
 
 
 class FixesMixin(EstimatorState):
@@ -123,14 +124,16 @@ class FixesMixin(EstimatorState):
                     ekf.restart_wander(bias_var)
                 self.chords.clear()  # a chord across the change would mix two errors
                 self.receiver.restart()  # its dead-reckoned track missed the RTK fixes
-            hfp = self._heading_from_position(m.t)
+            hfp = self._heading_from_position(m.t, t_meas, regime)
             accepted = self.history.insert(
                 ekf, t_meas, "pos", (zx, zy, r_white, g.gate_nis, hfp), self._apply
             )
             if accepted is None:  # older than the history: fuse it now
                 self.stats["fixes_late"] += 1
                 accepted = ekf.update_position(zx, zy, r_white, g.gate_nis, hfp)
-        self._regime_q = regime
+        if regime != self._regime_q:
+            self._regime_q = regime
+            ekf.noise = self._noise_now()  # RTK fixed has a noise set of its own
         if accepted:
             self.stats["fixes_used"] += 1
             if self._heading_lost and ekf.cov3()[8] < FOUND_YAW_VAR:
@@ -227,12 +230,23 @@ class FixesMixin(EstimatorState):
         x, y, yaw = v(snap, IX), v(snap, IY), v(snap, IYAW)
         return (x + l1 * math.cos(yaw), y + l1 * math.sin(yaw)), now
 
-    def _heading_from_position(self, t: float) -> bool:
+    def _heading_from_position(self, t: float, t_meas: float, regime: int) -> bool:
         """Whether a fix may correct the heading (through its correlation with position).
 
         While the course over ground is being fused it observes the heading directly;
         a fix then only moves position and wander (a Schmidt update), because a fix's
         slow error, showing up as a position innovation after an outage or a long stop,
         would otherwise be read as a heading error and yank the heading by degrees.
+        RTK fixes have rules of their own (``fusion.rtk_heading``).
         """
-        return not self._course_recent(t)
+        default = not self._course_recent(t)
+        if regime == 1:
+            return default
+        limit = math.radians(self.cfg.heading_aiding.rtk_fix_heading_max_sigma_deg)
+        return fix_corrects_heading(
+            regime,
+            default,
+            self.ekf.cov3()[8],
+            limit * limit,
+            standing(self.history.event_before(t_meas, "odo")),
+        )

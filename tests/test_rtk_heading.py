@@ -1,0 +1,92 @@
+"""RTK fixes and the heading: centimetre fixes correct it while the course is fused,
+never while the robot stands, and RTK fixes bring the RTK noise set."""
+
+import math
+
+import numpy as np
+import pytest
+from conftest import make_cfg, make_fix
+
+from msd700d.fusion.estimator import Estimator
+from msd700d.fusion.history import Event
+from msd700d.fusion.rtk_heading import fix_corrects_heading, standing
+from msd700d.messages import GpsEpoch, WheelSpeeds
+
+
+def _rtk(t, x, y, sigma=0.015, quality=4):
+    return make_fix(t, x, y, quality=quality, hdop=0.6, sigma_lat=sigma, sigma_lon=sigma)
+
+
+def test_the_rule_for_each_regime():
+    small, limit = 1e-4, 3e-2
+    assert fix_corrects_heading(1, False, small, limit, False) is False  # consumer: default
+    assert fix_corrects_heading(1, True, small, limit, True) is True
+    assert fix_corrects_heading(4, False, small, limit, False) is True
+    assert fix_corrects_heading(4, True, small, limit, True) is False  # standing
+    assert fix_corrects_heading(5, True, small, limit, True) is False
+    assert fix_corrects_heading(4, False, 2 * limit, limit, False) is False  # not known yet
+    assert fix_corrects_heading(5, False, small, limit, False) is False  # float: default
+    assert standing(Event(0.0, "odo", (0.0, 0.0, 0.02, 0.0, 0.0, 0.0, 0.0), None))
+    assert not standing(Event(0.0, "odo", (0.0, 1.0, 0.02, -0.1, 0.1, 1.0, 0.0), None))
+    assert not standing(None)
+
+
+def test_fixes_at_rest_do_not_make_the_heading_known():
+    """Standing with the antenna 0.3 m ahead, the fixes only see the antenna: the EKF
+    read its lever arm's guessed direction as knowledge, the heading's sigma shrank
+    from 100° to ~15° in a second while the heading was anything."""
+    est = Estimator(make_cfg(robot={"gps_offset_m": 0.3}, gps={"delay_s": 0.05}))
+    rng = np.random.default_rng(1)
+    est.handle(_rtk(0.0, 0.0, 0.0))
+    t = 0.0
+    for i in range(1, 15 * 50 + 1):
+        t = i / 50.0
+        if i % 10 == 0:
+            e, n = rng.normal(0.0, 0.015, 2)
+            est.handle(_rtk(t, float(e), float(n)))
+        est.handle(WheelSpeeds(t, 0.0, 0.0, 0.02))
+    assert est.stats["fixes_used"] > 70
+    assert math.degrees(math.sqrt(est.ekf.cov3()[8])) > 60.0
+
+
+def _drive_east(limit_deg: float, course_deg: float, seconds: float = 40.0) -> Estimator:
+    """East at 0.7 m/s with the antenna 0.3 m ahead: RTK fixes exactly on the line and
+    a course at 5 Hz that says ``course_deg``; the heading starts known to 1°."""
+    cfg = make_cfg(
+        robot={"gps_offset_m": 0.3},
+        filter={"initial_heading_deg": 90.0, "initial_heading_sigma_deg": 1.0},
+        gps={"delay_s": 0.05},
+        heading_aiding={"rtk_fix_heading_max_sigma_deg": limit_deg},
+    )
+    est = Estimator(cfg)
+    rng = np.random.default_rng(7)
+    rate, speed, delay = 50.0, 0.7, 0.05
+    est.handle(_rtk(0.0, 0.3, 0.0))
+    est._mark_calibrated()  # the heading known: the after (here: rtk) noise set
+    pending = [(0.2 * j, 0.2 * j + delay) for j in range(1, round(seconds * 5))]
+    for i in range(1, round(seconds * rate) + 1):
+        t = i / rate
+        while pending and pending[0][1] <= t:
+            epoch, arrival = pending.pop(0)
+            fix = _rtk(arrival, 0.3 + speed * epoch, 0.0)
+            est.handle(fix)
+            est.handle(
+                GpsEpoch(arrival, None, None, fix.lat, fix.lon, 0.0, 4, 20, 0.6, speed, course_deg)
+            )
+        vl, vr = speed + rng.normal(0.0, 0.01, 2)
+        est.handle(WheelSpeeds(t, float(vl), float(vr), 1.0 / rate))
+    return est
+
+
+def test_rtk_fixes_correct_a_heading_the_course_gets_wrong():
+    """A course 1.5° off for good (a receiver's velocity bias): with the fixes' Schmidt
+    update the heading follows it; fixes on the true line pull it back, and the RTK
+    noise set is in use."""
+    schmidt = _drive_east(0.0, 91.5)
+    rtk = _drive_east(10.0, 91.5)
+    assert schmidt.stats["course_used"] > 150 and rtk.stats["course_used"] > 150
+    assert schmidt.ekf.noise is schmidt._noise_rtk
+    off = [abs(math.degrees(e.ekf.yaw)) for e in (schmidt, rtk)]
+    assert off[0] > 1.0
+    assert off[1] < 0.5 * off[0]
+    assert rtk.ekf.y == pytest.approx(0.0, abs=0.02)
