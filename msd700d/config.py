@@ -411,6 +411,16 @@ class HeadingAidingConfig:
         "rad/s",
         _positive,
     )
+    rtk_max_yaw_rate_rad_s: float = _key(
+        0.5,
+        "max_yaw_rate_rad_s for epochs with an RTK fix (GGA quality 4 or 5), on a steady "
+        "turn (its rate since the epoch within max_yaw_rate_rad_s of the 0.2 s before): "
+        "with the scales learnt from centimetre fixes, the lever arm's sideways angle "
+        "in a turn is known to a fraction of the course's noise, and without a course "
+        "a turn in a float spell lost 2-3 deg (docs/rtk.md).",
+        "rad/s",
+        _positive,
+    )
     speed_sigma_mps: float = _key(
         0.1,
         "1-sigma of the receiver's velocity per axis; the course sigma is "

@@ -49,9 +49,10 @@ def test_fixes_at_rest_do_not_make_the_heading_known():
     assert math.degrees(math.sqrt(est.ekf.cov3()[8])) > 60.0
 
 
-def _drive_east(limit_deg: float, course_deg: float, seconds: float = 40.0) -> Estimator:
-    """East at 0.7 m/s with the antenna 0.3 m ahead: RTK fixes exactly on the line and
-    a course at 5 Hz that says ``course_deg``; the heading starts known to 1°."""
+def _drive(limit_deg: float, course_bias_deg: float, w: float = 0.0, quality: int = 4) -> Estimator:
+    """40 s at 0.7 m/s turning at ``w`` rad/s from east, the antenna 0.3 m ahead: fixes
+    exactly on the antenna's track and a course at 5 Hz ``course_bias_deg`` off the
+    antenna's true velocity; the heading starts known to 1°."""
     cfg = make_cfg(
         robot={"gps_offset_m": 0.3},
         filter={"initial_heading_deg": 90.0, "initial_heading_sigma_deg": 1.0},
@@ -60,20 +61,37 @@ def _drive_east(limit_deg: float, course_deg: float, seconds: float = 40.0) -> E
     )
     est = Estimator(cfg)
     rng = np.random.default_rng(7)
-    rate, speed, delay = 50.0, 0.7, 0.05
-    est.handle(_rtk(0.0, 0.3, 0.0))
+    rate, speed, delay, l1, l2 = 50.0, 0.7, 0.05, 0.3, 0.325
+
+    def antenna(t):
+        yaw = w * t
+        x, y = (
+            (speed * t, 0.0)
+            if w == 0
+            else (speed / w * math.sin(yaw), speed / w * (1 - math.cos(yaw)))
+        )
+        return x + l1 * math.cos(yaw), y + l1 * math.sin(yaw), yaw
+
+    x, y, _ = antenna(0.0)
+    est.handle(_rtk(0.0, x, y, quality=quality))
     est._mark_calibrated()  # the heading known: the after (here: rtk) noise set
-    pending = [(0.2 * j, 0.2 * j + delay) for j in range(1, round(seconds * 5))]
-    for i in range(1, round(seconds * rate) + 1):
+    pending = [(0.2 * j, 0.2 * j + delay) for j in range(1, 200)]
+    for i in range(1, 40 * 50 + 1):
         t = i / rate
         while pending and pending[0][1] <= t:
             epoch, arrival = pending.pop(0)
-            fix = _rtk(arrival, 0.3 + speed * epoch, 0.0)
+            x, y, yaw = antenna(epoch)
+            fix = _rtk(arrival, x, y, quality=quality)
             est.handle(fix)
+            course = 90.0 - math.degrees(yaw + math.atan2(w * l1, speed)) + course_bias_deg
             est.handle(
-                GpsEpoch(arrival, None, None, fix.lat, fix.lon, 0.0, 4, 20, 0.6, speed, course_deg)
+                GpsEpoch(
+                    arrival, None, None, fix.lat, fix.lon, 0.0, quality, 20, 0.6, speed, course
+                )
             )
-        vl, vr = speed + rng.normal(0.0, 0.01, 2)
+        half = 0.5 * w * l2
+        nl, nr = rng.normal(0.0, 0.01, 2)
+        vl, vr = speed - half + nl, speed + half + nr
         est.handle(WheelSpeeds(t, float(vl), float(vr), 1.0 / rate))
     return est
 
@@ -82,11 +100,23 @@ def test_rtk_fixes_correct_a_heading_the_course_gets_wrong():
     """A course 1.5° off for good (a receiver's velocity bias): with the fixes' Schmidt
     update the heading follows it; fixes on the true line pull it back, and the RTK
     noise set is in use."""
-    schmidt = _drive_east(0.0, 91.5)
-    rtk = _drive_east(10.0, 91.5)
+    schmidt = _drive(0.0, 1.5)
+    rtk = _drive(10.0, 1.5)
     assert schmidt.stats["course_used"] > 150 and rtk.stats["course_used"] > 150
     assert schmidt.ekf.noise is schmidt._noise_rtk
     off = [abs(math.degrees(e.ekf.yaw)) for e in (schmidt, rtk)]
     assert off[0] > 1.0
     assert off[1] < 0.5 * off[0]
     assert rtk.ekf.y == pytest.approx(0.0, abs=0.02)
+
+
+def test_the_course_of_a_steady_rtk_turn_is_used():
+    """At 0.25 rad/s the antenna's sideways angle is 6°: a consumer course is not used
+    above heading_aiding.max_yaw_rate_rad_s, an RTK one up to rtk_max_yaw_rate_rad_s,
+    the angle taken out at the learnt yaw-rate scale; the heading stays on the truth."""
+    rtk = _drive(10.0, 0.0, w=0.25)
+    consumer = _drive(10.0, 0.0, w=0.25, quality=1)
+    assert consumer.stats["course_used"] == 0
+    assert rtk.stats["course_used"] > 150 and rtk.stats["course_rejected"] == 0
+    err = math.remainder(rtk.ekf.yaw - 0.25 * 40.0, 2 * math.pi)
+    assert abs(math.degrees(err)) < 0.5

@@ -39,16 +39,29 @@ class AidingMixin(EstimatorState):
         if m.lat is None or m.quality == 0 or m.status == "V":
             return
         h = self.cfg.heading_aiding
-        sigma = h.rtk_speed_sigma_mps if m.quality in (4, 5) else h.speed_sigma_mps
-        self._gps_motion(m.t, m.speed_mps, m.course_deg, sigma)
+        if m.quality in (4, 5):
+            self._gps_motion(
+                m.t, m.speed_mps, m.course_deg, h.rtk_speed_sigma_mps, h.rtk_max_yaw_rate_rad_s
+            )
+        else:
+            self._gps_motion(m.t, m.speed_mps, m.course_deg, h.speed_sigma_mps)
 
     def _gps_motion(
-        self, t: float, speed: float | None, course_deg: float | None, sigma: float
+        self,
+        t: float,
+        speed: float | None,
+        course_deg: float | None,
+        sigma: float,
+        max_rate: float | None = None,
     ) -> None:
         """Fuse the epoch's speed and course over ground when they mean something: the
-        robot drives straight (|ω| ≤ ``max_yaw_rate_rad_s``) faster than ``min_speed_mps``
-        by the odometry at the epoch's time. ``sigma``: the velocity's, per axis (m/s)."""
+        robot drives straight (|ω| ≤ ``max_yaw_rate_rad_s``, or ``max_rate`` on a steady
+        turn) faster than ``min_speed_mps`` by the odometry at the epoch's time.
+        ``sigma``: the velocity's, per axis (m/s)."""
         h = self.cfg.heading_aiding
+        onset = h.max_yaw_rate_rad_s
+        if max_rate is None:
+            max_rate = onset
         if not h.enabled or not self.initialised or speed is None:
             return
         t_meas = t - self.cfg.gps.delay_s
@@ -62,12 +75,15 @@ class AidingMixin(EstimatorState):
             self.stats["course_late"] += 1
             return
         v, w = odo.data[0], odo.data[1]
-        if abs(v) < h.min_speed_mps or abs(w) > h.max_yaw_rate_rad_s:
+        if abs(v) < h.min_speed_mps or abs(w) > max_rate:
             return
         if self.cfg.robot.gps_offset_m:
-            if abs(self._mean_yaw_rate_since(t_meas)) > h.max_yaw_rate_rad_s:
-                return  # a turn starting at the epoch: its lever-arm angle is not known yet
+            since = self._mean_yaw_rate_since(t_meas)
             w = self._mean_yaw_rate(t_meas, w)
+            # A turn starting at the epoch (or, on a steady turn, changing): its lever-arm
+            # angle is not known yet.
+            if abs(since) > max_rate or (max_rate > onset and abs(since - w) > onset):
+                return
         if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0 and self.wheels.ok:
             self._speed(speed, v, w, sigma)
         if course_deg is not None and math.isfinite(course_deg):
