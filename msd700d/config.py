@@ -446,8 +446,9 @@ class HeadingAidingConfig:
         "slow error would be read as a heading error). Centimetre fixes 5 times a second "
         "say as much about the heading as the course does. Never while both wheels "
         "stand: the fixes then cannot tell the heading, only the lever arm's guess of "
-        "it. Above it (a heading not yet known) the EKF's linearisation would settle "
-        "on a wrong heading. 0: never.",
+        "it; nor before a turn has shown the yaw-rate scale (they moved it on a "
+        "straight). Above it (a heading not yet known) the EKF's linearisation would "
+        "settle on a wrong heading. 0: never.",
         "deg",
         _non_negative,
     )

@@ -189,10 +189,12 @@ def test_a_believed_course_with_a_lever_arm_leaves_the_yaw_rate_scale_alone_on_a
     whose regressor (the odometry's averaged ω) carries the same wheel noise as its
     innovation: driving straight, every course moved k towards 0 (1.0 → ~0.6 in 30 s
     with the course believed to 1.6°). Taken out at the current k, the course leaves k
-    to the turns."""
+    to the turns. On the RTK noise set (a heading noise near the wheels' own) the
+    unobservable k still wanders by ~5 % before a turn shows it (0.955 here)."""
     est = _drive_straight_with_course(40.0)
     assert est.stats["course_used"] > 150
-    assert est.ekf.s[3] == pytest.approx(1.0, abs=0.03)
+    assert est.ekf.noise is est._noise_rtk
+    assert est.ekf.s[3] == pytest.approx(1.0, abs=0.07)
 
 
 def test_no_course_is_fused_from_an_epoch_at_a_turns_onset():

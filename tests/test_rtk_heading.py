@@ -9,7 +9,7 @@ from conftest import make_cfg, make_fix
 
 from msd700d.fusion.estimator import Estimator
 from msd700d.fusion.history import Event
-from msd700d.fusion.rtk_heading import fix_corrects_heading, standing
+from msd700d.fusion.rtk_heading import fix_corrects_heading, scales_learnt, standing
 from msd700d.messages import GpsEpoch, WheelSpeeds
 
 
@@ -19,16 +19,18 @@ def _rtk(t, x, y, sigma=0.015, quality=4):
 
 def test_the_rule_for_each_regime():
     small, limit = 1e-4, 3e-2
-    assert fix_corrects_heading(1, False, small, limit, False) is False  # consumer: default
-    assert fix_corrects_heading(1, True, small, limit, True) is True
-    assert fix_corrects_heading(4, False, small, limit, False) is True
-    assert fix_corrects_heading(4, True, small, limit, True) is False  # standing
-    assert fix_corrects_heading(5, True, small, limit, True) is False
-    assert fix_corrects_heading(4, False, 2 * limit, limit, False) is False  # not known yet
-    assert fix_corrects_heading(5, False, small, limit, False) is False  # float: default
+    assert fix_corrects_heading(1, False, small, limit, False, True) is False  # default
+    assert fix_corrects_heading(1, True, small, limit, True, True) is True
+    assert fix_corrects_heading(4, False, small, limit, False, True) is True
+    assert fix_corrects_heading(4, True, small, limit, True, True) is False  # standing
+    assert fix_corrects_heading(5, True, small, limit, True, True) is False
+    assert fix_corrects_heading(4, False, 2 * limit, limit, False, True) is False  # unknown
+    assert fix_corrects_heading(4, False, small, limit, False, False) is False  # k unknown
+    assert fix_corrects_heading(5, False, small, limit, False, True) is False  # float
     assert standing(Event(0.0, "odo", (0.0, 0.0, 0.02, 0.0, 0.0, 0.0, 0.0), None))
     assert not standing(Event(0.0, "odo", (0.0, 1.0, 0.02, -0.1, 0.1, 1.0, 0.0), None))
     assert not standing(None)
+    assert scales_learnt([0.0] * 64) and not scales_learnt([0.25**2] * 64)
 
 
 def test_fixes_at_rest_do_not_make_the_heading_known():
@@ -49,13 +51,20 @@ def test_fixes_at_rest_do_not_make_the_heading_known():
     assert math.degrees(math.sqrt(est.ekf.cov3()[8])) > 60.0
 
 
-def _drive(limit_deg: float, course_bias_deg: float, w: float = 0.0, quality: int = 4) -> Estimator:
-    """40 s at 0.7 m/s turning at ``w`` rad/s from east, the antenna 0.3 m ahead: fixes
+def _drive(
+    limit_deg: float, course_bias_deg: float, w: float = 0.0, quality: int = 4, seconds: int = 40
+) -> Estimator:
+    """``seconds`` at 0.7 m/s turning at ``w`` rad/s from east, the antenna 0.3 m ahead: fixes
     exactly on the antenna's track and a course at 5 Hz ``course_bias_deg`` off the
     antenna's true velocity; the heading starts known to 1°."""
     cfg = make_cfg(
         robot={"gps_offset_m": 0.3},
-        filter={"initial_heading_deg": 90.0, "initial_heading_sigma_deg": 1.0},
+        # The yaw-rate scale known (an earlier run's): RTK fixes may correct the heading.
+        filter={
+            "initial_heading_deg": 90.0,
+            "initial_heading_sigma_deg": 1.0,
+            "yaw_rate_scale_sigma": 0.02,
+        },
         gps={"delay_s": 0.05},
         heading_aiding={"rtk_fix_heading_max_sigma_deg": limit_deg},
     )
@@ -75,8 +84,8 @@ def _drive(limit_deg: float, course_bias_deg: float, w: float = 0.0, quality: in
     x, y, _ = antenna(0.0)
     est.handle(_rtk(0.0, x, y, quality=quality))
     est._mark_calibrated()  # the heading known: the after (here: rtk) noise set
-    pending = [(0.2 * j, 0.2 * j + delay) for j in range(1, 200)]
-    for i in range(1, 40 * 50 + 1):
+    pending = [(0.2 * j, 0.2 * j + delay) for j in range(1, 5 * seconds)]
+    for i in range(1, seconds * 50 + 1):
         t = i / rate
         while pending and pending[0][1] <= t:
             epoch, arrival = pending.pop(0)
@@ -98,8 +107,7 @@ def _drive(limit_deg: float, course_bias_deg: float, w: float = 0.0, quality: in
 
 def test_rtk_fixes_correct_a_heading_the_course_gets_wrong():
     """A course 1.5° off for good (a receiver's velocity bias): with the fixes' Schmidt
-    update the heading follows it; fixes on the true line pull it back, and the RTK
-    noise set is in use."""
+    update the heading follows it; fixes on the true line pull it back."""
     schmidt = _drive(0.0, 1.5)
     rtk = _drive(10.0, 1.5)
     assert schmidt.stats["course_used"] > 150 and rtk.stats["course_used"] > 150
@@ -120,3 +128,4 @@ def test_the_course_of_a_steady_rtk_turn_is_used():
     assert rtk.stats["course_used"] > 150 and rtk.stats["course_rejected"] == 0
     err = math.remainder(rtk.ekf.yaw - 0.25 * 40.0, 2 * math.pi)
     assert abs(math.degrees(err)) < 0.5
+    assert rtk.ekf.noise is rtk._noise_rtk and consumer.ekf.noise is consumer._noise_after

@@ -329,6 +329,11 @@ class Estimator(
             ekf = self.ekf
             l2 = self._l2
             n = ekf.noise
+            if n is self._noise_rtk:
+                # The regressor's turn is shrunk by the after set's noise, not the RTK
+                # set's near-true one: shrunk by that, straight driving's noise stays in
+                # k's Jacobian and the heading's corrections moved k 1.0 -> 0.8 in 40 s.
+                n = self._noise_after
             # var_w alone (not the whole input covariance: the core makes its own).
             var_w = wheel_yaw_rate_var(
                 vl,

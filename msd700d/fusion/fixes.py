@@ -16,7 +16,7 @@ from ._generated import body_rates
 from .augmented import IASYM, IBX, IBY, IC, IK, IX, IY, IYAW, N
 from .estimator_state import FOUND_YAW_VAR, EstimatorState
 from .geodesy import Datum, LocalFrame
-from .rtk_heading import fix_corrects_heading, standing
+from .rtk_heading import fix_corrects_heading, scales_learnt, standing
 
 
 class FixesMixin(EstimatorState):
@@ -133,7 +133,7 @@ class FixesMixin(EstimatorState):
                 accepted = ekf.update_position(zx, zy, r_white, g.gate_nis, hfp)
         if regime != self._regime_q:
             self._regime_q = regime
-            ekf.noise = self._noise_now()  # RTK fixed has a noise set of its own
+            ekf.noise = self._noise_now()  # RTK fixes have a noise set of their own
         if accepted:
             self.stats["fixes_used"] += 1
             if self._heading_lost and ekf.cov3()[8] < FOUND_YAW_VAR:
@@ -243,10 +243,12 @@ class FixesMixin(EstimatorState):
         if regime == 1:
             return default
         limit = math.radians(self.cfg.heading_aiding.rtk_fix_heading_max_sigma_deg)
+        ekf = self.ekf
         return fix_corrects_heading(
             regime,
             default,
-            self.ekf.cov3()[8],
+            ekf.cov3()[8],
             limit * limit,
             standing(self.history.event_before(t_meas, "odo")),
+            scales_learnt(ekf.p_flat),
         )

@@ -19,12 +19,22 @@ wrong, and the course then reset it and distrusted the odometry for the run.
 
 from __future__ import annotations
 
+from .augmented import IK, N
 from .history import Event
 
-__all__ = ["STANDING_MPS", "fix_corrects_heading", "standing"]
+__all__ = ["K_LEARNT_SIGMA", "STANDING_MPS", "fix_corrects_heading", "scales_learnt", "standing"]
 
 # Both wheels slower than this: standing (encoders at rest count no pulses).
 STANDING_MPS = 1e-3
+# The yaw-rate scale counts as learnt (the first turns have shown it) below this sigma.
+K_LEARNT_SIGMA = 0.05
+
+
+def scales_learnt(p_flat: list[float]) -> bool:
+    """Whether the yaw-rate scale is known (a turn has shown it; its sigma starts at
+    0.25): before, an RTK fixed fix correcting the heading moved the unobservable k on
+    a straight, 1.0 -> 0.93 in 40 s (0.955 without), which the first turn paid for."""
+    return p_flat[IK * (N + 1)] < K_LEARNT_SIGMA * K_LEARNT_SIGMA
 
 
 def standing(odo: Event | None) -> bool:
@@ -37,16 +47,17 @@ def standing(odo: Event | None) -> bool:
 
 
 def fix_corrects_heading(
-    regime: int, default: bool, yaw_var: float, max_var: float, at_rest: bool
+    regime: int, default: bool, yaw_var: float, max_var: float, at_rest: bool, learnt: bool
 ) -> bool:
     """Whether a fix of ``regime`` (4 RTK fixed, 5 RTK float, 1 any other) corrects the
     heading: ``default`` (the rule for every fix: not while a course is fused) for
     other fixes, never for RTK ones while standing (``at_rest``), always for RTK fixed
-    ones while the heading's variance is below ``max_var``."""
+    ones while the heading's variance is below ``max_var`` and the yaw-rate scale is
+    ``learnt`` (:func:`scales_learnt`)."""
     if regime == 1:
         return default
     if at_rest:
         return False
-    if regime == 4 and yaw_var < max_var:
+    if regime == 4 and yaw_var < max_var and learnt:
         return True
     return default
