@@ -302,7 +302,7 @@ def _noise_rtk() -> NoiseConfig:
     # within seconds, so the heading's process noise can come down to near the wheels'
     # own (the simulated 0.01 m/s per 50 Hz sample is 0.0014 m/s averaged over 1 s).
     return NoiseConfig(
-        wheel_sigma_mps=0.0015,
+        wheel_sigma_mps=0.001,
         wheel_sigma_frac=0.002,
         yaw_rate_density=1e-6,
         yaw_rate_frac=0.01,
