@@ -298,8 +298,8 @@ def _noise_before() -> NoiseConfig:
 
 
 def _noise_rtk() -> NoiseConfig:
-    # RTK fixes (and the course at RTK precision) learn the scales and see the heading
-    # within seconds, so the heading's process noise can come down to near the wheels'
+    # RTK fixed fixes (and the course at RTK precision) learn the scales and see the
+    # heading within seconds, so the heading's process noise can come down to near the wheels'
     # own (the simulated 0.01 m/s per 50 Hz sample is 0.0014 m/s averaged over 1 s).
     return NoiseConfig(
         wheel_sigma_mps=0.001,
@@ -311,7 +311,7 @@ def _noise_rtk() -> NoiseConfig:
 
 @dataclass(frozen=True)
 class NoiseSets:
-    """Noise sets: ``before`` until the heading is calibrated, ``after``, ``rtk`` on RTK fixes."""
+    """Noise sets: ``before`` until the heading is calibrated, ``after``, ``rtk`` on RTK fixed."""
 
     before: NoiseConfig = field(default_factory=_noise_before)
     after: NoiseConfig = field(default_factory=NoiseConfig)
