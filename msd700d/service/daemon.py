@@ -30,7 +30,7 @@ from typing import Any
 from .. import __version__
 from ..config import Config
 from ..fusion.augmented import IMPLEMENTATION as FILTER_CORE
-from ..messages import Command, Frame
+from ..messages import Command, Frame, WheelSpeeds
 from ..pipeline import Pipeline
 from ..protocol.control import encode
 from ..protocol.nmea import looks_like_nmea
@@ -87,6 +87,11 @@ class _Stop:
 class _Request:
     command: Command
     reply: asyncio.Future[dict[str, Any]]
+
+
+def _loop_name() -> str:
+    """The event loop the daemon runs on, as ``[daemon] event_loop`` names it."""
+    return type(asyncio.get_running_loop()).__module__.split(".")[0]
 
 
 class Daemon:
@@ -302,16 +307,17 @@ class Daemon:
             self.inbox.open = False
 
     def _handle_message(self, item: Any) -> None:
-        """One decoded message through the estimator, its pose out (EKF loop or inbox)."""
+        """One decoded message through the estimator, its pose out (EKF loop or inbox).
+        An odometry sample, most lines, goes to ``on_wheels`` directly (what
+        ``Estimator.handle`` does with one, a call fewer per line)."""
         try:
-            pose = self.pipeline.estimator.handle(item)
+            est = self.pipeline.estimator
+            pose = est.on_wheels(item) if type(item) is WheelSpeeds else est.handle(item)
             if pose is not None:
                 # A pose comes only from an odometry sample: its speed feeds RMC.
-                self.output.publish(
-                    pose, self.pipeline.estimator.last_fix, 0.5 * (item.v_left + item.v_right)
-                )
+                self.output.publish(pose, est.last_fix, 0.5 * (item.v_left + item.v_right))
             if self.view is not None:
-                self.view.feed(item, pose, self.pipeline.estimator)
+                self.view.feed(item, pose, est)
         except Exception:
             self._internal_error(item)
 
@@ -431,6 +437,7 @@ class Daemon:
         return {
             "version": __version__,
             "filter_core": FILTER_CORE,
+            "event_loop": _loop_name(),
             "uptime_s": round(now - self.started, 3),
             "ports": ports,
             "fix": None
@@ -528,6 +535,7 @@ class Daemon:
             "started",
             version=__version__,
             filter_core=FILTER_CORE,
+            event_loop=_loop_name(),
             gps=self.cfg.gps.device,
             odometry=self.cfg.odometry.device,
             control=self.cfg.control.socket,
@@ -598,4 +606,11 @@ def run_daemon(cfg: Config) -> int:
     async def main() -> int:
         return await Daemon(cfg).run()
 
+    if cfg.daemon.event_loop == "uvloop":
+        # The same asyncio program on libuv's loop: the loop's own work per line (the
+        # poll, the ready callback) in C instead of Python (docs/decisions.md).
+        import uvloop
+
+        with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
+            return runner.run(main())
     return asyncio.run(main())
