@@ -43,7 +43,7 @@ def standing(odo: Event | None) -> bool:
     if odo is None:
         return False
     d = odo.data
-    return abs(d[3]) < STANDING_MPS and abs(d[4]) < STANDING_MPS
+    return bool(abs(d[3]) < STANDING_MPS and abs(d[4]) < STANDING_MPS)
 
 
 def fix_corrects_heading(
