@@ -297,12 +297,25 @@ def _noise_before() -> NoiseConfig:
     )
 
 
+def _noise_rtk() -> NoiseConfig:
+    # RTK fixed fixes (and the course at RTK precision) learn the scales and see the
+    # heading within seconds, so the heading's process noise can come down to near the wheels'
+    # own (the simulated 0.01 m/s per 50 Hz sample is 0.0014 m/s averaged over 1 s).
+    return NoiseConfig(
+        wheel_sigma_mps=0.001,
+        wheel_sigma_frac=0.002,
+        yaw_rate_density=1e-6,
+        yaw_rate_frac=0.01,
+    )
+
+
 @dataclass(frozen=True)
 class NoiseSets:
-    """Two noise sets: ``before`` is used until the heading is calibrated, then ``after``."""
+    """Noise sets: ``before`` until the heading is calibrated, ``after``, ``rtk`` on RTK fixed."""
 
     before: NoiseConfig = field(default_factory=_noise_before)
     after: NoiseConfig = field(default_factory=NoiseConfig)
+    rtk: NoiseConfig = field(default_factory=_noise_rtk)
 
 
 @dataclass(frozen=True)
@@ -398,6 +411,16 @@ class HeadingAidingConfig:
         "rad/s",
         _positive,
     )
+    rtk_max_yaw_rate_rad_s: float = _key(
+        0.5,
+        "max_yaw_rate_rad_s for epochs with an RTK fix (GGA quality 4 or 5), on a steady "
+        "turn (its rate since the epoch within max_yaw_rate_rad_s of the 0.2 s before): "
+        "with the scales learnt from centimetre fixes, the lever arm's sideways angle "
+        "in a turn is known to a fraction of the course's noise, and without a course "
+        "a turn in a float spell lost 2-3 deg (docs/rtk.md).",
+        "rad/s",
+        _positive,
+    )
     speed_sigma_mps: float = _key(
         0.1,
         "1-sigma of the receiver's velocity per axis; the course sigma is "
@@ -414,6 +437,20 @@ class HeadingAidingConfig:
         "heading noise is above the wheels' too.",
         "m/s",
         _positive,
+    )
+    rtk_fix_heading_max_sigma_deg: float = _key(
+        10.0,
+        "RTK fixed fixes (GGA quality 4) correct the heading, through its correlation "
+        "with the position, while the heading's 1-sigma is below this, even while the "
+        "course is fused (other fixes then only move the position and the wander: their "
+        "slow error would be read as a heading error). Centimetre fixes 5 times a second "
+        "say as much about the heading as the course does. Never while both wheels "
+        "stand: the fixes then cannot tell the heading, only the lever arm's guess of "
+        "it; nor before a turn has shown the yaw-rate scale (they moved it on a "
+        "straight). Above it (a heading not yet known) the EKF's linearisation would "
+        "settle on a wrong heading. 0: never.",
+        "deg",
+        _non_negative,
     )
     speed_enabled: bool = _key(
         True,
@@ -995,6 +1032,29 @@ class LogConfig:
     )
 
 
+def _uvloop_installed(v: Any) -> str | None:
+    if v != "uvloop":
+        return None
+    import importlib.util
+
+    if importlib.util.find_spec("uvloop") is None:
+        return "\"asyncio\", or uvloop installed first: pip install 'msd700d[uvloop]'"
+    return None
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    """The daemon process."""
+
+    event_loop: Literal["asyncio", "uvloop"] = _key(
+        "asyncio",
+        '"uvloop": run on uvloop (the `uvloop` extra), a compiled event loop: about 7 % less '
+        "CPU at 100 Hz odometry (docs/decisions.md); the daemon and its ports behave the same.",
+        "",
+        _uvloop_installed,
+    )
+
+
 @dataclass(frozen=True)
 class Config:
     robot: RobotConfig = field(default_factory=RobotConfig)
@@ -1014,6 +1074,7 @@ class Config:
     control: ControlConfig = field(default_factory=ControlConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
     log: LogConfig = field(default_factory=LogConfig)
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
 
 
 # -- loading --------------------------------------------------------------------------------

@@ -30,7 +30,7 @@ from typing import Any
 
 from ..config import Config, NoiseConfig
 from ..messages import Command, GpsEpoch, GpsFix, Heading, Message, Pose, WheelSpeeds
-from ._generated import body_rates
+from ._generated import body_rates, wheel_yaw_rate_var
 from .aiding import AidingMixin
 from .augmented import (
     C_RANGE,
@@ -89,6 +89,7 @@ class Estimator(
         f = cfg.filter
         self._noise_before = _noise(cfg.noise.before)
         self._noise_after = _noise(cfg.noise.after)
+        self._noise_rtk = _noise(cfg.noise.rtk)
         self.ekf = (AugmentedEkf if core is None else core)(
             r.wheel_base_m,
             r.gps_offset_m,
@@ -329,8 +330,26 @@ class Estimator(
                     w *= bp[2]
             ekf = self.ekf
             l2 = self._l2
-            # var_w alone (not the whole input covariance: the core makes its own).
-            w_avg, w_var = self.scale_regressor.on_sample(w, dt, ekf.yaw_rate_var(vl, vr, dt))
+            # var_w alone (not the whole input covariance: the core makes its own), by the
+            # noise set in use, which the core holds.
+            if ekf.noise is self._noise_rtk:
+                # The regressor's turn is shrunk by the after set's noise, not the RTK
+                # set's near-true one: shrunk by that, straight driving's noise stays in
+                # k's Jacobian and the heading's corrections moved k 1.0 -> 0.8 in 40 s.
+                n = self._noise_after
+                var_w = wheel_yaw_rate_var(
+                    vl,
+                    vr,
+                    dt,
+                    l2,
+                    n.wheel_sigma_mps,
+                    n.wheel_sigma_frac,
+                    n.yaw_rate_density,
+                    n.yaw_rate_frac,
+                )
+            else:
+                var_w = ekf.yaw_rate_var(vl, vr, dt)
+            w_avg, w_var = self.scale_regressor.on_sample(w, dt, var_w)
             step = self.history.append(ekf, t, "odo", (v, w, dt, vl, vr, w_avg, w_var))
             if self._chords_live(t):  # the state copied (``s``) only for them
                 s = ekf.s
@@ -415,7 +434,11 @@ class Estimator(
             return self._noise_fallback
         if self._heading_lost or self.odometry_turn_distrusted:
             return self._noise_before
-        return self._noise_after if self.calibrated else self._noise_before
+        if not self.calibrated:
+            return self._noise_before
+        # RTK fixed only: in a float spell the dead reckoning on the RTK set held the
+        # track to its own drift (float spells + 10 s: 25 -> 45 mm on seed 8105).
+        return self._noise_rtk if self._regime_q == 4 else self._noise_after
 
     # -- the first fix ------------------------------------------------------------------
 
