@@ -589,6 +589,46 @@ class HeadingWatchConfig:
 
 
 @dataclass(frozen=True)
+class FixWatchConfig:
+    """The position's safety net: a fused track that has left its fixes is reset onto them."""
+
+    enabled: bool = _key(
+        True,
+        "Watch the distance between each fix and the antenna the filter predicted at its "
+        "epoch (without the wander estimate), and reset the position onto the fixes when "
+        "the track has left them.",
+    )
+    window_s: float = _key(
+        10.0,
+        "Fixes of this long a window are tested together; after a reset the window starts "
+        "afresh (at most one reset per window).",
+        "s",
+        _positive,
+    )
+    min_fixes: int = _key(
+        5, "Fewest fixes in the window for a verdict.", "", _positive
+    )
+    ratio: float = _key(
+        2.0,
+        "The median distance of the window's fixes from the predicted antenna, in units of "
+        "the fixes' expected RMS error (the receiver model's white + wander, or the "
+        "receiver's own sigma if smaller), above which "
+        "the track is judged worse than the fixes (2: by the triangle inequality, at least "
+        "as far from the truth as they are).",
+        "",
+        _positive,
+    )
+    heading_sigma_deg: float = _key(
+        90.0,
+        "At a reset the heading's sigma is widened to at least this (0: left alone): a "
+        "heading that carried the track away counts as unknown, so that the next fixes "
+        "(or a confident yaw estimator) set it again.",
+        "deg",
+        _non_negative,
+    )
+
+
+@dataclass(frozen=True)
 class GpsConfig:
     """The GNSS receiver port."""
 
@@ -1005,6 +1045,7 @@ class Config:
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     heading_aiding: HeadingAidingConfig = field(default_factory=HeadingAidingConfig)
     heading_watch: HeadingWatchConfig = field(default_factory=HeadingWatchConfig)
+    fix_watch: FixWatchConfig = field(default_factory=FixWatchConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
     receiver_model: ReceiverModelConfig = field(default_factory=ReceiverModelConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)

@@ -53,12 +53,14 @@ from .consistency import NisMonitor
 from .estimator_commands import CommandsMixin
 from .estimator_state import LOST_YAW_VAR
 from .estimator_status import StatusMixin
+from .fix_watch import FixWatch
 from .fixes import FixesMixin
 from .geodesy import Datum, LocalFrame
 from .heading_trust import HeadingTrustMixin
 from .heading_watch import HeadingWatch, WatchParams
 from .history import Event, History
 from .learning import LearningMixin
+from .position_trust import PositionTrustMixin
 from .motion import heading_to_yaw, yaw_to_heading
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
@@ -79,7 +81,13 @@ def _noise(n: NoiseConfig) -> AugmentedNoise:
 
 
 class Estimator(
-    FixesMixin, AidingMixin, HeadingTrustMixin, LearningMixin, CommandsMixin, StatusMixin
+    FixesMixin,
+    AidingMixin,
+    HeadingTrustMixin,
+    PositionTrustMixin,
+    LearningMixin,
+    CommandsMixin,
+    StatusMixin,
 ):
     def __init__(self, cfg: Config, core: type[Filter] | None = None) -> None:
         """``core``: the filter class (default ``AugmentedEkf``, the compiled core when
@@ -189,6 +197,8 @@ class Estimator(
             drift_frac=rm.drift_frac,
         )
         self.fix_nis = NisMonitor(rm.nis_window)
+        fw = cfg.fix_watch
+        self.fix_watch = FixWatch(fw.window_s, fw.min_fixes, fw.ratio, fw.enabled)
         self._fix_nis = math.nan
         wh = cfg.wheel_health
         self.wheels = WheelHealth(
@@ -459,6 +469,7 @@ class Estimator(
         self.history.clear()
         self.receiver.restart()
         self.fix_nis.clear()
+        self.fix_watch.clear()
         # A learnt asymmetry (start_from) is known already: the course need not widen it.
         self._course_opened = self.stats["started_from_learned"] > 0
         self._held_turn = 0.0

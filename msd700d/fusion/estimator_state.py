@@ -24,6 +24,7 @@ from .autocal import AutoCalibration
 from .calibration import Calibration
 from .chord import Chord, ChordTracker
 from .consistency import NisMonitor
+from .fix_watch import FixWatch
 from .geodesy import LocalFrame
 from .heading_watch import HeadingWatch
 from .history import Event, History
@@ -81,6 +82,7 @@ class EstimatorState:
     _course_opened: bool  # the asymmetry was widened at the first course
     receiver: ReceiverModel
     fix_nis: NisMonitor
+    fix_watch: FixWatch
     _fix_nis: float
     wheels: WheelHealth
     fix_velocity: FixVelocity
@@ -103,6 +105,11 @@ class EstimatorState:
     _watch: Callable[[str, bool], str | None]
     _reset_heading: Callable[[float, str, str, float, float], None]
     _watch_lateral: Callable[[float], None]
+    _heading_event: Callable[[str], None]
+    _watch_fix: Callable[
+        [float, float, float, float, float, float, tuple[tuple[float, float], tuple[float, float]]],
+        None,
+    ]
     _motion_yaw: Callable[[bool, float, float, float, float, float], None]
     _seed_asymmetry: Callable[[float, float | None], None]
     _open_asymmetry: Callable[[float], None]

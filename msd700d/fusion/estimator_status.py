@@ -70,6 +70,7 @@ class StatusMixin(EstimatorState):
             "odometry": self.wheels.status(),
             "receiver_model": self.receiver.status(self._sigma_now()),
             "consistency": self.fix_nis.status(),
+            "fix_watch": {**self.fix_watch.status(), "resets": self.stats["fix_watch_resets"]},
             "calibration": self._cal_status(),
             **self._heading_status(),
             "counters": dict(sorted(self.stats.items())),

@@ -145,6 +145,8 @@ class FixesMixin(EstimatorState):
             self._reject_since = None
             self.last_fix_t = m.t
             self.last_fix = m
+            if before is not None:
+                self._watch_fix(t_meas, zx, zy, var, r_white, bias_var, before)
             # RTK fixes carry a sigma the calibration may scale with; others do not.
             self.cal.on_fix(zx, zy, sigma if regime != 1 and src == "gst" else None)
             self.fix_velocity.on_fix(t_meas, zx, zy)
@@ -175,6 +177,9 @@ class FixesMixin(EstimatorState):
             self._reject_since = None
             self.last_fix_t = m.t
             self.last_fix = m
+            self.fix_watch.clear()
+        elif before is not None:
+            self._watch_fix(t_meas, zx, zy, var, r_white, bias_var, before)
         self._motion_yaw(live, t_meas, zx, zy, r_white, bias_var)
 
     def _back_to_step(self, t_meas: float, zx: float, zy: float) -> tuple[float, float]:

@@ -1,0 +1,98 @@
+"""Whether the fused track has left the fixes it fuses: the position's safety net.
+
+A filter whose heading is confidently wrong (or whose odometry misleads it) dead-reckons
+away from the fixes between them, and the receiver's wander state absorbs what the fixes
+say, so the innovations themselves can stay small while the track is metres off. What
+the filter can observe without ground truth is the distance between each fix and the
+antenna as the filter predicted it at the fix's epoch, *without* the wander estimate:
+
+    d = z − (p + l1·[cos ψ, sin ψ])
+
+If the fused error e_f and the fix's error e_g were independent, E|d|² = E|e_f|² +
+E|e_g|²; the fused track follows the receiver's wander, so in practice they are
+positively correlated and |d| is smaller. Either way, by the triangle inequality on RMS
+values, a track whose RMS distance from the fixes exceeds twice the fixes' own RMS error
+is at least as far from the truth as the fixes are. The fixes' expected error per axis
+is the receiver model's white + wander variance, which the filter knows.
+
+The test is on the median of |d|² / (2 · var_fix) over the fixes of the last
+``window_s`` (a median, so that a multipath jump or two cannot trigger it): above
+``ratio``² the track is judged worse than the receiver, and the estimator resets the
+position to the fix (as PX4's EKF2 resets position when its innovations fail for too
+long) and widens the heading, which the next fixes then correct through the position.
+After a verdict the window starts afresh, so there is at most one reset per window.
+
+Pure and deterministic: time arrives with each call.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+__all__ = ["FixWatch"]
+
+
+def _median(vals: list[float]) -> float:
+    vals = sorted(vals)
+    n = len(vals)
+    mid = n // 2
+    return vals[mid] if n % 2 else 0.5 * (vals[mid - 1] + vals[mid])
+
+
+class FixWatch:
+    __slots__ = ("_moved", "_q", "enabled", "last_ratio", "min_fixes", "ratio", "window_s")
+
+    def __init__(self, window_s: float, min_fixes: int, ratio: float, enabled: bool = True) -> None:
+        self.enabled = enabled
+        self.window_s = window_s
+        self.min_fixes = min_fixes
+        self.ratio = ratio
+        # (t, |d|² / (2 var_fix), dx + moved x, dy + moved y) of the window's fixes.
+        self._q: deque[tuple[float, float, float, float]] = deque()
+        self._moved = [0.0, 0.0]  # how far the fixes' updates have moved the track since
+        self.last_ratio: float | None = None  # the latest median, as an RMS distance ratio
+
+    def clear(self) -> None:
+        """Start afresh (after any position reset)."""
+        self._q.clear()
+        self._moved = [0.0, 0.0]
+
+    def on_fix(
+        self, t: float, dx: float, dy: float, var_fix: float, moved: tuple[float, float]
+    ) -> tuple[float, float] | None:
+        """A fix ``(dx, dy)`` (m) from the antenna the filter predicted at its epoch,
+        with the fix's expected per-axis error variance ``var_fix`` (m²), and how far its
+        update then moved the track (``moved``, zero for a refused fix). Returns, when
+        the fused track is judged worse than the fixes, the shift that puts it onto
+        them: the median of the window's distances, less what the updates since each
+        took up (a median, so the fix at hand may be a multipath jump), else None."""
+        if not self.enabled or not (math.isfinite(dx) and math.isfinite(dy)):
+            return None
+        if not var_fix > 0.0 or not (math.isfinite(moved[0]) and math.isfinite(moved[1])):
+            return None
+        q = self._q
+        m = self._moved
+        q.append((t, (dx * dx + dy * dy) / (2.0 * var_fix), dx + m[0], dy + m[1]))
+        m[0] += moved[0]
+        m[1] += moved[1]
+        while q and q[0][0] < t - self.window_s:
+            q.popleft()
+        n = len(q)
+        # A full window (a few refused epochs of a multipath jump are then a minority).
+        if n < self.min_fixes or t - q[0][0] < 0.8 * self.window_s:
+            return None
+        med = _median([e[1] for e in q])
+        self.last_ratio = math.sqrt(med)
+        if med <= self.ratio * self.ratio:
+            return None
+        shift = (_median([e[2] for e in q]) - m[0], _median([e[3] for e in q]) - m[1])
+        self.clear()
+        return shift
+
+    def status(self) -> dict[str, object]:
+        r = self.last_ratio
+        return {
+            "distance_ratio": None if r is None else round(r, 2),
+            "verdict": "unknown" if r is None else "far" if r > self.ratio else "ok",
+        }
