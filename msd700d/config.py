@@ -605,9 +605,7 @@ class FixWatchConfig:
         "s",
         _positive,
     )
-    min_fixes: int = _key(
-        5, "Fewest fixes in the window for a verdict.", "", _positive
-    )
+    min_fixes: int = _key(5, "Fewest fixes in the window for a verdict.", "", _positive)
     ratio: float = _key(
         2.0,
         "The median distance of the window's fixes from the predicted antenna, in units of "

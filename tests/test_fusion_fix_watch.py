@@ -31,11 +31,21 @@ def test_a_track_persistently_far_from_the_fixes_is_reset_once_per_window():
     watch = FixWatch(10.0, 5, 2.0)
     verdicts = _feed(watch, [(3.5, 0.0)] * 30)  # 3.5 m off, the fixes' error 1.41 m RMS
     first = verdicts.index(True)
-    assert first == 5  # half the window (5 s) spanned, at 1 Hz the sixth fix
-    # After a verdict the window starts afresh: the next one no sooner than 5 s later.
+    assert first == 8  # a full window (8 s spanned), at 1 Hz the ninth fix
+    # After a verdict the window starts afresh: the next one a full window later.
     second = verdicts.index(True, first + 1)
-    assert second - first == 6
+    assert second - first == 9
     assert watch.status()["verdict"] == "far"
+
+
+def test_the_shift_is_the_windows_median_less_what_the_updates_took_up():
+    watch = FixWatch(10.0, 5, 2.0)
+    shifts = [watch.on_fix(float(i), 4.0, -1.0, 1.0, (0.1, 0.0)) for i in range(9)]
+    assert shifts[:8] == [None] * 8
+    # Fix i was 4 m off before the updates after it moved the track 0.1 m each.
+    sx, sy = shifts[8]
+    assert math.isclose(sx, 4.0 - 0.1 * 5, abs_tol=1e-12)
+    assert math.isclose(sy, -1.0, abs_tol=1e-12)
 
 
 def test_a_few_multipath_jumps_do_not_trigger_it():

@@ -60,9 +60,9 @@ from .heading_trust import HeadingTrustMixin
 from .heading_watch import HeadingWatch, WatchParams
 from .history import Event, History
 from .learning import LearningMixin
-from .position_trust import PositionTrustMixin
 from .motion import heading_to_yaw, yaw_to_heading
 from .odometry_check import StandstillTurn
+from .position_trust import PositionTrustMixin
 from .receiver_model import ReceiverModel
 from .scale_regressor import ScaleRegressor, regressor_turn
 from .wheel_health import FixVelocity, Pivot, WheelHealth

@@ -13,14 +13,19 @@ E|e_g|²; the fused track follows the receiver's wander, so in practice they are
 positively correlated and |d| is smaller. Either way, by the triangle inequality on RMS
 values, a track whose RMS distance from the fixes exceeds twice the fixes' own RMS error
 is at least as far from the truth as the fixes are. The fixes' expected error per axis
-is the receiver model's white + wander variance, which the filter knows.
+is the receiver model's white + wander variance, or the receiver's own sigma squared
+(GST, HDOP) if that is smaller: a model that has learnt a wide wander from a dead
+reckoning gone wrong would otherwise excuse the very distance the test is after.
 
 The test is on the median of |d|² / (2 · var_fix) over the fixes of the last
-``window_s`` (a median, so that a multipath jump or two cannot trigger it): above
-``ratio``² the track is judged worse than the receiver, and the estimator resets the
-position to the fix (as PX4's EKF2 resets position when its innovations fail for too
-long) and widens the heading, which the next fixes then correct through the position.
-After a verdict the window starts afresh, so there is at most one reset per window.
+``window_s`` (a median over a full window, so that the few refused epochs of a
+multipath jump cannot trigger it): above ``ratio``² the track is judged worse than the
+receiver, and the estimator moves the track onto the fixes (as PX4's EKF2 resets
+position when its innovations fail for too long) by the window's median distance, less
+what the updates since took up of it — a robust mean of the recent fixes, not the one at
+hand, which may be a jump — and counts the heading as unknown, for the next fixes (or
+the yaw estimator) to set again. After a verdict the window starts afresh, so there is
+at most one reset per window.
 
 Pure and deterministic: time arrives with each call.
 """

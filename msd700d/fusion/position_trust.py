@@ -1,12 +1,13 @@
 """Position trust: what the estimator does when the fix watch says the fused track has
 left the fixes (``fusion.fix_watch``).
 
-The position is moved onto the fix (the rest of the distance the update left), the
-receiver's wander restarts from zero with the position anti-correlated to it as at the
-first fix, and the heading — a confidently wrong heading is what carries a track away
-from its fixes — is widened to ``fix_watch.heading_sigma_deg`` so that the next fixes
-steer it through its correlation with the position. Counted (``fix_watch_resets``),
-kept in the heading events and warned about for the daemon's log.
+The track is moved onto the fixes (the window's median distance, less what the updates
+since took up), the receiver's wander restarts from zero with the position
+anti-correlated to it as at the first fix, and the heading — a confidently wrong heading
+is what carries a track away from its fixes — is widened to
+``fix_watch.heading_sigma_deg`` (90°: unknown), so that the next fixes, or the yaw
+estimator's handover, set it again. Counted (``fix_watch_resets``), kept in the heading
+events and warned about for the daemon's log.
 """
 
 from __future__ import annotations
@@ -32,6 +33,12 @@ class PositionTrustMixin(EstimatorState):
     ) -> None:
         """Show the fix watch a fix of the consumer regime (fused or refused), with the
         antenna the filter predicted at its epoch and now, before this fix (``before``)."""
+        if self._course_recent(t):
+            # A course observes the heading directly (the heading watch resets a wrong
+            # one); a track far from its fixes is then the filter having learnt a large
+            # wander excursion from a good dead reckoning, which a reset would throw away.
+            self.fix_watch.clear()
+            return
         (ax, ay), (nx0, ny0) = before
         ekf = self.ekf
         s = ekf.s
@@ -66,5 +73,7 @@ class PositionTrustMixin(EstimatorState):
             f"error from them, moved {math.hypot(sx, sy):.1f} m"
         )
         self._heading_event(text)
-        self.warnings.append(("fused track left the fixes", {"t": t, "moved_m": math.hypot(sx, sy)}))
+        self.warnings.append(
+            ("fused track left the fixes", {"t": t, "moved_m": math.hypot(sx, sy)})
+        )
         del self.warnings[:-20]  # nobody drains them in a replay
