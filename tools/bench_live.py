@@ -11,7 +11,10 @@ to READY=1, and the budget per stage of the same lines (tools/stage_budget.py; t
 of the daemon's CPU is its reads, event loop and wake-ups), and alongside it, on the same
 lines at the same moments, the floor: a bare asyncio process that reads each line and
 sends a datagram per odometry line (what handling lines as they come costs before any
-work; the machine's load moves both alike). Targets on a 2-core machine:
+work; the machine's load moves both alike), with the wake-ups (voluntary context
+switches) and reads per input line of both from /proc. ``--event-loop uvloop`` runs the
+daemon on uvloop. The daemon runs with the ``Environment=`` of the shipped systemd unit
+(``--no-unit-env``: without it). Targets on a 2-core machine:
 p50 ≤ 0.5 ms, p99 ≤ 2 ms, CPU ≤ 1 %, RSS ≤ 60 MB, READY ≤ 1 s. A benchmark, not a test.
 """
 
@@ -19,8 +22,10 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import dataclasses
 import os
+import shlex
 import socket
 import subprocess
 import sys
@@ -62,6 +67,17 @@ asyncio.run(main())
 """
 
 
+def unit_environment(unit: Path = ROOT / "systemd" / "msd700d.service") -> dict[str, str]:
+    """The ``Environment=`` the shipped systemd unit runs the daemon with."""
+    env: dict[str, str] = {}
+    for line in unit.read_text().splitlines():
+        if line.startswith("Environment="):
+            for item in shlex.split(line.removeprefix("Environment=")):
+                key, _, value = item.partition("=")
+                env[key] = value
+    return env
+
+
 def _cpu_seconds(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     ticks = os.sysconf("SC_CLK_TCK")
@@ -71,6 +87,23 @@ def _cpu_seconds(pid: int) -> float:
 def _sys_seconds(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return int(fields[12]) / os.sysconf("SC_CLK_TCK")  # stime: the kernel's share
+
+
+def _switches(pid: int) -> tuple[int, int, int]:
+    """(voluntary context switches over all threads, read-type and write-type syscalls):
+    a voluntary switch is the process going to sleep, so each is one wake-up after it;
+    /proc/PID/io's syscr counts read(2) and its kin (not epoll_wait, not sendto)."""
+    vol = 0
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):  # a thread that ended meanwhile
+            for line in (task / "status").read_text().splitlines():
+                if line.startswith("voluntary_ctxt_switches:"):
+                    vol += int(line.split()[1])
+    try:
+        io = dict(line.split(": ") for line in Path(f"/proc/{pid}/io").read_text().splitlines())
+        return vol, int(io["syscr"]), int(io["syscw"])
+    except (OSError, KeyError, ValueError):  # not readable here: the wake-ups only
+        return vol, 0, 0
 
 
 def _rss_mb(pid: int, key: str = "VmHWM") -> float:
@@ -85,7 +118,14 @@ def _pct(values: list[float], q: float) -> float:
     return s[min(len(s) - 1, round(q / 100 * (len(s) - 1)))]
 
 
-async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> None:
+async def bench(
+    seconds: float,
+    odo_hz: float,
+    gps_hz: float,
+    record: bool,
+    event_loop: str = "asyncio",
+    env: dict[str, str] | None = None,
+) -> None:
     sc = presets.nominal(seed=2, duration_s=seconds + 5)
     sc = dataclasses.replace(
         sc,
@@ -96,11 +136,11 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
     sc_datum = run.datum_section()
     frames = [f for f in run.frames if f.stream != "ctl"]
     with tempfile.TemporaryDirectory() as d:
-        sections = {"datum": run.datum_section()}
+        sections = {"datum": run.datum_section(), "daemon": {"event_loop": event_loop}}
         if record:
             sections["record"] = {"dir": str(Path(d) / "rec")}
         bench = Bench(Path(d), sections)
-        daemon = DaemonProcess(bench.config_path)
+        daemon = DaemonProcess(bench.config_path, env=env)
         floor_pty = FakePty(Path(d) / "floor")
         floor_rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         floor_rx.bind(("127.0.0.1", 0))
@@ -129,6 +169,8 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
             cpu0 = _cpu_seconds(pid)
             sys0 = _sys_seconds(pid)
             floor0 = _cpu_seconds(floor.pid)
+            sw0 = _switches(pid)
+            floor_sw0 = _switches(floor.pid)
             wall0 = time.monotonic()
             t0_log = frames[0].t
             t0 = loop.time()
@@ -150,6 +192,8 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
             cpu = _cpu_seconds(pid) - cpu0
             kernel = _sys_seconds(pid) - sys0
             floor_cpu = _cpu_seconds(floor.pid) - floor0
+            sw = [b - a for a, b in zip(sw0, _switches(pid), strict=True)]
+            floor_sw = [b - a for a, b in zip(floor_sw0, _switches(floor.pid), strict=True)]
             wall = time.monotonic() - wall0
             rss = _rss_mb(pid)
         finally:
@@ -187,6 +231,12 @@ async def bench(seconds: float, odo_hz: float, gps_hz: float, record: bool) -> N
         f"sends a datagram per odometry line takes {floor_cpu / wall * 100:.2f} % of one core "
         f"({floor_cpu / len(played) * 1e6:.0f} µs per line): the wake-ups alone"
     )
+    lines = len(played)
+    print(
+        f"per input line: daemon {sw[0] / lines:.2f} wake-ups, {sw[1] / lines:.2f} reads, "
+        f"{sw[2] / lines:.3f} writes (the recording's; a UDP send per pose is not counted); "
+        f"floor {floor_sw[0] / lines:.2f} wake-ups, {floor_sw[1] / lines:.2f} reads"
+    )
     # The same lines through the daemon's components one stage at a time; what the daemon
     # spent beyond their sum is its reads, event loop and wake-ups.
     cfg = config.from_dict({"datum": sc_datum})
@@ -202,8 +252,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--odo-hz", type=float, default=100.0)
     ap.add_argument("--gps-hz", type=float, default=10.0)
     ap.add_argument("--no-record", action="store_true", help="run with recording off")
+    ap.add_argument(
+        "--event-loop",
+        choices=["asyncio", "uvloop"],
+        default="asyncio",
+        help="the daemon's [daemon] event_loop (uvloop: the uvloop extra)",
+    )
+    ap.add_argument(
+        "--no-unit-env",
+        action="store_true",
+        help="run the daemon without the systemd unit's Environment= (its malloc settings)",
+    )
     args = ap.parse_args(argv)
-    asyncio.run(bench(args.seconds, args.odo_hz, args.gps_hz, not args.no_record))
+    env = {} if args.no_unit_env else unit_environment()
+    print(f"daemon environment: {' '.join(f'{k}={v}' for k, v in env.items()) or '(inherited)'}")
+    asyncio.run(
+        bench(args.seconds, args.odo_hz, args.gps_hz, not args.no_record, args.event_loop, env)
+    )
     return 0
 
 
