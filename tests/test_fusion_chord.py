@@ -160,10 +160,17 @@ def _drive_estimator(est, yaw0, segments, sigma=0.3, seed=1, epoch=None, command
 def test_chord_brings_back_a_heading_set_wrong_by_hand():
     """A heading set 180° wrong with a confident sigma: the fixes are refused and the
     position is reset to GPS over and over, which cannot mend the heading; two chords in
-    a row refused at the gate reset the heading to the chord."""
+    a row refused at the gate reset the heading to the chord. Without chords, the yaw
+    estimator or the fix watch (which resets the track onto the fixes and widens the
+    heading) find it out."""
     true_yaw = heading_to_yaw(30.0)
     results = {}
-    for enabled, gsf in ((True, False), (False, False), (False, True)):
+    for enabled, gsf, fw in (
+        (True, False, False),
+        (False, False, False),
+        (False, True, False),
+        (False, False, True),
+    ):
         # Wheels known to agree: with an unknown asymmetry the heading's sigma grows with
         # every metre (0.5 % over 150 m is ±130°), and the second chord is fused instead
         # of imposed; this is about the reset.
@@ -171,6 +178,7 @@ def test_chord_brings_back_a_heading_set_wrong_by_hand():
             _cfg(
                 heading_aiding={"chord_enabled": enabled},
                 heading_watch={"gsf_enabled": gsf},
+                fix_watch={"enabled": fw},
                 noise__before=TRUSTED,
                 filter={"wheel_asymmetry_sigma": 0.0},
             )
@@ -179,16 +187,21 @@ def test_chord_brings_back_a_heading_set_wrong_by_hand():
         end_yaw = _drive_estimator(
             est, true_yaw, [(2.0, 0.0, 0.0), (150.0, 1.0, 0.0)], command=(2.0, wrong)
         )
-        results[enabled, gsf] = (_err_deg(est.ekf.yaw, end_yaw), est.stats)
-    err, stats = results[True, False]
-    assert results[False, False][0] > 90.0  # without chord or yaw estimator it stays wrong
-    assert results[False, False][1]["position_resets"] >= 3
+        results[enabled, gsf, fw] = (_err_deg(est.ekf.yaw, end_yaw), est.stats)
+    err, stats = results[True, False, False]
+    # Without chords, yaw estimator or fix watch it stays wrong.
+    assert results[False, False, False][0] > 90.0
+    assert results[False, False, False][1]["position_resets"] >= 3
     assert stats["chord_rejected"] >= 2
     assert stats["heading_resets"] == 1
     assert err < 3.0
     # The yaw estimator alone (no chords) finds the confident, wrong heading out too.
-    err, stats = results[False, True]
+    err, stats = results[False, True, False]
     assert stats["heading_resets:gsf"] == 1
+    assert err < 3.0
+    # So does the fix watch alone: the track reset onto the fixes, the heading widened.
+    err, stats = results[False, False, True]
+    assert stats["fix_watch_resets"] >= 1
     assert err < 3.0
 
 
