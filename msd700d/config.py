@@ -616,6 +616,14 @@ class FixWatchConfig:
         "",
         _positive,
     )
+    min_nis: float = _key(
+        2.5,
+        "The window's median NIS of the fixes (2 degrees of freedom, with the wander "
+        "estimate) must also exceed this (0: not tested): at or below it the wander "
+        "explains the track's distance as the filter's model allows.",
+        "",
+        _non_negative,
+    )
     heading_sigma_deg: float = _key(
         90.0,
         "At a reset the heading's sigma is widened to at least this (0: left alone): a "

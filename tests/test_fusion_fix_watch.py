@@ -48,6 +48,15 @@ def test_the_shift_is_the_windows_median_less_what_the_updates_took_up():
     assert math.isclose(sy, -1.0, abs_tol=1e-12)
 
 
+def test_a_distance_the_wander_estimate_explains_is_left_alone():
+    """Far from the fixes, but their NIS (with the wander estimate) is what the filter's
+    model expects: a wander excursion the filter has learnt, not a track gone wrong."""
+    for nis, fired in ((2.0, False), (6.0, True)):
+        watch = FixWatch(10.0, 5, 2.0, min_nis=2.5)
+        shifts = [watch.on_fix(float(i), 3.5, 0.0, 1.0, (0.0, 0.0), nis) for i in range(12)]
+        assert any(s is not None for s in shifts) is fired
+
+
 def test_a_few_multipath_jumps_do_not_trigger_it():
     watch = FixWatch(10.0, 5, 2.0)
     d = [(0.5, -0.5)] * 20

@@ -198,7 +198,7 @@ class Estimator(
         )
         self.fix_nis = NisMonitor(rm.nis_window)
         fw = cfg.fix_watch
-        self.fix_watch = FixWatch(fw.window_s, fw.min_fixes, fw.ratio, fw.enabled)
+        self.fix_watch = FixWatch(fw.window_s, fw.min_fixes, fw.ratio, fw.enabled, fw.min_nis)
         self._fix_nis = math.nan
         wh = cfg.wheel_health
         self.wheels = WheelHealth(

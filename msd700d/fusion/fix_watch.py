@@ -46,15 +46,32 @@ def _median(vals: list[float]) -> float:
 
 
 class FixWatch:
-    __slots__ = ("_moved", "_q", "enabled", "last_ratio", "min_fixes", "ratio", "window_s")
+    __slots__ = (
+        "_moved",
+        "_q",
+        "enabled",
+        "last_ratio",
+        "min_fixes",
+        "min_nis",
+        "ratio",
+        "window_s",
+    )
 
-    def __init__(self, window_s: float, min_fixes: int, ratio: float, enabled: bool = True) -> None:
+    def __init__(
+        self,
+        window_s: float,
+        min_fixes: int,
+        ratio: float,
+        enabled: bool = True,
+        min_nis: float = 0.0,
+    ) -> None:
         self.enabled = enabled
+        self.min_nis = min_nis
         self.window_s = window_s
         self.min_fixes = min_fixes
         self.ratio = ratio
-        # (t, |d|² / (2 var_fix), dx + moved x, dy + moved y) of the window's fixes.
-        self._q: deque[tuple[float, float, float, float]] = deque()
+        # (t, |d|² / (2 var_fix), dx + moved x, dy + moved y, NIS) of the window's fixes.
+        self._q: deque[tuple[float, float, float, float, float]] = deque()
         self._moved = [0.0, 0.0]  # how far the fixes' updates have moved the track since
         self.last_ratio: float | None = None  # the latest median, as an RMS distance ratio
 
@@ -64,21 +81,32 @@ class FixWatch:
         self._moved = [0.0, 0.0]
 
     def on_fix(
-        self, t: float, dx: float, dy: float, var_fix: float, moved: tuple[float, float]
+        self,
+        t: float,
+        dx: float,
+        dy: float,
+        var_fix: float,
+        moved: tuple[float, float],
+        nis: float = math.inf,
     ) -> tuple[float, float] | None:
         """A fix ``(dx, dy)`` (m) from the antenna the filter predicted at its epoch,
         with the fix's expected per-axis error variance ``var_fix`` (m²), and how far its
         update then moved the track (``moved``, zero for a refused fix). Returns, when
         the fused track is judged worse than the fixes, the shift that puts it onto
         them: the median of the window's distances, less what the updates since each
-        took up (a median, so the fix at hand may be a multipath jump), else None."""
+        took up (a median, so the fix at hand may be a multipath jump), else None.
+        ``nis``: the fix's NIS against the filter with its wander estimate; while the
+        window's median is at most ``min_nis`` the wander explains the distance as the
+        filter's model allows, and the track is left alone."""
         if not self.enabled or not (math.isfinite(dx) and math.isfinite(dy)):
             return None
         if not var_fix > 0.0 or not (math.isfinite(moved[0]) and math.isfinite(moved[1])):
             return None
         q = self._q
         m = self._moved
-        q.append((t, (dx * dx + dy * dy) / (2.0 * var_fix), dx + m[0], dy + m[1]))
+        if not math.isfinite(nis):
+            nis = math.inf  # not known: no reason to hold back
+        q.append((t, (dx * dx + dy * dy) / (2.0 * var_fix), dx + m[0], dy + m[1], nis))
         m[0] += moved[0]
         m[1] += moved[1]
         while q and q[0][0] < t - self.window_s:
@@ -90,6 +118,8 @@ class FixWatch:
         med = _median([e[1] for e in q])
         self.last_ratio = math.sqrt(med)
         if med <= self.ratio * self.ratio:
+            return None
+        if self.min_nis > 0.0 and _median([e[4] for e in q]) <= self.min_nis:
             return None
         shift = (_median([e[2] for e in q]) - m[0], _median([e[3] for e in q]) - m[1])
         self.clear()

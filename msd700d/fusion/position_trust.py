@@ -50,7 +50,7 @@ class PositionTrustMixin(EstimatorState):
         # has it, the smaller: a model that has learnt a wide wander from a dead
         # reckoning gone wrong would otherwise excuse the track's distance.
         test_var = min(white_var + bias_var, fix_var)
-        shift = self.fix_watch.on_fix(t, zx - ax, zy - ay, test_var, (mx, my))
+        shift = self.fix_watch.on_fix(t, zx - ax, zy - ay, test_var, (mx, my), self._fix_nis)
         if shift is None:
             return
         sx, sy = shift
