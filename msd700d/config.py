@@ -480,6 +480,29 @@ class HeadingAidingConfig:
         "rad/s",
         _positive,
     )
+    track_fit_enabled: bool = _key(
+        True,
+        "For receivers that send no course: once per track_fit_window_s of fixes, fit the "
+        "odometry's path (its start and heading free) to them and fuse what the fit says "
+        "about the yaw-rate scale, the speed scale and the wheel asymmetry. The shape of "
+        "the track does not depend on the heading, which the filter's own learning of "
+        "them through an uncertain heading does (docs/accuracy.md).",
+    )
+    track_fit_window_s: float = _key(
+        90.0,
+        "Span of fixes per track fit; windows do not overlap. Longer windows hold more "
+        "turns and average more of the wander (40 / 60 / 90 / 120 s compared in "
+        "docs/accuracy.md).",
+        "s",
+        _positive,
+    )
+    track_fit_variance_factor: float = _key(
+        2.0,
+        "The track fit's measurements are fused with their variance times this: the filter "
+        "has fused the same fixes.",
+        "",
+        _positive,
+    )
 
 
 @dataclass(frozen=True)

@@ -40,32 +40,17 @@ def test_asymmetric_wheels_calibration_sigma_covers_the_error():
     assert math.degrees(err) < 30.0  # the odometry alone says ~60° more than the truth
 
 
-def test_distrusted_odometry_heading_is_floored_by_the_yaw_estimator():
-    """carpark seed 6001, 180 s: the odometry's turns are distrusted (skid 1.6, a 1 %
-    asymmetry); the before noise set lets the heading swing by tens of degrees (~33°
-    RMS) unless the yaw estimator's yaw is fused into it (~10°), at the price of a
-    position ~5 % worse on this run (the dead reckoning's turns stay distrusted)."""
-    run = simulate(presets.preset("carpark", seed=6001, duration_s=180.0))
-    errs = {}
-    for factor in (0.0, 25.0):
-        data = {
-            "datum": run.datum_section(),
-            "heading_watch": {"gsf_distrusted_variance_factor": factor},
-        }
-        for section, key, value in run.scenario.operator:
-            data.setdefault(section, {})[key] = value
-        if run.scenario.robot.gps_offset_m:
-            data["robot"] = {"gps_offset_m": run.scenario.robot.gps_offset_m}
-        cfg = config.from_dict(data)
-        res = replay_frames(run.frames, cfg, keep=True)
-        counters = res.estimator["counters"]
-        assert counters["odometry_turn_distrusted"] == 1
-        t_from = evaluation.scoring_start(run)
-        errs[factor] = evaluation.pose_errors("fused", run, res.poses, t_from)
-        if factor:
-            assert counters["gsf_used"] > 20
-        else:
-            assert counters.get("gsf_used", 0) == 0
-    assert errs[25.0].heading_rmse_deg < 15.0
-    assert errs[25.0].heading_rmse_deg < 0.5 * errs[0.0].heading_rmse_deg
-    assert errs[25.0].rmse < 1.1 * errs[0.0].rmse
+def test_without_a_course_the_wander_does_not_distrust_the_odometry():
+    """carpark seed 6001, 180 s (skid 1.6, a 1 % asymmetry, GGA only): the fixes' lean
+    across the track, the receiver's wander, once distrusted the odometry's turns here,
+    and the before noise set let the heading swing by tens of degrees (~33° RMS; ~10°
+    with the yaw estimator's floor under it). Without a course the lean is not taken as
+    evidence, and the track fit learns the skid and the asymmetry."""
+    run, res = _replay("carpark", 6001, 180.0)
+    counters = res.estimator["counters"]
+    assert "odometry_turn_distrusted" not in counters
+    assert counters["track_fit_used"] >= 1
+    t_from = evaluation.scoring_start(run)
+    fused = evaluation.pose_errors("fused", run, res.poses, t_from)
+    assert fused.heading_rmse_deg < 15.0
+    assert fused.rmse < evaluation.gps_errors(run, t_from).rmse

@@ -192,6 +192,8 @@ class AidingMixin(EstimatorState):
         live = h.enabled and used and not self._course_recent(t)
         if live and not self._chords_were_live:
             self.chords.clear()
+            if self.track_fit is not None:
+                self.track_fit.clear()
         self._chords_were_live = live
         return live
 
@@ -216,6 +218,22 @@ class AidingMixin(EstimatorState):
         reason = self._watch("chord", ok)
         if reason is not None:
             self._reset_heading(t_now, "chord", reason, z, var)
+
+    def _track_fit(self, t: float, zx: float, zy: float, white_var: float, bias_var: float) -> None:
+        """Show the track fit an accepted fix (while the chords are live: no course); when
+        a window closes, fuse what it says about the odometry's scales (k, c and the
+        wheel asymmetry), its variance inflated by ``track_fit_variance_factor``."""
+        tf = self.track_fit
+        if tf is None:
+            return
+        fit = tf.on_fix(t, zx, zy, white_var, bias_var, self.chords.tau_s)
+        if fit is None:
+            return
+        h = self.cfg.heading_aiding
+        t_now = self._last_odo_t if self._last_odo_t is not None else t
+        for m in fit.measurements:
+            var = m.var * h.track_fit_variance_factor
+            self._fuse_at(t_now, "scl", (m.h, m.z, var, h.gate_nis), "track_fit")
 
     def on_heading(self, m: Heading) -> None:
         """Fuse a compass heading as a yaw measurement (innovation-gated like the course).

@@ -446,6 +446,35 @@ class _Filter:
         self.s = s.tolist()
         self.P = ikh @ P @ ikh.T + r_var * np.outer(k, k)
 
+    def update_linear(
+        self, idx: tuple[int, ...], h: tuple[float, ...], z: float, r_var: float, gate: float
+    ) -> bool:
+        """Fuse z = Σ h[j]·s[idx[j]] (variance r_var), a linear measurement of a few states
+        (the odometry's scales from a fit of the fix track); refused beyond ``gate``.
+        Rare, so done here on the covariance matrix (Joseph form), the scales clamped to
+        their bounds as in every update."""
+        P = self.P
+        row = np.zeros(N)
+        for i, hj in zip(idx, h, strict=True):
+            row[i] = hj
+        s = np.asarray(self.s, dtype=float)
+        ph = P @ row
+        var = float(row @ ph) + r_var
+        y = z - float(row @ s)
+        if not (var > 0.0 and y * y <= gate * var):
+            return False
+        k = ph / var
+        s = s + k * y
+        s[IK] = min(max(s[IK], self.k_range[0]), self.k_range[1])
+        s[IC] = min(max(s[IC], self.c_range[0]), self.c_range[1])
+        s[IASYM] = min(max(s[IASYM], self.asym_range[0]), self.asym_range[1])
+        s[IYAW] = wrap_angle(s[IYAW])
+        ikh = np.eye(N) - np.outer(k, row)
+        self.s = s.tolist()
+        P = ikh @ P @ ikh.T + r_var * np.outer(k, k)
+        self.P = 0.5 * (P + P.T)
+        return True
+
     def restart_wander(self, bias_var: float) -> None:
         """The receiver's error changed kind (RTK float ↔ fixed): its new wander owes
         nothing to the old one. The wander restarts from zero with its own variance and

@@ -63,6 +63,7 @@ from .motion import heading_to_yaw, yaw_to_heading
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
 from .scale_regressor import ScaleRegressor, regressor_turn
+from .track_fit import FitParams, TrackFit
 from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import GsfParams, MotionYaw
 from .yaw_only import update_yaw_only
@@ -147,6 +148,28 @@ class Estimator(
             h.chord_max_span_s,
             h.chord_max_yaw_rate_rad_s,
             cfg.gps.bias_tau_s,
+        )
+        f = cfg.filter
+        fit_on = (
+            h.track_fit_enabled
+            and min(f.yaw_rate_scale_sigma, f.speed_scale_sigma, f.wheel_asymmetry_sigma) > 0
+        )
+        self.track_fit = (
+            TrackFit(
+                FitParams(
+                    window_s=h.track_fit_window_s,
+                    l2=self._l2,
+                    lever_arm=r.gps_offset_m,
+                    prior=(f.yaw_rate_scale, 1.0, 0.0),
+                    prior_sigma=(
+                        f.yaw_rate_scale_sigma,
+                        f.speed_scale_sigma,
+                        f.wheel_asymmetry_sigma,
+                    ),
+                )
+            )
+            if fit_on
+            else None
         )
         hw = cfg.heading_watch
         self.watch = HeadingWatch(
@@ -270,6 +293,8 @@ class Estimator(
             return update_yaw_only(ekf, d[0], d[1], d[2])
         if kind == "spd":
             return ekf.update_speed(d[0], d[1], d[2], d[3], d[4])
+        if kind == "scl":
+            return ekf.update_linear((IK, IC, IASYM), d[0], d[1], d[2], d[3])
         if kind == "wdr":
             ekf.restart_wander(d)
             return True
@@ -287,6 +312,8 @@ class Estimator(
         if dt is None:
             self.stats["odometry_gaps"] += 1
             self.chords.clear()  # the motion over the gap is unknown
+            if self.track_fit is not None:
+                self.track_fit.clear()
             self.scale_regressor.clear()
         elif dt <= 0.0:
             # Two csv lines with one receive stamp: the second covers no time, so no motion.
@@ -347,6 +374,8 @@ class Estimator(
             asym = s[IASYM]
             if self._chords_live(t):
                 self.chords.on_odometry(t, *body_rates(s[IK], s[IC], asym, v, w, l2), dt)
+                if self.track_fit is not None and ok:
+                    self.track_fit.on_odometry(t, v, w, dt)
             ekf.predict(v, w, dt, vl, vr, regressor_turn(w_avg, w_var, asym, v, l2))
             self.stats["odometry_integrated"] += 1
             if self.standstill.on_wheels(vl, vr, dt, l2):
@@ -367,6 +396,8 @@ class Estimator(
         if not ok:
             self.stats[f"odometry_implausible:{self.wheels.status().split()[2]}"] += 1
             self.chords.clear()  # its turn came from the wheels
+            if self.track_fit is not None:
+                self.track_fit.clear()
             # The turn it held back was its own, not the robot's; what the robot did
             # meanwhile is as unknown as in the fallback.
             self._held_turn = 0.0

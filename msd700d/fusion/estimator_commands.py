@@ -102,3 +102,5 @@ class CommandsMixin(EstimatorState):
         if self.motion_yaw is not None:
             self.motion_yaw.stop()
         self.chords.clear()
+        if self.track_fit is not None:
+            self.track_fit.clear()

@@ -30,6 +30,7 @@ from .history import Event, History
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
 from .scale_regressor import ScaleRegressor
+from .track_fit import TrackFit
 from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import MotionYaw
 
@@ -71,6 +72,7 @@ class EstimatorState:
     _reject_since: float | None
     _last_course_t: float | None
     chords: ChordTracker
+    track_fit: TrackFit | None  # the odometry's scales from the fix track (no course)
     _chords_were_live: bool
     watch: HeadingWatch
     motion_yaw: MotionYaw | None
@@ -104,6 +106,7 @@ class EstimatorState:
     _reset_heading: Callable[[float, str, str, float, float], None]
     _watch_lateral: Callable[[float], None]
     _motion_yaw: Callable[[bool, float, float, float, float, float], None]
+    _track_fit: Callable[[float, float, float, float, float], None]
     _seed_asymmetry: Callable[[float, float | None], None]
     _open_asymmetry: Callable[[float], None]
     _mark_calibrated: Callable[[], None]

@@ -41,6 +41,7 @@ class StatusMixin(EstimatorState):
                 "resets": self.stats["heading_resets"],
                 "odometry_turn_distrusted": self.odometry_turn_distrusted,
                 "yaw_estimator": None if my is None else my.bank.status(),
+                "track_fit": None if self.track_fit is None else self.track_fit.status(),
                 "events": list(self.heading_events[-5:]),
             },
         }

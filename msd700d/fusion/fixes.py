@@ -151,6 +151,8 @@ class FixesMixin(EstimatorState):
             chord = self.chords.on_fix(t_meas, zx, zy, r_white, bias_var) if live else None
             if chord is not None:
                 self._chord(m.t, chord)
+            if live:
+                self._track_fit(t_meas, zx, zy, r_white, bias_var)
             self._watch_lateral(t_meas)
             self._motion_yaw(live, t_meas, zx, zy, r_white, bias_var)
             return

@@ -75,6 +75,12 @@ class HeadingTrustMixin(EstimatorState):
         on the after-calibration noise set (the fixes keep the before set's honest)."""
         if not self.calibrated or self.odometry_turn_distrusted:
             return
+        if not self._course_recent(t):
+            # Without a course the lean is mostly the receiver's wander: its time constant
+            # (~30 s) spans the whole window, so the window holds one or two independent
+            # samples, not 50, and the test fires on chance; and a distrusted heading
+            # has nothing GGA-only to bring it back (docs/accuracy.md).
+            return
         odo = self.history.event_before(t, "odo")
         innov = self.ekf.innovation
         min_speed = self.cfg.heading_aiding.min_speed_mps
