@@ -13,7 +13,7 @@ from msd700d.fusion import augmented
 from msd700d.fusion.augmented import IASYM, IC, IK, AugmentedNoise, N
 from msd700d.fusion.estimator import Estimator
 from msd700d.fusion.heading_watch import HeadingWatch
-from msd700d.fusion.track_fit import FitParams, TrackFit
+from msd700d.fusion.track_fit import FitParams, ScaleFit, ScaleMeasurement, TrackFit
 from msd700d.messages import WheelSpeeds
 from msd700d.sim import presets, simulate
 
@@ -165,3 +165,32 @@ def test_without_a_course_the_fixes_lean_does_not_distrust_the_odometry(course, 
     monkeypatch.setattr(HeadingWatch, "on_lateral", lambda self, y: True)  # always leaning
     est._watch_lateral(0.3)
     assert est.odometry_turn_distrusted is course
+
+
+@pytest.mark.parametrize(("a", "opened"), [(0.03, True), (0.004, False)])
+def test_an_asymmetry_the_track_shows_opens_the_filters(a, opened, monkeypatch):
+    """The filter's narrow asymmetry start (against the wander, without a course) is
+    widened as a course widens it once a fit sees an asymmetry beyond 3 of its sigmas."""
+    est = Estimator(make_cfg())
+    est.on_fix(make_fix(0.0))
+    var_a = 0.005**2
+    fit = ScaleFit(
+        t_start=0.0,
+        t_end=90.0,
+        scales=(1.0, 1.0, a),
+        cov=((0.01, 0.0, 0.0), (0.0, 0.001, 0.0), (0.0, 0.0, var_a)),
+        theta=0.0,
+        nis=1.0,
+        fixes=90,
+        measurements=(ScaleMeasurement((0.0, 0.0, 1.0), a, var_a),),
+    )
+    assert est.track_fit is not None
+    monkeypatch.setattr(TrackFit, "on_fix", lambda self, *args: fit)
+    before = est.ekf.p_flat[IASYM * (N + 1)]
+    est._track_fit(1.0, 0.0, 0.0, 1.0, 1.0)
+    assert (est.stats["asymmetry_opened_by_track_fit"] == 1) is opened
+    assert est.stats["track_fit_used"] == 1
+    moved = est.ekf.s[IASYM]
+    # Opened, the measurement moves the asymmetry most of the way; else a little.
+    assert (moved > 0.5 * a) is opened and moved > 0.0
+    assert est.ekf.p_flat[IASYM * (N + 1)] < (0.02**2 if opened else before)

@@ -25,6 +25,8 @@ from .motion import heading_to_yaw, wrap_angle
 # against a turn's onset (0.1 s, 0.5 s and 1 s did worse on the rtk, latency and
 # random presets, docs/rtk.md).
 _LEVER_RATE_SPAN_S = 0.2
+# A track fit whose wheel asymmetry is this many of its sigmas from zero has seen one.
+_ASYM_SEEN_Z = 3.0
 
 
 class AidingMixin(EstimatorState):
@@ -230,6 +232,11 @@ class AidingMixin(EstimatorState):
         if fit is None:
             return
         h = self.cfg.heading_aiding
+        a, var_a = fit.scales[2], fit.cov[2][2]
+        if a * a > _ASYM_SEEN_Z**2 * var_a:
+            # The track's shape shows an asymmetry, which the heading's narrow start
+            # (against the wander) would make the filter explain by the yaw-rate scale.
+            self._open_asymmetry(self.cfg.filter.wheel_asymmetry_course_sigma, "track_fit")
         t_now = self._last_odo_t if self._last_odo_t is not None else t
         for m in fit.measurements:
             var = m.var * h.track_fit_variance_factor

@@ -161,10 +161,12 @@ class Estimator(
                     l2=self._l2,
                     lever_arm=r.gps_offset_m,
                     prior=(f.yaw_rate_scale, 1.0, 0.0),
+                    # The asymmetry's prior as wide as a course opens it: the fit's
+                    # heading is free, so the wander cannot lean it through the heading.
                     prior_sigma=(
                         f.yaw_rate_scale_sigma,
                         f.speed_scale_sigma,
-                        f.wheel_asymmetry_sigma,
+                        max(f.wheel_asymmetry_sigma, f.wheel_asymmetry_course_sigma),
                     ),
                 )
             )

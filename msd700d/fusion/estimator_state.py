@@ -108,7 +108,7 @@ class EstimatorState:
     _motion_yaw: Callable[[bool, float, float, float, float, float], None]
     _track_fit: Callable[[float, float, float, float, float], None]
     _seed_asymmetry: Callable[[float, float | None], None]
-    _open_asymmetry: Callable[[float], None]
+    _open_asymmetry: Callable[..., None]
     _mark_calibrated: Callable[[], None]
     _cal_status: Callable[[], dict[str, Any]]
     status: Callable[[], dict[str, Any]]

@@ -98,7 +98,7 @@ class LearningMixin(EstimatorState):
             elif not on and name in self.at_bound:
                 self.at_bound.discard(name)
 
-    def _open_asymmetry(self, sigma: float) -> None:
+    def _open_asymmetry(self, sigma: float, by: str = "course") -> None:
         """Widen the wheel asymmetry's uncertainty to at least ``sigma`` (its value and
         correlations kept). Its start sigma is small because, seen only through the
         fixes, an open asymmetry lets the heading follow their wander; a course over
@@ -118,7 +118,7 @@ class LearningMixin(EstimatorState):
         P[IASYM, IASYM] = sigma * sigma  # a larger diagonal keeps P positive definite
         ekf.P = P
         self.history.clear()  # a rewind would restore the narrow one
-        self.stats["asymmetry_opened_by_course"] += 1
+        self.stats[f"asymmetry_opened_by_{by}"] += 1
 
     def _standstill_turn(self, t: float) -> None:
         """The odometry turns a standing robot: a broken sensor, counted, warned once."""
