@@ -13,7 +13,7 @@ from msd700d.fusion import augmented
 from msd700d.fusion.augmented import IASYM, IC, IK, AugmentedNoise, N
 from msd700d.fusion.estimator import Estimator
 from msd700d.fusion.heading_watch import HeadingWatch
-from msd700d.fusion.track_fit import FitParams, ScaleFit, ScaleMeasurement, TrackFit
+from msd700d.fusion.track_fit import FitParams, ScaleFit, ScaleMeasurement, TrackFit, _whitening
 from msd700d.messages import WheelSpeeds
 from msd700d.sim import presets, simulate
 
@@ -194,3 +194,15 @@ def test_an_asymmetry_the_track_shows_opens_the_filters(a, opened, monkeypatch):
     # Opened, the measurement moves the asymmetry most of the way; else a little.
     assert (moved > 0.5 * a) is opened and moved > 0.0
     assert est.ekf.p_flat[IASYM * (N + 1)] < (0.02**2 if opened else before)
+
+
+def test_the_whitening_inverts_the_receivers_covariance():
+    rng = np.random.default_rng(5)
+    t = np.cumsum(rng.uniform(0.3, 2.0, 40))
+    white, wander = rng.uniform(0.5, 2.0, 40), rng.uniform(1.0, 3.0, 40)
+    cov = np.sqrt(np.outer(wander, wander)) * np.exp(-np.abs(t[:, None] - t) / 30.0)
+    cov += np.diag(white)
+    w = _whitening(t, white, wander, 30.0)
+    assert w is not None
+    assert w @ cov @ w.T == pytest.approx(np.eye(40), abs=1e-9)
+    assert np.allclose(w, np.tril(w))

@@ -41,6 +41,7 @@ __all__ = ["FitParams", "ScaleFit", "ScaleMeasurement", "TrackFit"]
 _BIN_S = 0.2  # odometry summed into bins of this length (a 1 m/s robot moves 0.2 m)
 _ITERATIONS = 8
 _STARTS = 8  # headings round the circle the fit starts from
+_SCREEN_ITERATIONS = 2  # Gauss–Newton steps from each before the best is carried on
 
 
 @dataclass(frozen=True, slots=True)
@@ -222,26 +223,27 @@ class TrackFit:
         s_mid = np.cumsum(ds) - 0.5 * ds
         psi_end = np.cumsum(dpsi)
         s_end = np.cumsum(ds)
-        # The noise: white + Gauss–Markov wander, per axis the same; whitened by Cholesky.
-        w = np.array([f[3] for f in fixes])
-        b = np.array([f[4] for f in fixes])
-        tau = max(fixes[-1][5], 1e-3)
-        rho = np.exp(-np.abs(tf[:, None] - tf[None, :]) / tau)
-        cov = np.sqrt(np.outer(b, b)) * rho + np.diag(w)
-        try:
-            whiten = np.linalg.inv(np.linalg.cholesky(cov))
-        except np.linalg.LinAlgError:
+        whiten = _whitening(
+            tf,
+            np.array([f[3] for f in fixes]),
+            np.array([f[4] for f in fixes]),
+            max(fixes[-1][5], 1e-3),
+        )
+        if whiten is None:
             return None
         prior = np.array(p.prior)
         prior_info = 1.0 / np.square(np.array(p.prior_sigma))
+        args = (tf, z, bt, ds, psi_mid, s_mid, psi_end, s_end, whiten, prior, prior_info)
+        # A short look from each heading round the circle, then the best one to the end.
         best: tuple[float, np.ndarray, np.ndarray] | None = None
         for i in range(_STARTS):
             q = np.array([z[0, 0], z[0, 1], -math.pi + (i + 0.5) * 2.0 * math.pi / _STARTS, *prior])
-            res = self._gauss_newton(
-                q, tf, z, bt, ds, psi_mid, s_mid, psi_end, s_end, whiten, prior, prior_info
-            )
+            res = self._gauss_newton(q, *args, iterations=_SCREEN_ITERATIONS)
             if res is not None and (best is None or res[0] < best[0]):
                 best = res
+        if best is None:
+            return None
+        best = self._gauss_newton(best[1], *args, iterations=_ITERATIONS)
         if best is None:
             return None
         cost, q, info = best
@@ -298,6 +300,7 @@ class TrackFit:
         whiten: np.ndarray,
         prior: np.ndarray,
         prior_info: np.ndarray,
+        iterations: int,
     ) -> tuple[float, np.ndarray, np.ndarray] | None:
         l2 = self.p.l2
         l1 = self.p.lever_arm
@@ -306,7 +309,7 @@ class TrackFit:
         s_end_a = np.concatenate(([0.0], -s_end / l2))
         cost = math.inf
         info = np.eye(6)
-        for _ in range(_ITERATIONS):
+        for _ in range(iterations):
             x0, y0, th, k, c, a = q
             u_mid = psi_mid - a * s_mid / l2
             psi = th + k * u_mid
@@ -358,8 +361,10 @@ class TrackFit:
                     at(d_a[1]) + lsy * k * at(s_end_a),
                 ]
             )
-            wrx, wry = whiten @ rx, whiten @ ry
-            wjx, wjy = whiten @ jx, whiten @ jy
+            wx = whiten @ np.column_stack([rx, jx])
+            wy = whiten @ np.column_stack([ry, jy])
+            wrx, wjx = wx[:, 0], wx[:, 1:]
+            wry, wjy = wy[:, 0], wy[:, 1:]
             dprior = q[3:] - prior
             new_cost = float(wrx @ wrx + wry @ wry + np.sum(prior_info * dprior * dprior))
             info = wjx.T @ wjx + wjy.T @ wjy
@@ -380,3 +385,35 @@ class TrackFit:
         if not math.isfinite(cost):
             return None
         return cost, q, info
+
+
+def _whitening(
+    t: np.ndarray, white: np.ndarray, wander: np.ndarray, tau: float
+) -> np.ndarray | None:
+    """The lower-triangular W with W C Wᵀ = I for the fixes' per-axis error covariance
+    C = √(bᵢ bⱼ) exp(−|tᵢ − tⱼ|/τ) + δᵢⱼ wᵢ (white w plus a Gauss–Markov wander b).
+
+    Built by a scalar Kalman filter over the wander's unit AR(1) process u (b = √B·u),
+    run on the identity: row j of W maps the fixes to the j-th normalised innovation.
+    O(N²), where a Cholesky factor and its inverse are O(N³) (and LAPACK's threads on a
+    shared machine made them 0.2 s for 225 fixes)."""
+    n = len(t)
+    w_mat = np.zeros((n, n))
+    m = np.zeros(n)  # the wander's estimate as a linear map of the fixes
+    var = 1.0
+    for j in range(n):
+        if j:
+            r = math.exp(-(t[j] - t[j - 1]) / tau)
+            m *= r
+            var = r * r * var + (1.0 - r * r)
+        sb = math.sqrt(max(float(wander[j]), 0.0))
+        s_var = sb * sb * var + float(white[j])
+        if not (s_var > 0.0 and math.isfinite(s_var)):
+            return None
+        e = -sb * m
+        e[j] += 1.0  # the innovation: fix j less the predicted wander
+        w_mat[j] = e / math.sqrt(s_var)
+        gain = var * sb / s_var
+        m += gain * e
+        var -= gain * gain * s_var
+    return w_mat
