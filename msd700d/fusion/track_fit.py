@@ -337,32 +337,23 @@ class TrackFit:
             u_end = np.concatenate(([0.0], psi_end - a * s_end / l2))
             uf = at(u_end)
             psif = th + k * uf
-            hx = x0 + at(X) + l1 * np.cos(psif)
-            hy = y0 + at(Y) + l1 * np.sin(psif)
-            rx, ry = z[:, 0] - hx, z[:, 1] - hy
-            lsx, lsy = -l1 * np.sin(psif), l1 * np.cos(psif)
-            jx = np.column_stack(
-                [
-                    np.ones_like(tf),
-                    np.zeros_like(tf),
-                    at(d_th[0]) + lsx,
-                    at(d_k[0]) + lsx * uf,
-                    at(X) / c if c else at(X),
-                    at(d_a[0]) + lsx * k * at(s_end_a),
-                ]
+            heads = (np.cos(psif), np.sin(psif))
+            lever = (-l1 * heads[1], l1 * heads[0])  # ∂(lever arm)/∂ψ per axis
+            wx, wy = (
+                whiten
+                @ np.column_stack(
+                    [
+                        z[:, ax] - (start + at(pos) + l1 * heads[ax]),
+                        np.full_like(tf, 1.0 - ax),
+                        np.full_like(tf, float(ax)),
+                        at(d_th[ax]) + lever[ax],
+                        at(d_k[ax]) + lever[ax] * uf,
+                        at(pos) / c if c else at(pos),
+                        at(d_a[ax]) + lever[ax] * k * at(s_end_a),
+                    ]
+                )
+                for ax, (pos, start) in enumerate(((X, x0), (Y, y0)))
             )
-            jy = np.column_stack(
-                [
-                    np.zeros_like(tf),
-                    np.ones_like(tf),
-                    at(d_th[1]) + lsy,
-                    at(d_k[1]) + lsy * uf,
-                    at(Y) / c if c else at(Y),
-                    at(d_a[1]) + lsy * k * at(s_end_a),
-                ]
-            )
-            wx = whiten @ np.column_stack([rx, jx])
-            wy = whiten @ np.column_stack([ry, jy])
             wrx, wjx = wx[:, 0], wx[:, 1:]
             wry, wjy = wy[:, 0], wy[:, 1:]
             dprior = q[3:] - prior
