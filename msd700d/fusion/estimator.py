@@ -90,6 +90,7 @@ class Estimator(
         f = cfg.filter
         self._noise_before = _noise(cfg.noise.before)
         self._noise_after = _noise(cfg.noise.after)
+        self._noise_rtk = _noise(cfg.noise.rtk)
         self.ekf = (AugmentedEkf if core is None else core)(
             r.wheel_base_m,
             r.gps_offset_m,
@@ -357,6 +358,11 @@ class Estimator(
             ekf = self.ekf
             l2 = self._l2
             n = ekf.noise
+            if n is self._noise_rtk:
+                # The regressor's turn is shrunk by the after set's noise, not the RTK
+                # set's near-true one: shrunk by that, straight driving's noise stays in
+                # k's Jacobian and the heading's corrections moved k 1.0 -> 0.8 in 40 s.
+                n = self._noise_after
             # var_w alone (not the whole input covariance: the core makes its own).
             var_w = wheel_yaw_rate_var(
                 vl,
@@ -460,7 +466,11 @@ class Estimator(
             return self._noise_fallback
         if self._heading_lost or self.odometry_turn_distrusted:
             return self._noise_before
-        return self._noise_after if self.calibrated else self._noise_before
+        if not self.calibrated:
+            return self._noise_before
+        # RTK fixed only: in a float spell the dead reckoning on the RTK set held the
+        # track to its own drift (float spells + 10 s: 25 -> 45 mm on seed 8105).
+        return self._noise_rtk if self._regime_q == 4 else self._noise_after
 
     # -- the first fix ------------------------------------------------------------------
 
