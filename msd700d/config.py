@@ -517,6 +517,29 @@ class HeadingAidingConfig:
         "rad/s",
         _positive,
     )
+    track_fit_enabled: bool = _key(
+        True,
+        "For receivers that send no course: once per track_fit_window_s of fixes, fit the "
+        "odometry's path (its start and heading free) to them and fuse what the fit says "
+        "about the yaw-rate scale, the speed scale and the wheel asymmetry. The shape of "
+        "the track does not depend on the heading, which the filter's own learning of "
+        "them through an uncertain heading does (docs/accuracy.md).",
+    )
+    track_fit_window_s: float = _key(
+        90.0,
+        "Span of fixes per track fit; windows do not overlap. Longer windows hold more "
+        "turns and average more of the wander (40 / 60 / 90 / 120 s compared in "
+        "docs/accuracy.md).",
+        "s",
+        _positive,
+    )
+    track_fit_variance_factor: float = _key(
+        2.0,
+        "The track fit's measurements are fused with their variance times this: the filter "
+        "has fused the same fixes.",
+        "",
+        _positive,
+    )
 
 
 @dataclass(frozen=True)
@@ -621,6 +644,52 @@ class HeadingWatchConfig:
         "Shortest time between two estimator updates (faster receivers are decimated: its "
         "cost is per update).",
         "s",
+        _non_negative,
+    )
+
+
+@dataclass(frozen=True)
+class FixWatchConfig:
+    """The position's safety net: a fused track that has left its fixes is reset onto them."""
+
+    enabled: bool = _key(
+        True,
+        "Watch the distance between each fix and the antenna the filter predicted at its "
+        "epoch (without the wander estimate), and reset the position onto the fixes when "
+        "the track has left them.",
+    )
+    window_s: float = _key(
+        10.0,
+        "Fixes of this long a window are tested together; after a reset the window starts "
+        "afresh (at most one reset per window).",
+        "s",
+        _positive,
+    )
+    min_fixes: int = _key(5, "Fewest fixes in the window for a verdict.", "", _positive)
+    ratio: float = _key(
+        2.0,
+        "The median distance of the window's fixes from the predicted antenna, in units of "
+        "the fixes' expected RMS error (the receiver model's white + wander, or the "
+        "receiver's own sigma if smaller), above which "
+        "the track is judged worse than the fixes (2: by the triangle inequality, at least "
+        "as far from the truth as they are).",
+        "",
+        _positive,
+    )
+    min_nis: float = _key(
+        2.5,
+        "The window's median NIS of the fixes (2 degrees of freedom, with the wander "
+        "estimate) must also exceed this (0: not tested): at or below it the wander "
+        "explains the track's distance as the filter's model allows.",
+        "",
+        _non_negative,
+    )
+    heading_sigma_deg: float = _key(
+        90.0,
+        "At a reset the heading's sigma is widened to at least this (0: left alone): a "
+        "heading that carried the track away counts as unknown, so that the next fixes "
+        "(or a confident yaw estimator) set it again.",
+        "deg",
         _non_negative,
     )
 
@@ -1065,6 +1134,7 @@ class Config:
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     heading_aiding: HeadingAidingConfig = field(default_factory=HeadingAidingConfig)
     heading_watch: HeadingWatchConfig = field(default_factory=HeadingWatchConfig)
+    fix_watch: FixWatchConfig = field(default_factory=FixWatchConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
     receiver_model: ReceiverModelConfig = field(default_factory=ReceiverModelConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)

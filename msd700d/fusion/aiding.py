@@ -25,6 +25,8 @@ from .motion import heading_to_yaw, wrap_angle
 # against a turn's onset (0.1 s, 0.5 s and 1 s did worse on the rtk, latency and
 # random presets, docs/rtk.md).
 _LEVER_RATE_SPAN_S = 0.2
+# A track fit whose wheel asymmetry is this many of its sigmas from zero has seen one.
+_ASYM_SEEN_Z = 3.0
 
 
 class AidingMixin(EstimatorState):
@@ -203,6 +205,8 @@ class AidingMixin(EstimatorState):
         live = self._chords_wanted and (last is None or not t - last <= self._course_recent_s)
         if live and not self._chords_were_live:
             self.chords.clear()
+            if self.track_fit is not None:
+                self.track_fit.clear()
         self._chords_were_live = live
         return live
 
@@ -227,6 +231,27 @@ class AidingMixin(EstimatorState):
         reason = self._watch("chord", ok)
         if reason is not None:
             self._reset_heading(t_now, "chord", reason, z, var)
+
+    def _track_fit(self, t: float, zx: float, zy: float, white_var: float, bias_var: float) -> None:
+        """Show the track fit an accepted fix (while the chords are live: no course); when
+        a window closes, fuse what it says about the odometry's scales (k, c and the
+        wheel asymmetry), its variance inflated by ``track_fit_variance_factor``."""
+        tf = self.track_fit
+        if tf is None:
+            return
+        fit = tf.on_fix(t, zx, zy, white_var, bias_var, self.chords.tau_s)
+        if fit is None:
+            return
+        h = self.cfg.heading_aiding
+        a, var_a = fit.scales[2], fit.cov[2][2]
+        if a * a > _ASYM_SEEN_Z**2 * var_a:
+            # The track's shape shows an asymmetry, which the heading's narrow start
+            # (against the wander) would make the filter explain by the yaw-rate scale.
+            self._open_asymmetry(self.cfg.filter.wheel_asymmetry_course_sigma, "track_fit")
+        t_now = self._last_odo_t if self._last_odo_t is not None else t
+        for m in fit.measurements:
+            var = m.var * h.track_fit_variance_factor
+            self._fuse_at(t_now, "scl", (m.h, m.z, var, h.gate_nis), "track_fit")
 
     def on_heading(self, m: Heading) -> None:
         """Fuse a compass heading as a yaw measurement (innovation-gated like the course).

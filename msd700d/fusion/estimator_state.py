@@ -24,12 +24,14 @@ from .autocal import AutoCalibration
 from .calibration import Calibration
 from .chord import Chord, ChordTracker
 from .consistency import NisMonitor
+from .fix_watch import FixWatch
 from .geodesy import LocalFrame
 from .heading_watch import HeadingWatch
 from .history import Event, History
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
 from .scale_regressor import ScaleRegressor
+from .track_fit import TrackFit
 from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import MotionYaw
 
@@ -72,6 +74,7 @@ class EstimatorState:
     _reject_since: float | None
     _last_course_t: float | None
     chords: ChordTracker
+    track_fit: TrackFit | None  # the odometry's scales from the fix track (no course)
     _chords_were_live: bool
     _chords_wanted: bool  # heading aiding on, and chords or the yaw estimator to feed
     _course_recent_s: float
@@ -84,6 +87,7 @@ class EstimatorState:
     _course_opened: bool  # the asymmetry was widened at the first course
     receiver: ReceiverModel
     fix_nis: NisMonitor
+    fix_watch: FixWatch
     _fix_nis: float
     wheels: WheelHealth
     fix_velocity: FixVelocity
@@ -106,9 +110,15 @@ class EstimatorState:
     _watch: Callable[[str, bool], str | None]
     _reset_heading: Callable[[float, str, str, float, float], None]
     _watch_lateral: Callable[[float], None]
+    _heading_event: Callable[[str], None]
+    _watch_fix: Callable[
+        [float, float, float, float, float, float, tuple[tuple[float, float], tuple[float, float]]],
+        None,
+    ]
     _motion_yaw: Callable[[bool, float, float, float, float, float], None]
+    _track_fit: Callable[[float, float, float, float, float], None]
     _seed_asymmetry: Callable[[float, float | None], None]
-    _open_asymmetry: Callable[[float], None]
+    _open_asymmetry: Callable[..., None]
     _mark_calibrated: Callable[[], None]
     _cal_status: Callable[[], dict[str, Any]]
     status: Callable[[], dict[str, Any]]

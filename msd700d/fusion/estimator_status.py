@@ -41,6 +41,7 @@ class StatusMixin(EstimatorState):
                 "resets": self.stats["heading_resets"],
                 "odometry_turn_distrusted": self.odometry_turn_distrusted,
                 "yaw_estimator": None if my is None else my.bank.status(),
+                "track_fit": None if self.track_fit is None else self.track_fit.status(),
                 "events": list(self.heading_events[-5:]),
             },
         }
@@ -70,6 +71,7 @@ class StatusMixin(EstimatorState):
             "odometry": self.wheels.status(),
             "receiver_model": self.receiver.status(self._sigma_now()),
             "consistency": self.fix_nis.status(),
+            "fix_watch": {**self.fix_watch.status(), "resets": self.stats["fix_watch_resets"]},
             "calibration": self._cal_status(),
             **self._heading_status(),
             "counters": dict(sorted(self.stats.items())),
