@@ -525,8 +525,9 @@ class HeadingWatchConfig:
 
     window: int = _key(
         10,
-        "Heading innovations (course, chords, compass) in the one-sided test: this many "
-        "in a row of one sign, beyond one_sided_z together, reset the heading.",
+        "Blocks of heading innovations (course, chords, compass; one_sided_block_s) in "
+        "the one-sided test: this many in a row of one sign, beyond one_sided_z "
+        "together, reset the heading.",
         "",
         _positive,
     )
@@ -536,6 +537,15 @@ class HeadingWatchConfig:
         "test (a consistent filter's innovations are white).",
         "",
         _positive,
+    )
+    one_sided_block_s: float = _key(
+        0.75,
+        "Heading innovations less than this long after the first of their block count as "
+        "one in the one-sided test (their sum / sqrt(count)), so its window is one of "
+        "time: a 5 or 10 Hz course trips it no more often than a 1 Hz one (a block of "
+        "one each). 0: every innovation its own block.",
+        "s",
+        _non_negative,
     )
     distrust_after: int = _key(
         1,

@@ -168,7 +168,7 @@ class AidingMixin(EstimatorState):
             return
         if ok:
             self._last_course_t = t
-        reason = self._watch("course", ok)
+        reason = self._watch("course", ok, t_meas)
         if reason is not None:
             hp, _row = self.ekf.course_prediction(v, w)
             # Course and heading disagree for good: take the course (the heading may have
@@ -229,7 +229,7 @@ class AidingMixin(EstimatorState):
         ok = self._fuse_at(t_now, "yaw", (z, var, h.gate_nis), "chord")
         if ok is None:  # pragma: no cover - t_now is the latest event
             return
-        reason = self._watch("chord", ok)
+        reason = self._watch("chord", ok, t)
         if reason is not None:
             self._reset_heading(t_now, "chord", reason, z, var)
 
@@ -253,7 +253,7 @@ class AidingMixin(EstimatorState):
         t = max(m.t, self._last_odo_t) if self._last_odo_t is not None else m.t
         ok = self._fuse_at(t, "yaw", (z, var, gate), "compass")
         if ok is not None:
-            self._watch("compass", ok)
+            self._watch("compass", ok, m.t)
 
 
 def _mean_odo_rate(events: Iterable[Event], default: float) -> float:

@@ -154,6 +154,7 @@ class Estimator(
             WatchParams(
                 window=hw.window,
                 one_sided_z=hw.one_sided_z,
+                block_s=hw.one_sided_block_s,
                 gate=h.gate_nis,
                 hold_s=hw.trust_hold_s,
                 gsf_confident=math.radians(hw.gsf_confident_sigma_deg),

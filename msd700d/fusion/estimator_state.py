@@ -101,7 +101,7 @@ class EstimatorState:
     _course_recent: Callable[[float], bool]
     _chords_live: Callable[[float], bool]
     _chord: Callable[[float, Chord], None]
-    _watch: Callable[[str, bool], str | None]
+    _watch: Callable[[str, bool, float], str | None]
     _reset_heading: Callable[[float, str, str, float, float], None]
     _watch_lateral: Callable[[float], None]
     _motion_yaw: Callable[[bool, float, float, float, float, float], None]

@@ -28,11 +28,12 @@ _ASYM_LEARNT = 0.4
 class HeadingTrustMixin(EstimatorState):
     """The estimator's heading resets, odometry distrust and calibration by sigma."""
 
-    def _watch(self, source: str, ok: bool) -> str | None:
-        """Show the heading watch the innovation just fused (or refused) from ``source``;
-        returns its reason to reset the heading, if any."""
+    def _watch(self, source: str, ok: bool, t: float) -> str | None:
+        """Show the heading watch the innovation just fused (or refused) from ``source``
+        at ``t``; returns its reason to reset the heading, if any."""
         innov = self.ekf.innovation
-        reason = self.watch.on_innovation(source, innov[0] if innov else 0.0, self.ekf.nis, ok)
+        y = innov[0] if innov else 0.0
+        reason = self.watch.on_innovation(source, y, self.ekf.nis, ok, t)
         if ok and source == "course" and not self._course_opened:
             self._course_opened = True
             self._open_asymmetry(self.cfg.filter.wheel_asymmetry_course_sigma)

@@ -13,7 +13,15 @@ Two streaks over the heading innovations of the course, the chords and the compa
   has its own limit: chords are minutes apart, courses a second);
 - *one-sided*: the last ``window`` normalised innovations z = y/√S (accepted or not)
   all of one sign with |Σz|/√n above ``one_sided_z`` — a consistent filter's
-  innovations are white, so that is a bias, not bad luck.
+  innovations are white, so that is a bias, not bad luck. The window is one of time,
+  not of counts: innovations less than ``block_s`` after the first of their block are
+  one block, whose z is Σz/√m (still unit variance when they are white), and the test
+  runs over the last ``window`` blocks. A course at 1 Hz is one innovation a block, as
+  it always was; at 5 Hz ten innovations were 2 s of courses, and an honest sigma's
+  white course noise passed the test now and then (a correct heading "reset" to a
+  course 2–3° off, and the odometry distrusted for the run). With blocks the chance
+  of that per second is the 1 Hz course's at any rate, and a real bias shows sooner
+  in a block of several (its mean grows with √m).
 
 The fixes say it too, without any heading measurement: a heading that is off makes the
 predicted track veer to one side, so the fixes' innovations across the track lean one
@@ -47,6 +55,7 @@ __all__ = ["HeadingWatch", "WatchParams"]
 class WatchParams:
     window: int = 10
     one_sided_z: float = 3.5
+    block_s: float = 0.0
     gate: float = 16.0
     hold_s: float = 30.0
     gsf_confident: float = math.radians(10.0)
@@ -76,7 +85,8 @@ class HeadingWatch:
         source without one ("compass") never resets it."""
         self.p = params
         self.limits = dict(limits)
-        self._z: deque[float] = deque(maxlen=params.window)
+        # One entry per block: [t of its first innovation, Σz, count].
+        self._z: deque[list[float]] = deque(maxlen=params.window)
         self._rejects: Counter[str] = Counter()
         self._last_reset_t: float | None = None
         self._last_reason = ""
@@ -116,13 +126,22 @@ class HeadingWatch:
             return False  # significant, but too small to matter (an RTK receiver's cm)
         return var > 0.0 and mean * mean * n > self.p.lateral_t**2 * var
 
-    def on_innovation(self, source: str, y: float, nis: float, accepted: bool) -> str | None:
-        """One heading innovation ``y`` (rad) with its NIS; returns the reason when the
-        heading should now be reset to this measurement, else None."""
+    def on_innovation(
+        self, source: str, y: float, nis: float, accepted: bool, t: float | None = None
+    ) -> str | None:
+        """One heading innovation ``y`` (rad) with its NIS at time ``t`` (s; None: a
+        block of its own); returns the reason when the heading should now be reset to
+        this measurement, else None."""
         if not (math.isfinite(y) and math.isfinite(nis)):
             return None
         z = math.copysign(math.sqrt(max(nis, 0.0)), y)
-        self._z.append(z)
+        blocks = self._z
+        last = blocks[-1] if blocks else None
+        if t is not None and last is not None and 0.0 <= t - last[0] < self.p.block_s:
+            last[1] += z
+            last[2] += 1.0
+        else:
+            blocks.append([t if t is not None else -math.inf, z, 1.0])
         if accepted:
             self._rejects[source] = 0
         else:
@@ -134,8 +153,11 @@ class HeadingWatch:
             return "one-sided"
         return None
 
+    def _block_z(self) -> list[float]:
+        return [b[1] / math.sqrt(b[2]) for b in self._z]
+
     def _one_sided(self) -> bool:
-        zs = self._z
+        zs = self._block_z()
         n = len(zs)
         if n < self.p.window:
             return False
@@ -178,7 +200,7 @@ class HeadingWatch:
             return "reset"
         if self._disagree_since is not None or any(self._rejects.values()):
             return "suspect"
-        zs = self._z
+        zs = self._block_z()
         if len(zs) >= 3 and abs(sum(zs)) / math.sqrt(len(zs)) > 0.5 * self.p.one_sided_z:
             return "suspect"
         return "ok"
