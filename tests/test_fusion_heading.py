@@ -104,6 +104,38 @@ def test_one_sided_streak_resets_but_white_innovations_do_not():
     assert alarms <= 3
 
 
+def _alarms(rate_hz: float, block_s: float, seconds: float, rho: float, bias: float = 0.0):
+    """One-sided resets of a course at ``rate_hz`` whose normalised innovations are an
+    AR(1) of unit variance (``rho`` from one epoch to the next: a receiver's filtered
+    Doppler) plus ``bias``; and the time of the first."""
+    w = HeadingWatch(WatchParams(window=10, one_sided_z=3.5, block_s=block_s), {"course": 5})
+    rng = np.random.default_rng(11)
+    e, alarms, first = 0.0, 0, None
+    for i in range(int(seconds * rate_hz)):
+        e = rho * e + math.sqrt(1.0 - rho * rho) * float(rng.normal())
+        z = e + bias
+        if w.on_innovation("course", 0.01 * z, z * z, True, i / rate_hz) is not None:
+            alarms += 1
+            first = i / rate_hz if first is None else first
+            w.clear()
+    return alarms, first
+
+
+def test_one_sided_window_is_one_of_time_not_of_counts():
+    # The same course noise, 3000 s of it: at 5 Hz the count window (2 s of courses)
+    # fired ~3x as often as at 1 Hz; over blocks of 0.75 s no more often than at 1 Hz.
+    at_1hz, _ = _alarms(1.0, 0.75, 3000.0, 0.3)
+    counted, _ = _alarms(5.0, 0.0, 3000.0, 0.3)
+    blocked, _ = _alarms(5.0, 0.75, 3000.0, 0.3)
+    assert at_1hz >= 1 and counted >= 2 * at_1hz + 4
+    assert blocked <= at_1hz
+    # At 1 Hz a block is one course: the test is what it was.
+    assert _alarms(1.0, 0.0, 3000.0, 0.3) == _alarms(1.0, 0.75, 3000.0, 0.3)
+    # A real bias (the heading 2 sigma off) still fires within ten blocks, ~8 s.
+    n, first = _alarms(5.0, 0.75, 20.0, 0.0, bias=2.0)
+    assert n >= 1 and first is not None and first <= 8.0
+
+
 def test_confident_gsf_takes_over_an_unknown_or_contradicted_heading():
     w = _watch()
     s5 = math.radians(4.0) ** 2
