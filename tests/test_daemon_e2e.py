@@ -47,12 +47,13 @@ def _odo_lines(n: int, t0_ms: int = 1000, v: float = 0.5) -> list[bytes]:
     return [encode_odom(t0_ms + 20 * i, v, v) + b"\r\n" for i in range(n)]
 
 
-async def test_ready_fast_and_watchdog_pings(running):
+async def test_ready_then_watchdog_pings(running):
+    # How fast READY comes is a speed target: tools/bench_live.py measures it, not a test.
     d = running.daemon
-    ready = next(t for t, f in d.messages if f == "READY=1")
-    assert ready - d.started < 5.0  # generous for loaded CI; tools/bench_live.py measures it
     await d.wait_notify("WATCHDOG=1", timeout=5)
     await d.wait_notify("STATUS=", timeout=5)
+    kinds = [f for _, f in d.messages]
+    assert kinds.index("READY=1") < kinds.index("WATCHDOG=1")
 
 
 async def test_full_drive_poses_calibration_and_replay_identical(running, sim_run, tmp_path):
