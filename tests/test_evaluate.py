@@ -45,3 +45,23 @@ def test_evaluate_one_reports_the_counterfactual_jump_shift():
     assert np.isfinite(r.oracle.rmse) and r.oracle.rmse > 0
     text = evaluate.table([r], ["multipath"]) + evaluate.per_seed([r])
     assert "oracle/GPS" in text and "jump moves est." in text
+
+
+def test_true_model_tells_the_filter_the_simulated_errors():
+    run = simulate(presets.skid_2_0(seed=5, duration_s=60))
+    cfg = evaluate.operator_config(run, true_model=True)
+    g = run.scenario.gps
+    share = g.wander_sigma_m**2 / (g.white_sigma_m**2 + g.wander_sigma_m**2)
+    assert abs(cfg.gps.bias_fraction - share) < 1e-12
+    assert cfg.gps.bias_tau_s == g.wander_tau_s and cfg.gps.delay_s == g.latency_s
+    assert not cfg.receiver_model.enabled
+    # HDOP x UERE is the receiver's total sigma at the run's median HDOP.
+    assert 0.9 < cfg.gps.uere_m * 0.95 / np.hypot(g.white_sigma_m, g.wander_sigma_m) < 1.1
+    assert abs(cfg.noise.after.wheel_sigma_mps - run.scenario.odo.noise_mps / 50**0.5) < 1e-12
+    assert cfg.noise.after.wheel_sigma_frac == 0.0 and cfg.noise.after.yaw_rate_frac == 0.0
+    assert cfg.filter.yaw_rate_scale == 0.5 and cfg.filter.yaw_rate_scale_sigma == 0.0
+    assert cfg.filter.wheel_asymmetry_sigma == 0.0
+    # A robot with an asymmetry keeps learning it (no key sets where it starts).
+    asym = evaluate.operator_config(simulate(presets.asymmetry(5, 60)), true_model=True)
+    default = evaluate.config.Config().filter
+    assert asym.filter.wheel_asymmetry_sigma == default.wheel_asymmetry_sigma

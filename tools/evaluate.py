@@ -99,12 +99,73 @@ def operator_sections(run: SimRun) -> dict:
     return data
 
 
+def _median_hdop(run: SimRun) -> float:
+    """The median HDOP of the run's GGA sentences (what ``gps.uere_m`` multiplies)."""
+    hdops = []
+    for fr in run.stream("gps"):
+        for line in fr.payload.split(b"\n"):
+            fields = line.split(b",")
+            if line[3:6] == b"GGA" and len(fields) > 8 and fields[8]:
+                hdops.append(float(fields[8]))
+    return float(np.median(hdops)) if hdops else 1.0
+
+
+def true_model_sections(run: SimRun) -> dict:
+    """Config tables that tell the filter the simulator's true error model, where a key
+    can say it: the receiver's white / wander split, wander time constant and latency
+    (the receiver model not learnt), the encoders' noise (no speed-proportional part, no
+    extra yaw-rate noise unless the robot slips), the yaw-rate scale 1 / skid, and the
+    speed scale and wheel asymmetry fixed when they are exact (no key sets their start,
+    so a robot with either keeps learning it). The bound a causal filter with the right
+    model reaches; the oracle is told the true motion besides."""
+    sc = run.scenario
+    g, o, r = sc.gps, sc.odo, sc.robot
+    total = math.hypot(g.white_sigma_m, g.wander_sigma_m)
+    slips = r.slip_probability > 0
+    filt: dict = {"yaw_rate_scale": 1.0 / r.skid_factor, "yaw_rate_scale_sigma": 0.0}
+    if r.scale_err == 0.0:
+        filt["speed_scale_sigma"] = 0.0
+    if r.wheel_asymmetry == 0.0:
+        filt.update(wheel_asymmetry_sigma=0.0, wheel_asymmetry_course_sigma=0.0)
+    if slips:  # the skid varies in a slip burst: the scale must be free to follow
+        del filt["yaw_rate_scale_sigma"]
+    noise = {
+        # Per-sample white noise on each wheel, as the filter's 1-s averaged sigma.
+        "wheel_sigma_mps": o.noise_mps / math.sqrt(o.rate_hz),
+        "wheel_sigma_frac": 0.0,
+        "yaw_rate_density": 1e-9,
+    }
+    if not slips:
+        noise["yaw_rate_frac"] = 0.0
+    if o.yaw_rate_bias_rad_s:  # a bias is no state of the filter: its noise must cover it
+        del noise["yaw_rate_density"]
+    return {
+        "gps": {
+            "delay_s": g.latency_s,
+            "uere_m": total / _median_hdop(run),
+            "bias_fraction": g.wander_sigma_m**2 / total**2,
+            "bias_tau_s": g.wander_tau_s,
+        },
+        "receiver_model": {"enabled": False},
+        "noise": {"after": noise},
+        "filter": filt,
+        "heading_aiding": {"speed_sigma_mps": g.speed_sigma_mps},
+    }
+
+
 def operator_config(
-    run: SimRun, overrides: dict | None = None, extra: dict | None = None
+    run: SimRun,
+    overrides: dict | None = None,
+    extra: dict | None = None,
+    true_model: bool = False,
 ) -> config.Config:
-    """The operator's config, ``extra`` (a TOML file's tables) merged over it, then the
+    """The operator's config, the simulator's true error model over it if asked
+    (``true_model``), ``extra`` (a TOML file's tables) merged over that, then the
     ``--set`` overrides ({"noise.after": {"key": value}})."""
-    data = _merge(operator_sections(run), extra or {})
+    data = operator_sections(run)
+    if true_model:
+        data = _merge(data, true_model_sections(run))
+    data = _merge(data, extra or {})
     for sec, kv in (overrides or {}).items():  # "noise.after" → data["noise"]["after"]
         node = data
         for part in sec.split("."):
@@ -176,10 +237,11 @@ def evaluate_one(
     overrides: dict | None = None,
     extra: dict | None = None,
     doc: bool = True,
+    true_model: bool = False,
 ) -> Result:
     t0 = time.perf_counter()
     run = simulate(presets.preset(name, seed=seed, duration_s=duration))
-    cfg = operator_config(run, overrides, extra)
+    cfg = operator_config(run, overrides, extra, true_model)
     res = evaluation.run_filter(run.frames, cfg)
     t_from = evaluation.scoring_start(run)
     fused = evaluation.pose_errors("fused (msd700d)", run, res.poses, t_from)
@@ -407,6 +469,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=0, help="worker processes (0: one per CPU)")
     ap.add_argument("--no-doc", action="store_true", help="skip the document's filter (faster)")
     ap.add_argument(
+        "--true-model",
+        action="store_true",
+        help="tell the filter the simulator's true error model where a config key can say "
+        "it (receiver, encoders, skid; see true_model_sections): a causal filter's bound",
+    )
+    ap.add_argument(
         "--config",
         default=os.environ.get(CONFIG_ENV) or None,
         metavar="EXTRA.toml",
@@ -431,7 +499,16 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs or None) as ex:
         futs = [
-            ex.submit(evaluate_one, p, s, args.duration, overrides or None, extra, not args.no_doc)
+            ex.submit(
+                evaluate_one,
+                p,
+                s,
+                args.duration,
+                overrides or None,
+                extra,
+                not args.no_doc,
+                args.true_model,
+            )
             for p, s in jobs
         ]
         results = [f.result() for f in futs]
@@ -440,6 +517,8 @@ def main(argv: list[str] | None = None) -> int:
         f"each; errors in metres from 1 s after the calibration (60 s after the first "
         f"motion without one), means over seeds (max: largest)"
     )
+    if args.true_model:
+        print("# the filter told the simulator's true error model (--true-model)")
     if args.config:
         print(f"# config merged over the operator's: {args.config}")
     for section, key, value in args.set:
