@@ -114,7 +114,9 @@ def test_the_nis_monitor_tells_consistent_from_optimistic():
 
 
 def test_on_the_simulator_the_model_is_learnt_and_the_fixes_are_consistent():
-    sc = presets.preset("nominal", seed=7, duration_s=240)
+    # 300 s: it learns only from fixes fused with the heading known to 5°, not during
+    # the A->B drive or right after a spin, and applies after 180 s of those.
+    sc = presets.preset("nominal", seed=7, duration_s=300)
     run = simulate(sc)
     cfg = config.from_dict({"datum": run.datum_section()})
     st = replay_frames(run.frames, cfg, keep=False).estimator
@@ -156,3 +158,27 @@ def test_a_wrong_heading_is_not_learnt_as_receiver_wander():
     assert not st["dead_reckoning_ok"]
     assert st["dead_reckoning_heading_error_deg"] == pytest.approx(-20.0, abs=4.0)
     assert m.value == (pytest.approx(0.3), 0.7, 30.0)
+
+
+def test_fixes_not_to_learn_from_count_nothing():
+    """Fixes fused while the filter's heading is unknown are followed (the residual track
+    stays placed) but neither scored nor counted towards the learning time."""
+    m = ReceiverModel(0.7, 30.0, min_time_s=60.0)
+    for k in range(200):
+        z = (float(k) + 3.0 * math.sin(0.05 * k), 2.0)
+        m.on_fix(float(k), z, 2.0, (float(k), 0.0), (float(k), 0.0), (float(k), 0.0), False)
+    assert m.fixes == 0 and not m.learning_done
+    assert m.value == (pytest.approx(0.3), 0.7, 30.0)
+    assert m.learned() is None
+
+
+def test_a_gga_only_drive_keeps_the_configured_receiver_while_its_heading_is_unknown():
+    """Without a course the heading stays several degrees uncertain, and the dead-reckoned
+    track leaves the fixes by metres: that must not be learnt as the receiver's wander
+    (it was, 3-6x the true wander share, which cost ~7 % of position)."""
+    run = simulate(presets.preset("gga_only", seed=7002, duration_s=240))
+    cfg = config.from_dict({"datum": run.datum_section()})
+    st = replay_frames(run.frames, cfg, keep=False).estimator
+    assert st["sigma_heading_deg"] > 5.0
+    rm = st["receiver_model"]
+    assert not rm["applied"] and rm["wander_share"] == pytest.approx(0.7)

@@ -140,7 +140,11 @@ class FixesMixin(EstimatorState):
                 self.fix_nis.add(self._fix_nis)
                 now = self._antennas(None)
                 if self.wheels.ok and now is not None:  # no dead reckoning to learn against
-                    self.receiver.on_fix(t_meas, (zx, zy), sigma, *before, now[1])
+                    # A heading known worse than this turns the dead-reckoned track away
+                    # from the fixes by metres, which the learning would take for wander.
+                    max_sd = math.radians(self.cfg.receiver_model.max_heading_sigma_deg)
+                    learn = ekf.cov3()[8] <= max_sd * max_sd
+                    self.receiver.on_fix(t_meas, (zx, zy), sigma, *before, now[1], learn)
             self._rejects = 0
             self._reject_since = None
             self.last_fix_t = m.t

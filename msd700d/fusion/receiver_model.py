@@ -196,11 +196,14 @@ class ReceiverModel:
         at_epoch: tuple[float, float],
         pre: tuple[float, float],
         post: tuple[float, float],
+        learn: bool = True,
     ) -> None:
         """A fused fix ``z`` (local metres) of per-axis sigma ``sigma``: ``at_epoch`` is
         the filter's antenna position at the fix's epoch before the update, ``pre`` and
         ``post`` the antenna position now before and after it (their difference is the
-        correction the fix made, left out of the dead-reckoned track)."""
+        correction the fix made, left out of the dead-reckoned track). ``learn`` false:
+        the residual track follows the fix, but its likelihood is not counted (the
+        filter's heading is too uncertain for the residual to be the receiver's)."""
         if not self.enabled:
             return
         if not (sigma > 0 and math.isfinite(sigma + z[0] + z[1] + post[0] + post[1])):
@@ -232,7 +235,8 @@ class ReceiverModel:
             pbb += self._qb * var * (1.0 - phi2)
             pba *= phi
             paa += (self.drift_frac * moved) ** 2 + _FLOOR
-            self._learnt_s += dt
+            if learn:
+                self._learnt_s += dt
             self._loglik *= math.exp(-dt / self.window_s)
         else:
             pbb[:] = self._qb * var
@@ -248,7 +252,7 @@ class ReceiverModel:
         s = pbb + 2.0 * pba + paa + self._qw * var
         ex = rx - st[0] - st[1]
         ey = ry - st[2] - st[3]
-        if not first:  # the first residual after a restart only places the offset
+        if learn and not first:  # the first residual after a restart only places the offset
             nx = np.minimum(ex * ex / s, _CAP)
             ny = np.minimum(ey * ey / s, _CAP)
             self._loglik -= np.log(s) + 0.5 * (nx + ny)
