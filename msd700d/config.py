@@ -749,7 +749,7 @@ class ReceiverModelConfig:
         _non_negative,
     )
     max_heading_sigma_deg: float = _key(
-        5.0,
+        8.0,
         "Learn only from fixes fused while the filter's heading sigma is at most this: with "
         "a heading known worse (GGA-only drives, right after a spin) the dead-reckoned "
         "track leaves the fixes by metres, which the learning would take for a slow wander.",

@@ -114,7 +114,7 @@ def test_the_nis_monitor_tells_consistent_from_optimistic():
 
 
 def test_on_the_simulator_the_model_is_learnt_and_the_fixes_are_consistent():
-    # 300 s: it learns only from fixes fused with the heading known to 5°, not during
+    # 300 s: it learns only from fixes fused with the heading known to 8°, not during
     # the A->B drive or right after a spin, and applies after 180 s of those.
     sc = presets.preset("nominal", seed=7, duration_s=300)
     run = simulate(sc)
@@ -179,6 +179,6 @@ def test_a_gga_only_drive_keeps_the_configured_receiver_while_its_heading_is_unk
     run = simulate(presets.preset("gga_only", seed=7002, duration_s=240))
     cfg = config.from_dict({"datum": run.datum_section()})
     st = replay_frames(run.frames, cfg, keep=False).estimator
-    assert st["sigma_heading_deg"] > 5.0
+    assert st["sigma_heading_deg"] > 8.0
     rm = st["receiver_model"]
     assert not rm["applied"] and rm["wander_share"] == pytest.approx(0.7)
