@@ -297,12 +297,25 @@ def _noise_before() -> NoiseConfig:
     )
 
 
+def _noise_rtk() -> NoiseConfig:
+    # RTK fixed fixes (and the course at RTK precision) learn the scales and see the
+    # heading within seconds, so the heading's process noise can come down to near the wheels'
+    # own (the simulated 0.01 m/s per 50 Hz sample is 0.0014 m/s averaged over 1 s).
+    return NoiseConfig(
+        wheel_sigma_mps=0.001,
+        wheel_sigma_frac=0.002,
+        yaw_rate_density=1e-6,
+        yaw_rate_frac=0.01,
+    )
+
+
 @dataclass(frozen=True)
 class NoiseSets:
-    """Two noise sets: ``before`` is used until the heading is calibrated, then ``after``."""
+    """Noise sets: ``before`` until the heading is calibrated, ``after``, ``rtk`` on RTK fixed."""
 
     before: NoiseConfig = field(default_factory=_noise_before)
     after: NoiseConfig = field(default_factory=NoiseConfig)
+    rtk: NoiseConfig = field(default_factory=_noise_rtk)
 
 
 @dataclass(frozen=True)
@@ -398,6 +411,16 @@ class HeadingAidingConfig:
         "rad/s",
         _positive,
     )
+    rtk_max_yaw_rate_rad_s: float = _key(
+        0.5,
+        "max_yaw_rate_rad_s for epochs with an RTK fix (GGA quality 4 or 5), on a steady "
+        "turn (its rate since the epoch within max_yaw_rate_rad_s of the 0.2 s before): "
+        "with the scales learnt from centimetre fixes, the lever arm's sideways angle "
+        "in a turn is known to a fraction of the course's noise, and without a course "
+        "a turn in a float spell lost 2-3 deg (docs/rtk.md).",
+        "rad/s",
+        _positive,
+    )
     speed_sigma_mps: float = _key(
         0.1,
         "1-sigma of the receiver's velocity per axis; the course sigma is "
@@ -414,6 +437,20 @@ class HeadingAidingConfig:
         "heading noise is above the wheels' too.",
         "m/s",
         _positive,
+    )
+    rtk_fix_heading_max_sigma_deg: float = _key(
+        10.0,
+        "RTK fixed fixes (GGA quality 4) correct the heading, through its correlation "
+        "with the position, while the heading's 1-sigma is below this, even while the "
+        "course is fused (other fixes then only move the position and the wander: their "
+        "slow error would be read as a heading error). Centimetre fixes 5 times a second "
+        "say as much about the heading as the course does. Never while both wheels "
+        "stand: the fixes then cannot tell the heading, only the lever arm's guess of "
+        "it; nor before a turn has shown the yaw-rate scale (they moved it on a "
+        "straight). Above it (a heading not yet known) the EKF's linearisation would "
+        "settle on a wrong heading. 0: never.",
+        "deg",
+        _non_negative,
     )
     speed_enabled: bool = _key(
         True,
@@ -478,6 +515,29 @@ class HeadingAidingConfig:
         "Largest odometry yaw rate, averaged over any 1 s between the chord's fixes, at "
         "which the drive counts as straight.",
         "rad/s",
+        _positive,
+    )
+    track_fit_enabled: bool = _key(
+        True,
+        "For receivers that send no course: once per track_fit_window_s of fixes, fit the "
+        "odometry's path (its start and heading free) to them and fuse what the fit says "
+        "about the yaw-rate scale, the speed scale and the wheel asymmetry. The shape of "
+        "the track does not depend on the heading, which the filter's own learning of "
+        "them through an uncertain heading does (docs/accuracy.md).",
+    )
+    track_fit_window_s: float = _key(
+        90.0,
+        "Span of fixes per track fit; windows do not overlap. Longer windows hold more "
+        "turns and average more of the wander (40 / 60 / 90 / 120 s compared in "
+        "docs/accuracy.md).",
+        "s",
+        _positive,
+    )
+    track_fit_variance_factor: float = _key(
+        2.0,
+        "The track fit's measurements are fused with their variance times this: the filter "
+        "has fused the same fixes.",
+        "",
         _positive,
     )
 
@@ -584,6 +644,52 @@ class HeadingWatchConfig:
         "Shortest time between two estimator updates (faster receivers are decimated: its "
         "cost is per update).",
         "s",
+        _non_negative,
+    )
+
+
+@dataclass(frozen=True)
+class FixWatchConfig:
+    """The position's safety net: a fused track that has left its fixes is reset onto them."""
+
+    enabled: bool = _key(
+        True,
+        "Watch the distance between each fix and the antenna the filter predicted at its "
+        "epoch (without the wander estimate), and reset the position onto the fixes when "
+        "the track has left them.",
+    )
+    window_s: float = _key(
+        10.0,
+        "Fixes of this long a window are tested together; after a reset the window starts "
+        "afresh (at most one reset per window).",
+        "s",
+        _positive,
+    )
+    min_fixes: int = _key(5, "Fewest fixes in the window for a verdict.", "", _positive)
+    ratio: float = _key(
+        2.0,
+        "The median distance of the window's fixes from the predicted antenna, in units of "
+        "the fixes' expected RMS error (the receiver model's white + wander, or the "
+        "receiver's own sigma if smaller), above which "
+        "the track is judged worse than the fixes (2: by the triangle inequality, at least "
+        "as far from the truth as they are).",
+        "",
+        _positive,
+    )
+    min_nis: float = _key(
+        2.5,
+        "The window's median NIS of the fixes (2 degrees of freedom, with the wander "
+        "estimate) must also exceed this (0: not tested): at or below it the wander "
+        "explains the track's distance as the filter's model allows.",
+        "",
+        _non_negative,
+    )
+    heading_sigma_deg: float = _key(
+        90.0,
+        "At a reset the heading's sigma is widened to at least this (0: left alone): a "
+        "heading that carried the track away counts as unknown, so that the next fixes "
+        "(or a confident yaw estimator) set it again.",
+        "deg",
         _non_negative,
     )
 
@@ -1003,6 +1109,29 @@ class LogConfig:
     )
 
 
+def _uvloop_installed(v: Any) -> str | None:
+    if v != "uvloop":
+        return None
+    import importlib.util
+
+    if importlib.util.find_spec("uvloop") is None:
+        return "\"asyncio\", or uvloop installed first: pip install 'msd700d[uvloop]'"
+    return None
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    """The daemon process."""
+
+    event_loop: Literal["asyncio", "uvloop"] = _key(
+        "asyncio",
+        '"uvloop": run on uvloop (the `uvloop` extra), a compiled event loop: about 7 % less '
+        "CPU at 100 Hz odometry (docs/decisions.md); the daemon and its ports behave the same.",
+        "",
+        _uvloop_installed,
+    )
+
+
 @dataclass(frozen=True)
 class Config:
     robot: RobotConfig = field(default_factory=RobotConfig)
@@ -1013,6 +1142,7 @@ class Config:
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     heading_aiding: HeadingAidingConfig = field(default_factory=HeadingAidingConfig)
     heading_watch: HeadingWatchConfig = field(default_factory=HeadingWatchConfig)
+    fix_watch: FixWatchConfig = field(default_factory=FixWatchConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
     receiver_model: ReceiverModelConfig = field(default_factory=ReceiverModelConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
@@ -1022,6 +1152,7 @@ class Config:
     control: ControlConfig = field(default_factory=ControlConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
     log: LogConfig = field(default_factory=LogConfig)
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
 
 
 # -- loading --------------------------------------------------------------------------------

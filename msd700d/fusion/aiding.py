@@ -25,6 +25,8 @@ from .motion import heading_to_yaw, wrap_angle
 # against a turn's onset (0.1 s, 0.5 s and 1 s did worse on the rtk, latency and
 # random presets, docs/rtk.md).
 _LEVER_RATE_SPAN_S = 0.2
+# A track fit whose wheel asymmetry is this many of its sigmas from zero has seen one.
+_ASYM_SEEN_Z = 3.0
 
 
 class AidingMixin(EstimatorState):
@@ -39,16 +41,29 @@ class AidingMixin(EstimatorState):
         if m.lat is None or m.quality == 0 or m.status == "V":
             return
         h = self.cfg.heading_aiding
-        sigma = h.rtk_speed_sigma_mps if m.quality in (4, 5) else h.speed_sigma_mps
-        self._gps_motion(m.t, m.speed_mps, m.course_deg, sigma)
+        if m.quality in (4, 5):
+            self._gps_motion(
+                m.t, m.speed_mps, m.course_deg, h.rtk_speed_sigma_mps, h.rtk_max_yaw_rate_rad_s
+            )
+        else:
+            self._gps_motion(m.t, m.speed_mps, m.course_deg, h.speed_sigma_mps)
 
     def _gps_motion(
-        self, t: float, speed: float | None, course_deg: float | None, sigma: float
+        self,
+        t: float,
+        speed: float | None,
+        course_deg: float | None,
+        sigma: float,
+        max_rate: float | None = None,
     ) -> None:
         """Fuse the epoch's speed and course over ground when they mean something: the
-        robot drives straight (|ω| ≤ ``max_yaw_rate_rad_s``) faster than ``min_speed_mps``
-        by the odometry at the epoch's time. ``sigma``: the velocity's, per axis (m/s)."""
+        robot drives straight (|ω| ≤ ``max_yaw_rate_rad_s``, or ``max_rate`` on a steady
+        turn) faster than ``min_speed_mps`` by the odometry at the epoch's time.
+        ``sigma``: the velocity's, per axis (m/s)."""
         h = self.cfg.heading_aiding
+        onset = h.max_yaw_rate_rad_s
+        if max_rate is None:
+            max_rate = onset
         if not h.enabled or not self.initialised or speed is None:
             return
         t_meas = t - self.cfg.gps.delay_s
@@ -62,12 +77,15 @@ class AidingMixin(EstimatorState):
             self.stats["course_late"] += 1
             return
         v, w = odo.data[0], odo.data[1]
-        if abs(v) < h.min_speed_mps or abs(w) > h.max_yaw_rate_rad_s:
+        if abs(v) < h.min_speed_mps or abs(w) > max_rate:
             return
         if self.cfg.robot.gps_offset_m:
-            if abs(self._mean_yaw_rate_since(t_meas)) > h.max_yaw_rate_rad_s:
-                return  # a turn starting at the epoch: its lever-arm angle is not known yet
+            since = self._mean_yaw_rate_since(t_meas)
             w = self._mean_yaw_rate(t_meas, w)
+            # A turn starting at the epoch (or, on a steady turn, changing): its lever-arm
+            # angle is not known yet.
+            if abs(since) > max_rate or (max_rate > onset and abs(since - w) > onset):
+                return
         if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0 and self.wheels.ok:
             self._speed(speed, v, w, sigma)
         if course_deg is not None and math.isfinite(course_deg):
@@ -192,6 +210,8 @@ class AidingMixin(EstimatorState):
         live = h.enabled and used and not self._course_recent(t)
         if live and not self._chords_were_live:
             self.chords.clear()
+            if self.track_fit is not None:
+                self.track_fit.clear()
         self._chords_were_live = live
         return live
 
@@ -216,6 +236,27 @@ class AidingMixin(EstimatorState):
         reason = self._watch("chord", ok)
         if reason is not None:
             self._reset_heading(t_now, "chord", reason, z, var)
+
+    def _track_fit(self, t: float, zx: float, zy: float, white_var: float, bias_var: float) -> None:
+        """Show the track fit an accepted fix (while the chords are live: no course); when
+        a window closes, fuse what it says about the odometry's scales (k, c and the
+        wheel asymmetry), its variance inflated by ``track_fit_variance_factor``."""
+        tf = self.track_fit
+        if tf is None:
+            return
+        fit = tf.on_fix(t, zx, zy, white_var, bias_var, self.chords.tau_s)
+        if fit is None:
+            return
+        h = self.cfg.heading_aiding
+        a, var_a = fit.scales[2], fit.cov[2][2]
+        if a * a > _ASYM_SEEN_Z**2 * var_a:
+            # The track's shape shows an asymmetry, which the heading's narrow start
+            # (against the wander) would make the filter explain by the yaw-rate scale.
+            self._open_asymmetry(self.cfg.filter.wheel_asymmetry_course_sigma, "track_fit")
+        t_now = self._last_odo_t if self._last_odo_t is not None else t
+        for m in fit.measurements:
+            var = m.var * h.track_fit_variance_factor
+            self._fuse_at(t_now, "scl", (m.h, m.z, var, h.gate_nis), "track_fit")
 
     def on_heading(self, m: Heading) -> None:
         """Fuse a compass heading as a yaw measurement (innovation-gated like the course).

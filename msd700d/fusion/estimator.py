@@ -53,6 +53,7 @@ from .consistency import NisMonitor
 from .estimator_commands import CommandsMixin
 from .estimator_state import LOST_YAW_VAR
 from .estimator_status import StatusMixin
+from .fix_watch import FixWatch
 from .fixes import FixesMixin
 from .geodesy import Datum, LocalFrame
 from .heading_trust import HeadingTrustMixin
@@ -61,8 +62,10 @@ from .history import Event, History
 from .learning import LearningMixin
 from .motion import heading_to_yaw, yaw_to_heading
 from .odometry_check import StandstillTurn
+from .position_trust import PositionTrustMixin
 from .receiver_model import ReceiverModel
 from .scale_regressor import ScaleRegressor, regressor_turn
+from .track_fit import FitParams, TrackFit
 from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import GsfParams, MotionYaw
 from .yaw_only import update_yaw_only
@@ -79,7 +82,13 @@ def _noise(n: NoiseConfig) -> AugmentedNoise:
 
 
 class Estimator(
-    FixesMixin, AidingMixin, HeadingTrustMixin, LearningMixin, CommandsMixin, StatusMixin
+    FixesMixin,
+    AidingMixin,
+    HeadingTrustMixin,
+    PositionTrustMixin,
+    LearningMixin,
+    CommandsMixin,
+    StatusMixin,
 ):
     def __init__(self, cfg: Config, core: type[Filter] | None = None) -> None:
         """``core``: the filter class (default ``AugmentedEkf``, the compiled core when
@@ -89,6 +98,7 @@ class Estimator(
         f = cfg.filter
         self._noise_before = _noise(cfg.noise.before)
         self._noise_after = _noise(cfg.noise.after)
+        self._noise_rtk = _noise(cfg.noise.rtk)
         self.ekf = (AugmentedEkf if core is None else core)(
             r.wheel_base_m,
             r.gps_offset_m,
@@ -148,6 +158,30 @@ class Estimator(
             h.chord_max_yaw_rate_rad_s,
             cfg.gps.bias_tau_s,
         )
+        f = cfg.filter
+        fit_on = (
+            h.track_fit_enabled
+            and min(f.yaw_rate_scale_sigma, f.speed_scale_sigma, f.wheel_asymmetry_sigma) > 0
+        )
+        self.track_fit = (
+            TrackFit(
+                FitParams(
+                    window_s=h.track_fit_window_s,
+                    l2=self._l2,
+                    lever_arm=r.gps_offset_m,
+                    prior=(f.yaw_rate_scale, 1.0, 0.0),
+                    # The asymmetry's prior as wide as a course opens it: the fit's
+                    # heading is free, so the wander cannot lean it through the heading.
+                    prior_sigma=(
+                        f.yaw_rate_scale_sigma,
+                        f.speed_scale_sigma,
+                        max(f.wheel_asymmetry_sigma, f.wheel_asymmetry_course_sigma),
+                    ),
+                )
+            )
+            if fit_on
+            else None
+        )
         hw = cfg.heading_watch
         self.watch = HeadingWatch(
             WatchParams(
@@ -189,6 +223,8 @@ class Estimator(
             drift_frac=rm.drift_frac,
         )
         self.fix_nis = NisMonitor(rm.nis_window)
+        fw = cfg.fix_watch
+        self.fix_watch = FixWatch(fw.window_s, fw.min_fixes, fw.ratio, fw.enabled, fw.min_nis)
         self._fix_nis = math.nan
         wh = cfg.wheel_health
         self.wheels = WheelHealth(
@@ -270,6 +306,8 @@ class Estimator(
             return update_yaw_only(ekf, d[0], d[1], d[2])
         if kind == "spd":
             return ekf.update_speed(d[0], d[1], d[2], d[3], d[4])
+        if kind == "scl":
+            return ekf.update_linear((IK, IC, IASYM), d[0], d[1], d[2], d[3])
         if kind == "wdr":
             ekf.restart_wander(d)
             return True
@@ -287,6 +325,8 @@ class Estimator(
         if dt is None:
             self.stats["odometry_gaps"] += 1
             self.chords.clear()  # the motion over the gap is unknown
+            if self.track_fit is not None:
+                self.track_fit.clear()
             self.scale_regressor.clear()
         elif dt <= 0.0:
             # Two csv lines with one receive stamp: the second covers no time, so no motion.
@@ -328,6 +368,11 @@ class Estimator(
             ekf = self.ekf
             l2 = self._l2
             n = ekf.noise
+            if n is self._noise_rtk:
+                # The regressor's turn is shrunk by the after set's noise, not the RTK
+                # set's near-true one: shrunk by that, straight driving's noise stays in
+                # k's Jacobian and the heading's corrections moved k 1.0 -> 0.8 in 40 s.
+                n = self._noise_after
             # var_w alone (not the whole input covariance: the core makes its own).
             var_w = wheel_yaw_rate_var(
                 vl,
@@ -347,6 +392,8 @@ class Estimator(
             asym = s[IASYM]
             if self._chords_live(t):
                 self.chords.on_odometry(t, *body_rates(s[IK], s[IC], asym, v, w, l2), dt)
+                if self.track_fit is not None and ok:
+                    self.track_fit.on_odometry(t, v, w, dt)
             ekf.predict(v, w, dt, vl, vr, regressor_turn(w_avg, w_var, asym, v, l2))
             self.stats["odometry_integrated"] += 1
             if self.standstill.on_wheels(vl, vr, dt, l2):
@@ -367,6 +414,8 @@ class Estimator(
         if not ok:
             self.stats[f"odometry_implausible:{self.wheels.status().split()[2]}"] += 1
             self.chords.clear()  # its turn came from the wheels
+            if self.track_fit is not None:
+                self.track_fit.clear()
             # The turn it held back was its own, not the robot's; what the robot did
             # meanwhile is as unknown as in the fallback.
             self._held_turn = 0.0
@@ -427,7 +476,11 @@ class Estimator(
             return self._noise_fallback
         if self._heading_lost or self.odometry_turn_distrusted:
             return self._noise_before
-        return self._noise_after if self.calibrated else self._noise_before
+        if not self.calibrated:
+            return self._noise_before
+        # RTK fixed only: in a float spell the dead reckoning on the RTK set held the
+        # track to its own drift (float spells + 10 s: 25 -> 45 mm on seed 8105).
+        return self._noise_rtk if self._regime_q == 4 else self._noise_after
 
     # -- the first fix ------------------------------------------------------------------
 
@@ -459,6 +512,7 @@ class Estimator(
         self.history.clear()
         self.receiver.restart()
         self.fix_nis.clear()
+        self.fix_watch.clear()
         # A learnt asymmetry (start_from) is known already: the course need not widen it.
         self._course_opened = self.stats["started_from_learned"] > 0
         self._held_turn = 0.0
