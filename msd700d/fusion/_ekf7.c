@@ -122,6 +122,93 @@ static PyObject *Core_predict(Core *self, PyObject *const *args, Py_ssize_t narg
     Py_RETURN_NONE;
 }
 
+/* predict_averaged(v, w, dt, v_left, v_right, w_avg, w_var): predict with k's Jacobian at
+ * the averaged turn (fusion.scale_regressor.regressor_turn, the asymmetry the state's
+ * now), so a step and its re-application after a late fix cost one call each. Returns
+ * the step's odometry turn by the state before it, k·(ω − asym·v/L2)·dt (body_rates). */
+static double predict_averaged(Core *self, const double *a)
+{
+    double step_turn = self->s[IK] * (a[1] - self->s[IASYM] * a[0] / self->l2) * a[2];
+    double turn = a[5] - self->s[IASYM] * a[0] / self->l2;
+    double tt = turn * turn;
+    double d = tt + a[6];
+    predict(self, a[0], a[1], a[2], a[3], a[4], d > 0.0 ? turn * tt / d : 0.0);
+    return step_turn;
+}
+
+static PyObject *Core_predict_averaged(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a[7];
+    if (get_doubles(args, nargs, 7, a, "predict_averaged") < 0)
+        return NULL;
+    return PyFloat_FromDouble(predict_averaged(self, a));
+}
+
+static PyObject *Core_copy_state(Core *self, PyObject *unused);
+
+/* The attribute names reapply reads and writes, interned once. */
+static PyObject *str_kind, *str_data, *str_snapshot, *str_turn, *str_odo;
+
+/* reapply(events, apply): the history's events (fusion.history.Event, oldest first)
+ * applied again on top of the state, each with a fresh snapshot first, as
+ * History.insert does after a late measurement. An odometry step (kind "odo", data
+ * predict_averaged's seven arguments) is predicted here and its turn kept; any other
+ * event goes through apply(event, False). One call for the tens of steps a late fix
+ * re-applies, instead of three Python calls each. */
+static PyObject *Core_reapply(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 2 || !PyList_Check(args[0])) {
+        PyErr_SetString(PyExc_TypeError, "reapply(events: list, apply) expected");
+        return NULL;
+    }
+    PyObject *events = args[0], *apply = args[1];
+    for (Py_ssize_t i = 0; i < PyList_GET_SIZE(events); i++) {
+        PyObject *e = PyList_GET_ITEM(events, i);
+        Py_INCREF(e); /* apply may run anything */
+        PyObject *snap = Core_copy_state(self, NULL);
+        int bad = !snap || PyObject_SetAttr(e, str_snapshot, snap) < 0;
+        Py_XDECREF(snap);
+        PyObject *kind = bad ? NULL : PyObject_GetAttr(e, str_kind);
+        bad = bad || !kind;
+        int odo = !bad && PyUnicode_Check(kind) && PyUnicode_Compare(kind, str_odo) == 0;
+        Py_XDECREF(kind);
+        if (!bad && odo) {
+            PyObject *data = PyObject_GetAttr(e, str_data);
+            double a[7];
+            bad = !data || !PyTuple_Check(data) ||
+                  get_doubles(&PyTuple_GET_ITEM(data, 0), PyTuple_GET_SIZE(data), 7, a,
+                              "an odometry event's data") < 0;
+            if (data && !PyTuple_Check(data))
+                PyErr_SetString(PyExc_TypeError, "an odometry event's data is a tuple");
+            Py_XDECREF(data);
+            PyObject *turn = bad ? NULL : PyFloat_FromDouble(predict_averaged(self, a));
+            bad = bad || !turn || PyObject_SetAttr(e, str_turn, turn) < 0;
+            Py_XDECREF(turn);
+        } else if (!bad) {
+            PyObject *r = PyObject_CallFunctionObjArgs(apply, e, Py_False, NULL);
+            bad = !r;
+            Py_XDECREF(r);
+        }
+        Py_DECREF(e);
+        if (bad)
+            return NULL;
+    }
+    Py_RETURN_NONE;
+}
+
+/* yaw_rate_var(v_left, v_right, dt): the odometry's yaw-rate variance over the step by the
+ * noise set in use (the scale regressor's, before the predict). */
+static PyObject *Core_yaw_rate_var(Core *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double a[3], out[1];
+    if (get_doubles(args, nargs, 3, a, "yaw_rate_var") < 0)
+        return NULL;
+    ekf_wheel_yaw_rate_var(a[0], a[1], a[2], self->l2, self->wheel_sigma_mps,
+                           self->wheel_sigma_frac, self->yaw_rate_density, self->yaw_rate_frac,
+                           out);
+    return PyFloat_FromDouble(out[0]);
+}
+
 /* -- updates ------------------------------------------------------------------------ */
 
 /* The EKF update for m (1 or 2) measurements: innovation y, Jacobian H (m×N), noise R
@@ -493,9 +580,20 @@ static int Core_set_c_range(Core *self, PyObject *v, void *c) { (void)c; return 
 static PyObject *Core_cov3(Core *self, PyObject *unused)
 {
     (void)unused;
+    /* Once per pose: the tuple filled directly, not through Py_BuildValue's format. */
     const double *p = self->p;
-    return Py_BuildValue("(ddddddddd)", p[0], p[1], p[2], p[N], p[N + 1], p[N + 2], p[2 * N],
-                         p[2 * N + 1], p[2 * N + 2]);
+    PyObject *t = PyTuple_New(9);
+    if (!t)
+        return NULL;
+    for (int i = 0; i < 9; i++) {
+        PyObject *f = PyFloat_FromDouble(p[(i / 3) * N + i % 3]);
+        if (!f) {
+            Py_DECREF(t);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(t, i, f);
+    }
+    return t;
 }
 
 /* A snapshot is the raw state and covariance as bytes: cheap to take per odometry
@@ -563,6 +661,13 @@ static PyMethodDef Core_methods[] = {
     {"predict", (PyCFunction)(void (*)(void))Core_predict, METH_FASTCALL,
      "predict(v_odo, w_odo, dt, v_left, v_right[, w_reg]): one odometry step; k's "
      "Jacobian at the turn w_reg (default w_odo - asym*v_odo/l2, the exact one)."},
+    {"predict_averaged", (PyCFunction)(void (*)(void))Core_predict_averaged, METH_FASTCALL,
+     "predict_averaged(v_odo, w_odo, dt, v_left, v_right, w_avg, w_var): predict with k's "
+     "Jacobian at scale_regressor.regressor_turn of the averaged turn."},
+    {"reapply", (PyCFunction)(void (*)(void))Core_reapply, METH_FASTCALL,
+     "reapply(events, apply): history events applied again, each with a fresh snapshot."},
+    {"yaw_rate_var", (PyCFunction)(void (*)(void))Core_yaw_rate_var, METH_FASTCALL,
+     "yaw_rate_var(v_left, v_right, dt): var_w of the step by the noise set in use."},
     {"update_position", (PyCFunction)(void (*)(void))Core_update_position,
      METH_FASTCALL | METH_KEYWORDS,
      "update_position(zx, zy, r_var, gate=inf, heading_from_position=True) -> bool"},
@@ -636,6 +741,12 @@ static struct PyModuleDef module = {
 
 PyMODINIT_FUNC PyInit__ekf7(void)
 {
+    if (!(str_kind = PyUnicode_InternFromString("kind")) ||
+        !(str_data = PyUnicode_InternFromString("data")) ||
+        !(str_snapshot = PyUnicode_InternFromString("snapshot")) ||
+        !(str_turn = PyUnicode_InternFromString("turn")) ||
+        !(str_odo = PyUnicode_InternFromString("odo")))
+        return NULL;
     if (PyType_Ready(&CoreType) < 0)
         return NULL;
     PyObject *m = PyModule_Create(&module);

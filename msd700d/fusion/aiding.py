@@ -154,13 +154,9 @@ class AidingMixin(EstimatorState):
         # and a yaw correction fused now instead of then moves the position by
         # (speed × period × correction), ~3 cm for a 2° correction at 1 m/s.
         turn = 0.0  # predicted by the odometry alone, not by updates since then
-        snap = self.ekf.snapshot_value
-        l2 = self._l2
         for e in self.history.events_after(t_meas):
             if e.kind == "odo":
-                ev, ew, edt = e.data[:3]
-                s = e.snapshot
-                turn += body_rates(snap(s, IK), 1.0, snap(s, IASYM), ev, ew, l2)[1] * edt
+                turn += e.turn  # k·(ω − asym·v/L2)·dt by the state before the step
         z = wrap_angle(heading_to_yaw(course_deg) + turn)
         if w != 0.0 and self.cfg.robot.gps_offset_m:
             z, w = self._course_at_axle(z, v, w)
@@ -170,7 +166,7 @@ class AidingMixin(EstimatorState):
             return
         if ok:
             self._last_course_t = t
-        reason = self._watch("course", ok)
+        reason = self._watch("course", ok, t_meas)
         if reason is not None:
             hp, _row = self.ekf.course_prediction(v, w)
             # Course and heading disagree for good: take the course (the heading may have
@@ -199,15 +195,14 @@ class AidingMixin(EstimatorState):
         """Whether a course over ground was fused within ``course_recent_s`` before ``t``:
         it then observes the heading, and the weaker heading sources stand aside."""
         last = self._last_course_t
-        return last is not None and t - last <= self.cfg.heading_aiding.course_recent_s
+        return last is not None and t - last <= self._course_recent_s
 
     def _chords_live(self, t: float) -> bool:
         """Whether the chord tracker follows the drive: only while a chord or the yaw
         estimator could be used (no course fused for ``course_recent_s``), so a receiver
         with a course pays nothing for it. It starts afresh each time it comes on."""
-        h = self.cfg.heading_aiding
-        used = h.chord_enabled or self.motion_yaw is not None
-        live = h.enabled and used and not self._course_recent(t)
+        last = self._last_course_t
+        live = self._chords_wanted and (last is None or not t - last <= self._course_recent_s)
         if live and not self._chords_were_live:
             self.chords.clear()
             if self.track_fit is not None:
@@ -233,7 +228,7 @@ class AidingMixin(EstimatorState):
         ok = self._fuse_at(t_now, "yaw", (z, var, h.gate_nis), "chord")
         if ok is None:  # pragma: no cover - t_now is the latest event
             return
-        reason = self._watch("chord", ok)
+        reason = self._watch("chord", ok, t)
         if reason is not None:
             self._reset_heading(t_now, "chord", reason, z, var)
 
@@ -278,7 +273,7 @@ class AidingMixin(EstimatorState):
         t = max(m.t, self._last_odo_t) if self._last_odo_t is not None else m.t
         ok = self._fuse_at(t, "yaw", (z, var, gate), "compass")
         if ok is not None:
-            self._watch("compass", ok)
+            self._watch("compass", ok, m.t)
 
 
 def _mean_odo_rate(events: Iterable[Event], default: float) -> float:

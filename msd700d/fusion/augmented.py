@@ -38,13 +38,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import _generated as _gen
 from ._generated import IASYM, IBX, IBY, IC, IK, IX, IY, IYAW, N
 from .motion import wrap_angle
+from .scale_regressor import regressor_turn
 
 try:
     from . import _ekf7  # type: ignore[attr-defined]
@@ -237,6 +238,46 @@ class PyCore:
         if yaw > _PI or yaw <= -_PI:
             s[IYAW] = wrap_angle(yaw)
         self.s = s
+
+    def reapply(self, events: list[Any], apply: Callable[[Any, bool], Any]) -> None:
+        """The history's events (``fusion.history.Event``, oldest first) applied again on
+        top of the state, each with a fresh snapshot first: an odometry step (kind
+        ``"odo"``, data :meth:`predict_averaged`'s arguments) here, with its turn kept,
+        any other through ``apply(event, False)``."""
+        for e in events:
+            e.snapshot = self.copy_state()
+            if e.kind == "odo":
+                e.turn = self.predict_averaged(*e.data)
+            else:
+                apply(e, False)
+
+    def yaw_rate_var(self, v_left: float, v_right: float, dt: float) -> float:
+        """The odometry's yaw-rate variance over a step of ``dt`` (rad²/s², dt > 0) by the
+        noise set in use (``wheel_yaw_rate_var``)."""
+        n = self._noise
+        return _gen.wheel_yaw_rate_var(v_left, v_right, dt, self.l2, n[0], n[1], n[2], n[3])
+
+    def predict_averaged(
+        self,
+        v_odo: float,
+        w_odo: float,
+        dt: float,
+        v_left: float,
+        v_right: float,
+        w_avg: float,
+        w_var: float,
+    ) -> float:
+        """:meth:`predict` with k's Jacobian at the averaged turn ``w_avg`` (of noise
+        variance ``w_var``) less the asymmetry's share now: ``regressor_turn``
+        (``fusion.scale_regressor``), the step as it is made and as a rewind re-applies it.
+        Returns the step's odometry turn by the state before it, k·(ω − asym·v/L2)·dt."""
+        s = self.s
+        l2 = self.l2
+        step_turn = _gen.body_rates(s[IK], 1.0, s[IASYM], v_odo, w_odo, l2)[1] * dt
+        self.predict(
+            v_odo, w_odo, dt, v_left, v_right, regressor_turn(w_avg, w_var, s[IASYM], v_odo, l2)
+        )
+        return step_turn
 
     # -- updates ------------------------------------------------------------------------
 

@@ -64,7 +64,7 @@ from .motion import heading_to_yaw, yaw_to_heading
 from .odometry_check import StandstillTurn
 from .position_trust import PositionTrustMixin
 from .receiver_model import ReceiverModel
-from .scale_regressor import ScaleRegressor, regressor_turn
+from .scale_regressor import ScaleRegressor
 from .track_fit import FitParams, TrackFit
 from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import GsfParams, MotionYaw
@@ -187,6 +187,7 @@ class Estimator(
             WatchParams(
                 window=hw.window,
                 one_sided_z=hw.one_sided_z,
+                block_s=hw.one_sided_block_s,
                 gate=h.gate_nis,
                 hold_s=hw.trust_hold_s,
                 gsf_confident=math.radians(hw.gsf_confident_sigma_deg),
@@ -207,6 +208,9 @@ class Estimator(
         self.motion_yaw = (
             MotionYaw(gsf, hw.gsf_min_interval_s, cfg.gps.bias_tau_s) if hw.gsf_enabled else None
         )
+        # What _chords_live asks per odometry sample, from the (frozen) config once.
+        self._chords_wanted = h.enabled and (h.chord_enabled or self.motion_yaw is not None)
+        self._course_recent_s = h.course_recent_s
         self.heading_events = []
         self.heading_events_total = 0
         self.implied_asymmetry = None
@@ -290,8 +294,7 @@ class Estimator(
         ekf = self.ekf
         d = e.data
         if kind == "odo":
-            turn = regressor_turn(d[5], d[6], ekf.s[IASYM], d[0], self._l2)
-            ekf.predict(d[0], d[1], d[2], d[3], d[4], turn)
+            e.turn = ekf.predict_averaged(*d)
             return None
         if kind == "pos":
             ok = ekf.update_position(d[0], d[1], d[2], d[3], d[4])
@@ -367,34 +370,33 @@ class Estimator(
                     w *= bp[2]
             ekf = self.ekf
             l2 = self._l2
-            n = ekf.noise
-            if n is self._noise_rtk:
+            # var_w alone (not the whole input covariance: the core makes its own), by the
+            # noise set in use, which the core holds.
+            if ekf.noise is self._noise_rtk:
                 # The regressor's turn is shrunk by the after set's noise, not the RTK
                 # set's near-true one: shrunk by that, straight driving's noise stays in
                 # k's Jacobian and the heading's corrections moved k 1.0 -> 0.8 in 40 s.
                 n = self._noise_after
-            # var_w alone (not the whole input covariance: the core makes its own).
-            var_w = wheel_yaw_rate_var(
-                vl,
-                vr,
-                dt,
-                l2,
-                n.wheel_sigma_mps,
-                n.wheel_sigma_frac,
-                n.yaw_rate_density,
-                n.yaw_rate_frac,
-            )
+                var_w = wheel_yaw_rate_var(
+                    vl,
+                    vr,
+                    dt,
+                    l2,
+                    n.wheel_sigma_mps,
+                    n.wheel_sigma_frac,
+                    n.yaw_rate_density,
+                    n.yaw_rate_frac,
+                )
+            else:
+                var_w = ekf.yaw_rate_var(vl, vr, dt)
             w_avg, w_var = self.scale_regressor.on_sample(w, dt, var_w)
-            self.history.append(ekf, t, "odo", (v, w, dt, vl, vr, w_avg, w_var))
-            # One copy of the state for both readers (``s`` copies all the states);
-            # nothing changes the filter between here and the predict.
-            s = ekf.s
-            asym = s[IASYM]
-            if self._chords_live(t):
-                self.chords.on_odometry(t, *body_rates(s[IK], s[IC], asym, v, w, l2), dt)
+            step = self.history.append(ekf, t, "odo", (v, w, dt, vl, vr, w_avg, w_var))
+            if self._chords_live(t):  # the state copied (``s``) only for them
+                s = ekf.s
+                self.chords.on_odometry(t, *body_rates(s[IK], s[IC], s[IASYM], v, w, l2), dt)
                 if self.track_fit is not None and ok:
                     self.track_fit.on_odometry(t, v, w, dt)
-            ekf.predict(v, w, dt, vl, vr, regressor_turn(w_avg, w_var, asym, v, l2))
+            step.turn = ekf.predict_averaged(v, w, dt, vl, vr, w_avg, w_var)
             self.stats["odometry_integrated"] += 1
             if self.standstill.on_wheels(vl, vr, dt, l2):
                 self._standstill_turn(t)

@@ -76,6 +76,8 @@ class EstimatorState:
     chords: ChordTracker
     track_fit: TrackFit | None  # the odometry's scales from the fix track (no course)
     _chords_were_live: bool
+    _chords_wanted: bool  # heading aiding on, and chords or the yaw estimator to feed
+    _course_recent_s: float
     watch: HeadingWatch
     motion_yaw: MotionYaw | None
     heading_events: list[str]  # the latest few, for status and the log
@@ -105,7 +107,7 @@ class EstimatorState:
     _course_recent: Callable[[float], bool]
     _chords_live: Callable[[float], bool]
     _chord: Callable[[float, Chord], None]
-    _watch: Callable[[str, bool], str | None]
+    _watch: Callable[[str, bool, float], str | None]
     _reset_heading: Callable[[float, str, str, float, float], None]
     _watch_lateral: Callable[[float], None]
     _heading_event: Callable[[str], None]
