@@ -270,11 +270,14 @@ class ReceiverModel:
         at_epoch: tuple[float, float],
         pre: tuple[float, float],
         post: tuple[float, float],
+        learn: bool = True,
     ) -> None:
         """A fused fix ``z`` (local metres) of per-axis sigma ``sigma``: ``at_epoch`` is
         the filter's antenna position at the fix's epoch before the update, ``pre`` and
         ``post`` the antenna position now before and after it (their difference is the
-        correction the fix made, left out of the dead-reckoned track)."""
+        correction the fix made, left out of the dead-reckoned track). ``learn`` false:
+        the residual track follows the fix, but its likelihood is not counted (the
+        filter's heading is too uncertain for the residual to be the receiver's)."""
         if not self.enabled:
             return
         if not (sigma > 0 and math.isfinite(sigma + z[0] + z[1] + post[0] + post[1])):
@@ -300,7 +303,8 @@ class ReceiverModel:
             phi = np.exp(-dt / self._tau)
             qa = (self.drift_frac * moved) ** 2 + _FLOOR
             grid_predict(self._st, self._pbb, self._pba, self._paa, self._qb, phi, var, qa)
-            self._learnt_s += dt
+            if learn:
+                self._learnt_s += dt
             self._loglik *= math.exp(-dt / self.window_s)
         else:
             grid_predict(self._st, self._pbb, self._pba, self._paa, self._qb, None, var, 0.0)
@@ -315,8 +319,10 @@ class ReceiverModel:
         self._t = t
         s = self._s
         grid_innovation(s, self._pbb, self._pba, self._paa, self._qw, var)
-        log_s = None if first else np.log(s, out=self._log_s)
-        # The first residual after a restart only places the offset: it is not scored.
+        # The first residual after a restart only places the offset, and one of a fix
+        # fused with the heading unknown is followed too: neither is scored.
+        score = learn and not first
+        log_s = np.log(s, out=self._log_s) if score else None
         grid_update(
             self._st,
             self._pbb,
@@ -327,10 +333,10 @@ class ReceiverModel:
             self._loglik,
             rx,
             ry,
-            not first,
+            score,
             _CAP,
         )
-        if not first:
+        if score:
             self.fixes += 1
         if self.learning_done and t - self._estimated_t >= _ESTIMATE_EVERY_S:
             self._estimated_t = t
