@@ -474,6 +474,14 @@ class _Filter:
         P[IBX, IBX] = P[IBY, IBY] = bias_var
         self.P = P
 
+    def pin_wander(self, bias_var: float) -> None:
+        """One fix pins position + wander, not each alone: make them anti-correlated by
+        the wander's variance ``bias_var`` (after a start or a reset from a fix)."""
+        P = self.P
+        P[IX, IBX] = P[IBX, IX] = -bias_var
+        P[IY, IBY] = P[IBY, IY] = -bias_var
+        self.P = P
+
     def update_state(self, i: int, z: float, r_var: float) -> None:
         """Fuse a direct measurement z (variance r_var) of state entry ``i`` — e.g. the
         wheel asymmetry the A→B calibration implies when the odometry's turn disagrees

@@ -35,12 +35,8 @@ from .aiding import AidingMixin
 from .augmented import (
     C_RANGE,
     IASYM,
-    IBX,
-    IBY,
     IC,
     IK,
-    IX,
-    IY,
     K_RANGE,
     AugmentedEkf,
     AugmentedNoise,
@@ -506,11 +502,7 @@ class Estimator(
             ],
         )
         self.at_bound.clear()
-        # One fix pins position + wander, not each alone: they are anti-correlated.
-        P = ekf.P
-        P[IX, IBX] = P[IBX, IX] = -bias_var
-        P[IY, IBY] = P[IBY, IY] = -bias_var
-        ekf.P = P
+        ekf.pin_wander(bias_var)
         self.history.clear()
         self.receiver.restart()
         self.fix_nis.clear()

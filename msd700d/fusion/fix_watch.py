@@ -34,15 +34,9 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from statistics import median
 
 __all__ = ["FixWatch"]
-
-
-def _median(vals: list[float]) -> float:
-    vals = sorted(vals)
-    n = len(vals)
-    mid = n // 2
-    return vals[mid] if n % 2 else 0.5 * (vals[mid - 1] + vals[mid])
 
 
 class FixWatch:
@@ -115,13 +109,13 @@ class FixWatch:
         # A full window (a few refused epochs of a multipath jump are then a minority).
         if n < self.min_fixes or t - q[0][0] < 0.8 * self.window_s:
             return None
-        med = _median([e[1] for e in q])
+        med = median([e[1] for e in q])
         self.last_ratio = math.sqrt(med)
         if med <= self.ratio * self.ratio:
             return None
-        if self.min_nis > 0.0 and _median([e[4] for e in q]) <= self.min_nis:
+        if self.min_nis > 0.0 and median([e[4] for e in q]) <= self.min_nis:
             return None
-        shift = (_median([e[2] for e in q]) - m[0], _median([e[3] for e in q]) - m[1])
+        shift = (median([e[2] for e in q]) - m[0], median([e[3] for e in q]) - m[1])
         self.clear()
         return shift
 

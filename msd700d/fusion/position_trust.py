@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 
-from .augmented import IBX, IBY, IX, IY, IYAW, N
+from .augmented import IX, IY, IYAW, N
 from .estimator_state import EstimatorState
 
 
@@ -56,10 +56,7 @@ class PositionTrustMixin(EstimatorState):
         sx, sy = shift
         var = white_var + bias_var
         ekf.reset_position(s[IX] + sx, s[IY] + sy, var, bias_var)
-        P = ekf.P
-        P[IX, IBX] = P[IBX, IX] = -bias_var
-        P[IY, IBY] = P[IBY, IY] = -bias_var
-        ekf.P = P
+        ekf.pin_wander(bias_var)
         sigma = math.radians(self.cfg.fix_watch.heading_sigma_deg)
         p_yaw = ekf.p_flat[IYAW * (N + 1)]
         if sigma * sigma > p_yaw:

@@ -44,6 +44,12 @@ _STARTS = 8  # headings round the circle the fit starts from
 _SCREEN_ITERATIONS = 2  # Gauss–Newton steps from each before the best is carried on
 
 
+def _cum0(steps: np.ndarray) -> np.ndarray:
+    """The running sum of ``steps`` from zero: the value at each bin end, the start's first."""
+    out: np.ndarray = np.concatenate(([0.0], np.cumsum(steps)))
+    return out
+
+
 @dataclass(frozen=True, slots=True)
 class FitParams:
     """The fit's settings (``[heading_aiding]`` track_fit_* keys).
@@ -316,18 +322,12 @@ class TrackFit:
             cs, sn = np.cos(psi), np.sin(psi)
             ex, ey = c * ds * cs, c * ds * sn
             # Cumulative positions at bin ends (from the window's start) and derivatives.
-            X = np.concatenate(([0.0], np.cumsum(ex)))
-            Y = np.concatenate(([0.0], np.cumsum(ey)))
-            d_th = (np.concatenate(([0.0], np.cumsum(-ey))), np.concatenate(([0.0], np.cumsum(ex))))
-            d_k = (
-                np.concatenate(([0.0], np.cumsum(-ey * u_mid))),
-                np.concatenate(([0.0], np.cumsum(ex * u_mid))),
-            )
+            X = _cum0(ex)
+            Y = _cum0(ey)
+            d_th = (_cum0(-ey), _cum0(ex))
+            d_k = (_cum0(-ey * u_mid), _cum0(ex * u_mid))
             du_a = -s_mid / l2
-            d_a = (
-                np.concatenate(([0.0], np.cumsum(-ey * k * du_a))),
-                np.concatenate(([0.0], np.cumsum(ex * k * du_a))),
-            )
+            d_a = (_cum0(-ey * k * du_a), _cum0(ex * k * du_a))
 
             def at(arr: np.ndarray) -> np.ndarray:
                 out: np.ndarray = np.interp(tf, times, arr)
