@@ -201,8 +201,7 @@ class AidingMixin(EstimatorState):
         """Whether the chord tracker follows the drive: only while a chord or the yaw
         estimator could be used (no course fused for ``course_recent_s``), so a receiver
         with a course pays nothing for it. It starts afresh each time it comes on."""
-        last = self._last_course_t
-        live = self._chords_wanted and (last is None or not t - last <= self._course_recent_s)
+        live = self._chords_wanted and not self._course_recent(t)
         if live and not self._chords_were_live:
             self.chords.clear()
             if self.track_fit is not None:
