@@ -68,3 +68,45 @@ async def test_a_decoder_bug_and_a_port_fault_leave_the_daemon_running(
         rc = await asyncio.wait_for(run, TIMEOUT)
         bench.close()
     assert rc == 0  # no task failed
+
+
+async def test_heading_events_are_logged_and_a_tick_bug_is_counted(tmp_path: Path) -> None:
+    """The once-a-second bookkeeping on the EKF task logs each heading event (a reset in
+    the field once ended the EKF task: the log call itself raised), and a bug in that
+    bookkeeping is counted like a message's, never the end of the task."""
+    import io
+    import json
+
+    from msd700d.service import logs
+
+    stream = io.StringIO()
+    logs.configure("info", "json", stream)
+    bench = Bench(tmp_path)
+    daemon = Daemon(config.load(bench.config_path))
+    est = daemon.pipeline.estimator
+    run = asyncio.create_task(daemon.run())
+    try:
+        odo: Any = daemon.sources["odo"]
+        await eventually(lambda: odo.state == "open", TIMEOUT, "odo open")
+        est._heading_event("heading reset from the course: 40.0° → 2.0°")
+        await eventually(lambda: daemon._heading_logged == 1, TIMEOUT, "event logged")
+        lines = [json.loads(x) for x in stream.getvalue().splitlines() if x.startswith("{")]
+        said = [x for x in lines if x.get("event") == "heading"]
+        assert said and said[0]["what"].startswith("heading reset from the course")
+
+        def broken() -> Any:
+            raise RuntimeError("a bug in the warnings")
+
+        est.take_warnings = broken  # type: ignore[method-assign]
+        key = "internal_error:_Tick"
+        await eventually(lambda: daemon.counts[key] >= 1, TIMEOUT, "tick bug counted")
+        tally = daemon.pipeline.decoders.odo.tally
+        bench.odo.write(encode_odom(1000, 0.5, 0.5) + b"\r\n")
+        await eventually(lambda: tally["used"] == 1, TIMEOUT, "the EKF task goes on")
+        assert not run.done()
+    finally:
+        daemon.request_stop()
+        rc = await asyncio.wait_for(run, TIMEOUT)
+        bench.close()
+        logs.configure()
+    assert rc == 0

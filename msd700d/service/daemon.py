@@ -284,11 +284,11 @@ class Daemon:
                 cls = type(item)
                 if cls is _Tick:
                     self.notifier.watchdog()
-                    self.notifier.status(self.status_line())
-                    self._keep_learned()
-                    self._log_heading_events()
-                    for message, fields in est.take_warnings():
-                        self.log.warning(message, **fields)
+                    try:
+                        self._tick_bookkeeping()
+                    except Exception:
+                        # Like a message's handling: a bug here must not end the EKF task.
+                        self._internal_error(item)
                     continue
                 if cls is _Stop:
                     return
@@ -305,6 +305,14 @@ class Daemon:
                 handle_message(item)
         finally:
             self.inbox.open = False
+
+    def _tick_bookkeeping(self) -> None:
+        """Once a second on the EKF task: status line, learnt state, the log's events."""
+        self.notifier.status(self.status_line())
+        self._keep_learned()
+        self._log_heading_events()
+        for message, fields in self.pipeline.estimator.take_warnings():
+            self.log.warning(message, **fields)
 
     def _handle_message(self, item: Any) -> None:
         """One decoded message through the estimator, its pose out (EKF loop or inbox).
@@ -347,7 +355,8 @@ class Daemon:
         new = est.heading_events_total - self._heading_logged
         if new > 0:
             for text in est.heading_events[-new:]:
-                self.log.warning("heading", event=text)
+                # Not ``event=``: structlog's first argument is the event itself.
+                self.log.warning("heading", what=text)
             self._heading_logged = est.heading_events_total
 
     def _keep_learned(self) -> None:
