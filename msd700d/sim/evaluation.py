@@ -62,7 +62,8 @@ def _stats(name: str, err: np.ndarray, herr: np.ndarray | None) -> Errors:
 
 def wrap_array(a: np.ndarray) -> np.ndarray:
     """Angles wrapped to [−π, π), element-wise."""
-    return (a + np.pi) % (2 * np.pi) - np.pi
+    out: np.ndarray = (a + np.pi) % (2 * np.pi) - np.pi  # typed: numpy 2.4 says Any
+    return out
 
 
 def track_errors(

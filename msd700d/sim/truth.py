@@ -24,7 +24,8 @@ _CHUNK = 200_000
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Angle(s) wrapped to (−π, π]."""
-    return np.pi - np.mod(np.pi - a, 2 * np.pi)
+    out: np.ndarray | float = np.pi - np.mod(np.pi - a, 2 * np.pi)  # typed: numpy 2.4 says Any
+    return out
 
 
 class WheelProfile:
