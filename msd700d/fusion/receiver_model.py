@@ -376,7 +376,13 @@ class ReceiverModel:
 
     def _estimate(self) -> tuple[float, float, float]:
         m = self._ln @ self._posterior()
-        return (float(math.exp(m[0])), float(math.exp(m[1])), float(math.exp(m[2])))
+        # exp(log(x)) can land an ulp outside the grid when the mass sits at a bound
+        # (it does with some numpy builds): clamp, so the estimate stays in its range.
+        e = [
+            min(max(math.exp(v), float(a[0])), float(a[-1]))
+            for v, a in zip(m, self._axes, strict=True)
+        ]
+        return (e[0], e[1], e[2])
 
     # -- what the filter uses -----------------------------------------------------------
 
