@@ -110,3 +110,30 @@ def test_reapply_is_each_event_applied_in_turn(cls):
             raise ZeroDivisionError
 
         a.reapply([Event(0.0, "pos", (1.0, 2.0, 1.0), None)], broken)
+
+
+@pytest.mark.parametrize("cls", ["CAugmentedEkf", "PyAugmentedEkf"])
+def test_an_unlearnt_asymmetry_on_a_straight_leaves_the_yaw_rate_scale_alone(cls):
+    """Driving straight the wheels read no turn; a wheel asymmetry not learnt yet (1.8 %
+    here, the truth 0) makes the filter's turn k·(ω − a·v/L2) a false one. Taken at that
+    turn, k's Jacobian tied k to the heading, and the courses that taught the asymmetry
+    moved k with it (1.0 → 1.33 on 30 s of straight, rtk preset seed 7004). Shrunk by
+    the wheels' own turn, the straight adds nothing to the heading's correlation with
+    k, so a heading correction leaves k where it was; a turn still ties them."""
+    noise = augmented.AugmentedNoise(0.003, 0.005, 1e-5, 0.03, 0.1)
+
+    def heading_k_covariance(w: float) -> tuple[float, float]:
+        e = getattr(augmented, cls)(0.325, 0.3, noise, asym_density=1e-8)
+        start_var = [1e-4, 1e-4, 1e-4, 0.0625, 1e-4, 1e-4, 1e-4, 3.6e-5]
+        e.reset([0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.018], start_var)
+        var_w = e.yaw_rate_var(0.7, 0.7, 0.02)
+        for _ in range(250):  # 5 s at 50 Hz, the wheels' average settled at w
+            e.predict_averaged(0.7, w, 0.02, 0.7 - 0.1625 * w, 0.7 + 0.1625 * w, w, 0.05 * var_w)
+        k_before, cov = e.s[3], e.p_flat[2 * 8 + 3]  # P[yaw, k]
+        e.update_yaw(e.yaw + 0.01, 1e-4)
+        return cov, e.s[3] - k_before
+
+    cov, moved = heading_k_covariance(0.0)
+    assert cov == 0.0 and moved == 0.0
+    cov, moved = heading_k_covariance(0.3)  # a turn shows k: the correction reaches it
+    assert cov > 1e-3 and moved > 1e-3

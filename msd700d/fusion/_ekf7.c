@@ -129,10 +129,12 @@ static PyObject *Core_predict(Core *self, PyObject *const *args, Py_ssize_t narg
 static double predict_averaged(Core *self, const double *a)
 {
     double step_turn = self->s[IK] * (a[1] - self->s[IASYM] * a[0] / self->l2) * a[2];
+    /* Shrunk by the wheels' own turn standing out of its noise, not the turn less the
+     * asymmetry's share: on a straight an unlearnt asymmetry is no turn k scales. */
     double turn = a[5] - self->s[IASYM] * a[0] / self->l2;
-    double tt = turn * turn;
-    double d = tt + a[6];
-    predict(self, a[0], a[1], a[2], a[3], a[4], d > 0.0 ? turn * tt / d : 0.0);
+    double oo = a[5] * a[5];
+    double d = oo + a[6];
+    predict(self, a[0], a[1], a[2], a[3], a[4], d > 0.0 ? turn * oo / d : 0.0);
     return step_turn;
 }
 

@@ -7,12 +7,12 @@ variables, ``tools/derive_ekf.py``: transition_jacobians): on a simulated straig
 with a course believed to 1.6° and the antenna 0.3 m ahead, k fell 1.0 → 0.77 in 40 s
 (``tests/test_fusion_rtk.py``). This gives the core an estimate of the noise-free turn
 instead: the samples' exponential average less the asymmetry's share, shrunk towards 0
-by how much of it is noise, ω̄·ω̄²/(ω̄² + σ²), σ² the average's variance by the
-filter's own wheel noise model. The average comes from the odometry alone and is kept
-with the step; the asymmetry is the state's when the step is applied, so a step
-re-applied after a late fix comes out as it would have with the fix in time. A
-straight (ω̄ within its noise) then adds nothing to the heading's correlation with k;
-a turn keeps nearly all of it.
+by how much of the wheels' turn is noise, (ω̄ − a·v/L2)·ω̄²/(ω̄² + σ²), σ² the
+average's variance by the filter's own wheel noise model. The average comes from the
+odometry alone and is kept with the step; the asymmetry is the state's when the step
+is applied, so a step re-applied after a late fix comes out as it would have with the
+fix in time. A straight (ω̄ within its noise) then adds nothing to the heading's
+correlation with k, whatever the asymmetry's estimate; a turn keeps nearly all of it.
 """
 
 from __future__ import annotations
@@ -47,14 +47,19 @@ class ScaleRegressor:
 
 def regressor_turn(w_avg: float, w_var: float, asym: float, v: float, l2: float) -> float:
     """The turn the core takes k's Jacobian at: the average ``w_avg`` less the wheel
-    asymmetry's share ``asym``·``v``/``l2``, :func:`shrunk` by the average's noise
-    ``w_var``. One spelling for the step as it is made and as a rewind re-applies it."""
-    return shrunk(w_avg - asym * v / l2, w_var)
+    asymmetry's share ``asym``·``v``/``l2``, shrunk by how far the wheels' own turn
+    ``w_avg`` stands out of its noise ``w_var``: ``w_avg``²/(``w_avg``² + ``w_var``), 1 in
+    a turn, 0 on a straight. One spelling for the step as it is made and as a rewind
+    re-applies it.
 
-
-def shrunk(turn: float, noise_var: float) -> float:
-    """turn·turn²/(turn² + noise_var): the turn where it stands out of its noise, 0
-    where it does not."""
-    tt = turn * turn
-    d = tt + noise_var
-    return turn * tt / d if d > 0.0 else 0.0
+    The factor is the wheels' turn's, not the turn's less the asymmetry: on a straight
+    the wheels read no turn, and an asymmetry not yet learnt (1.8 % ± 0.6 % after the
+    first course, seed 7004 of the rtk preset) made ``w_avg − asym·v/l2`` a turn
+    standing out of the noise; the courses that then taught the asymmetry moved k with
+    it, 1.0 → 1.33 on 30 s of straight, and the first arc paid for it with 2° of
+    heading."""
+    turn = w_avg - asym * v / l2
+    oo = w_avg * w_avg
+    d = oo + w_var
+    # In the C core's order (_ekf7.c: predict_averaged), so both cores give the same doubles.
+    return turn * oo / d if d > 0.0 else 0.0
