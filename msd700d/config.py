@@ -301,9 +301,12 @@ def _noise_rtk() -> NoiseConfig:
     # RTK fixed fixes (and the course at RTK precision) learn the scales and see the
     # heading within seconds, so the heading's process noise can come down to near the wheels'
     # own (the simulated 0.01 m/s per 50 Hz sample is 0.0014 m/s averaged over 1 s).
+    # The speed-proportional part 0.001 (not 0.002) once straights no longer move the
+    # unlearnt k: rtk heading 0.52 -> 0.51 deg (7000-7011), 0.56 -> 0.55 (5000-5011),
+    # 0.56 -> 0.54 (8100-8111; worst 0.98 -> 0.89), docs/rtk.md.
     return NoiseConfig(
         wheel_sigma_mps=0.001,
-        wheel_sigma_frac=0.002,
+        wheel_sigma_frac=0.001,
         yaw_rate_density=1e-6,
         yaw_rate_frac=0.01,
     )

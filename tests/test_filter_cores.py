@@ -137,3 +137,19 @@ def test_an_unlearnt_asymmetry_on_a_straight_leaves_the_yaw_rate_scale_alone(cls
     assert cov == 0.0 and moved == 0.0
     cov, moved = heading_k_covariance(0.3)  # a turn shows k: the correction reaches it
     assert cov > 1e-3 and moved > 1e-3
+
+
+def test_the_sharpened_shrink_is_the_fourth_power_one():
+    """``sharpened`` turns regressor_turn's ω̄²/(ω̄² + σ²) into ω̄⁴/(ω̄⁴ + σ⁴): a turn
+    within its noise keeps far less of it, one beyond it more; no turn, none."""
+    from msd700d.fusion.scale_regressor import regressor_turn, sharpened
+
+    var = 0.04**2
+    for w in (0.01, 0.04, 0.12, -0.3):
+        plain = regressor_turn(w, var, 0.0, 0.7, 0.325) / w
+        sharp = regressor_turn(w, sharpened(w, var), 0.0, 0.7, 0.325) / w
+        assert sharp == pytest.approx(w**4 / (w**4 + var**2), rel=1e-12)
+        assert (sharp < plain) if w * w < var else (sharp >= plain)
+    assert regressor_turn(0.0, sharpened(0.0, var), 0.01, 0.7, 0.325) == 0.0
+    assert regressor_turn(0.0, sharpened(0.0, 0.0), 0.01, 0.7, 0.325) == 0.0
+    assert regressor_turn(0.2, sharpened(0.2, 0.0), 0.0, 0.7, 0.325) == pytest.approx(0.2)

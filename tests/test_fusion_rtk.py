@@ -190,11 +190,14 @@ def test_a_believed_course_with_a_lever_arm_leaves_the_yaw_rate_scale_alone_on_a
     innovation: driving straight, every course moved k towards 0 (1.0 → ~0.6 in 30 s
     with the course believed to 1.6°). Taken out at the current k, the course leaves k
     to the turns. On the RTK noise set (a heading noise near the wheels' own) the
-    unobservable k still wanders by ~5 % before a turn shows it (0.955 here)."""
+    unobservable k still wandered by ~5 % before a turn showed it (0.948 here; 0.930
+    with its speed-proportional wheel noise at 0.001): the plain shrink left ~4 % of
+    the straight's wheel noise in k's Jacobian. Sharpened on that set
+    (``scale_regressor.sharpened``), k stays within 1 % (0.990)."""
     est = _drive_straight_with_course(40.0)
     assert est.stats["course_used"] > 150
     assert est.ekf.noise is est._noise_rtk
-    assert est.ekf.s[3] == pytest.approx(1.0, abs=0.07)
+    assert est.ekf.s[3] == pytest.approx(1.0, abs=0.02)
 
 
 def test_no_course_is_fused_from_an_epoch_at_a_turns_onset():

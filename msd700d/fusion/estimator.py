@@ -60,7 +60,7 @@ from .motion import heading_to_yaw, yaw_to_heading
 from .odometry_check import StandstillTurn
 from .position_trust import PositionTrustMixin
 from .receiver_model import ReceiverModel
-from .scale_regressor import ScaleRegressor
+from .scale_regressor import ScaleRegressor, sharpened
 from .track_fit import FitParams, TrackFit
 from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import GsfParams, MotionYaw
@@ -383,9 +383,11 @@ class Estimator(
                     n.yaw_rate_density,
                     n.yaw_rate_frac,
                 )
+                w_avg, w_var = self.scale_regressor.on_sample(w, dt, var_w)
+                w_var = sharpened(w_avg, w_var)
             else:
                 var_w = ekf.yaw_rate_var(vl, vr, dt)
-            w_avg, w_var = self.scale_regressor.on_sample(w, dt, var_w)
+                w_avg, w_var = self.scale_regressor.on_sample(w, dt, var_w)
             step = self.history.append(ekf, t, "odo", (v, w, dt, vl, vr, w_avg, w_var))
             if self._chords_live(t):  # the state copied (``s``) only for them
                 s = ekf.s

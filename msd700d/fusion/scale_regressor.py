@@ -63,3 +63,25 @@ def regressor_turn(w_avg: float, w_var: float, asym: float, v: float, l2: float)
     d = oo + w_var
     # In the C core's order (_ekf7.c: predict_averaged), so both cores give the same doubles.
     return turn * oo / d if d > 0.0 else 0.0
+
+
+# Above this a sharpened variance is as good as infinite (the turn is no regressor).
+_HUGE = 1e300
+
+
+def sharpened(w_avg: float, w_var: float) -> float:
+    """The noise variance at which :func:`regressor_turn`'s shrink ω̄²/(ω̄² + ·) is
+    ω̄⁴/(ω̄⁴ + ``w_var``²): a turn within its noise kept far less of it, one beyond
+    kept more; used on the RTK noise set.
+
+    There the heading's process noise is near the wheels' own, and the little of a
+    straight's wheel noise the plain shrink leaves in k's Jacobian (its ω̄ is ~0.2 of
+    the after set's σ, so ~4 % of it) is what the heading's corrections then read as a
+    k: 40 s of straight with an exact course moved k 1.0 → 0.96 on average, 0.93 at
+    worst (``tests/test_fusion_rtk.py``); sharpened, 0.996. On the consumer sets the
+    heading noise is far above the wheels' and the plain shrink stays (sharpened on
+    every set, the slip preset lost 9 % of its position on seeds 7000–7005)."""
+    oo = w_avg * w_avg
+    if oo <= 0.0:
+        return _HUGE if w_var > 0.0 else 0.0
+    return min(w_var * w_var / oo, _HUGE)
