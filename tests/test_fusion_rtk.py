@@ -217,3 +217,26 @@ def test_no_course_is_fused_from_an_epoch_at_a_turns_onset():
     fix = _rtk(epoch + 0.05, 0.3 + speed * epoch, 0.0, 4, 0.015)
     est.handle(GpsEpoch(epoch + 0.05, None, None, fix.lat, fix.lon, 0.0, 4, 20, 0.6, speed, 90.0))
     assert est.stats["course_used"] == used
+
+
+def test_the_first_fixed_fix_after_a_float_spell_takes_a_fixed_sigma():
+    """GST follows the epoch's GGA, so a fix takes an earlier epoch's sigma. Right after
+    a float spell that epoch was float: the first fixed fix was believed to the float's
+    26 cm (and its wander restarted at the float's size), so the track came back onto
+    the centimetres a fix later. It takes the last GST of its own regime."""
+    from msd700d.messages import GpsEpoch
+
+    est = Estimator(make_cfg())
+
+    def epoch(t, quality, sigma):
+        return GpsEpoch(t, None, None, -6.9, 107.6, 0.0, quality, 20, 0.6, 0.0, None, sigma, sigma)
+
+    est.handle(epoch(0.0, 4, 0.016))
+    for i in range(1, 6):
+        est.handle(epoch(0.2 * i, 5, 0.262))
+    fixed = _rtk(1.4, 0.0, 0.0, 4, None)
+    floated = _rtk(1.4, 0.0, 0.0, 5, None)
+    assert est.fix_sigma(fixed) == (pytest.approx(0.016), "gst")
+    assert est.fix_sigma(floated)[0] == pytest.approx(max(0.262, 0.5))  # the float floor
+    # No GST of this regime yet: the receiver's HDOP, not another regime's sigma.
+    assert est.fix_sigma(_rtk(1.4, 0.0, 0.0, 1, None))[1] == "hdop"

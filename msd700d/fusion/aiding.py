@@ -16,7 +16,7 @@ from ..messages import GpsEpoch, Heading
 from ._generated import body_rates
 from .augmented import IASYM, IC, IK
 from .chord import Chord
-from .estimator_state import EstimatorState
+from .estimator_state import EstimatorState, gps_regime
 from .history import Event
 from .motion import heading_to_yaw, wrap_angle
 
@@ -38,6 +38,7 @@ class AidingMixin(EstimatorState):
             s = math.sqrt(0.5 * (m.sigma_lat**2 + m.sigma_lon**2))
             if math.isfinite(s) and s > 0:
                 self._gst = (m.t, s)
+                self._gst_by_regime[gps_regime(m.quality)] = s
         if m.lat is None or m.quality == 0 or m.status == "V":
             return
         h = self.cfg.heading_aiding

@@ -142,6 +142,7 @@ class Estimator(
         self.last_pose = None
         self._last_odo_t = None
         self._gst = None
+        self._gst_by_regime = {}
         self._regime_q = None
         self._rejects = 0
         self._reject_since = None

@@ -40,6 +40,11 @@ LOST_YAW_VAR = math.radians(20.0) ** 2
 FOUND_YAW_VAR = math.radians(8.0) ** 2
 
 
+def gps_regime(quality: int | None) -> int:
+    """A fix's receiver regime: 4 RTK fixed, 5 RTK float, 1 any other GGA quality."""
+    return quality if quality in (4, 5) else 1
+
+
 class EstimatorState:
     cfg: Config
     ekf: Filter
@@ -68,7 +73,8 @@ class EstimatorState:
     last_fix: GpsFix | None
     last_pose: Pose | None
     _last_odo_t: float | None
-    _gst: tuple[float, float] | None  # (t, per-axis sigma m)
+    _gst: tuple[float, float] | None  # (t, per-axis sigma m) of the latest GST
+    _gst_by_regime: dict[int, float]  # the last GST sigma per regime (gps_regime)
     _regime_q: int | None  # the last used fix's regime (4, 5 or 1)
     _rejects: int
     _reject_since: float | None

@@ -14,7 +14,7 @@ import math
 from ..messages import GpsFix
 from ._generated import body_rates
 from .augmented import IASYM, IBX, IBY, IC, IK, IX, IY, IYAW, N
-from .estimator_state import FOUND_YAW_VAR, EstimatorState
+from .estimator_state import FOUND_YAW_VAR, EstimatorState, gps_regime
 from .geodesy import Datum, LocalFrame
 from .rtk_heading import fix_corrects_heading, scales_learnt, standing
 
@@ -52,8 +52,17 @@ class FixesMixin(EstimatorState):
         g = self.cfg.gps
         if m.sigma_lat is not None and m.sigma_lon is not None:
             sigma, src = math.sqrt(0.5 * (m.sigma_lat**2 + m.sigma_lon**2)), "gst"
-        elif self._gst is not None and m.t - self._gst[0] <= g.gst_max_age_s:
-            sigma, src = self._gst[1], "gst"
+        elif (
+            self._gst is not None
+            and m.t - self._gst[0] <= g.gst_max_age_s
+            and (gps_regime(m.quality) in self._gst_by_regime)
+        ):
+            # GST comes after the epoch's GGA, so a fix takes an earlier epoch's sigma:
+            # the last one of its own regime. The previous epoch's is of another
+            # regime when the receiver has just changed (float -> fixed): the first
+            # fixed fix after a float spell was believed to the float's 26 cm and
+            # wasted, the track 0.6 s back on the centimetres instead of 0.2 s.
+            sigma, src = self._gst_by_regime[gps_regime(m.quality)], "gst"
         elif m.hdop is not None and m.hdop > 0:
             sigma, src = m.hdop * g.uere_m, "hdop"
         else:
@@ -97,7 +106,7 @@ class FixesMixin(EstimatorState):
         g = self.cfg.gps
         floor, fraction, tau = self._regime(m)
         var = sigma * sigma
-        regime = m.quality if m.quality in (4, 5) else 1
+        regime = gps_regime(m.quality)
         if regime == 1:  # the learnt receiver model; RTK's regimes keep their configured
             r_white, bias_var = self.receiver.variances(var, floor)
             tau = self.receiver.tau_s
