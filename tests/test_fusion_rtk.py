@@ -190,11 +190,14 @@ def test_a_believed_course_with_a_lever_arm_leaves_the_yaw_rate_scale_alone_on_a
     innovation: driving straight, every course moved k towards 0 (1.0 → ~0.6 in 30 s
     with the course believed to 1.6°). Taken out at the current k, the course leaves k
     to the turns. On the RTK noise set (a heading noise near the wheels' own) the
-    unobservable k still wanders by ~5 % before a turn shows it (0.955 here)."""
+    unobservable k still wandered by ~5 % before a turn showed it (0.948 here; 0.930
+    with its speed-proportional wheel noise at 0.001): the plain shrink left ~4 % of
+    the straight's wheel noise in k's Jacobian. Sharpened on that set
+    (``scale_regressor.sharpened``), k stays within 1 % (0.990)."""
     est = _drive_straight_with_course(40.0)
     assert est.stats["course_used"] > 150
     assert est.ekf.noise is est._noise_rtk
-    assert est.ekf.s[3] == pytest.approx(1.0, abs=0.07)
+    assert est.ekf.s[3] == pytest.approx(1.0, abs=0.02)
 
 
 def test_no_course_is_fused_from_an_epoch_at_a_turns_onset():
@@ -214,3 +217,26 @@ def test_no_course_is_fused_from_an_epoch_at_a_turns_onset():
     fix = _rtk(epoch + 0.05, 0.3 + speed * epoch, 0.0, 4, 0.015)
     est.handle(GpsEpoch(epoch + 0.05, None, None, fix.lat, fix.lon, 0.0, 4, 20, 0.6, speed, 90.0))
     assert est.stats["course_used"] == used
+
+
+def test_the_first_fixed_fix_after_a_float_spell_takes_a_fixed_sigma():
+    """GST follows the epoch's GGA, so a fix takes an earlier epoch's sigma. Right after
+    a float spell that epoch was float: the first fixed fix was believed to the float's
+    26 cm (and its wander restarted at the float's size), so the track came back onto
+    the centimetres a fix later. It takes the last GST of its own regime."""
+    from msd700d.messages import GpsEpoch
+
+    est = Estimator(make_cfg())
+
+    def epoch(t, quality, sigma):
+        return GpsEpoch(t, None, None, -6.9, 107.6, 0.0, quality, 20, 0.6, 0.0, None, sigma, sigma)
+
+    est.handle(epoch(0.0, 4, 0.016))
+    for i in range(1, 6):
+        est.handle(epoch(0.2 * i, 5, 0.262))
+    fixed = _rtk(1.4, 0.0, 0.0, 4, None)
+    floated = _rtk(1.4, 0.0, 0.0, 5, None)
+    assert est.fix_sigma(fixed) == (pytest.approx(0.016), "gst")
+    assert est.fix_sigma(floated)[0] == pytest.approx(max(0.262, 0.5))  # the float floor
+    # No GST of this regime yet: the receiver's HDOP, not another regime's sigma.
+    assert est.fix_sigma(_rtk(1.4, 0.0, 0.0, 1, None))[1] == "hdop"
