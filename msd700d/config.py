@@ -502,6 +502,17 @@ class HeadingAidingConfig:
         "s",
         _positive,
     )
+    chord_fuse_ratio: float = _key(
+        3.0,
+        "A chord is fused only while the filter knows the heading this many times worse "
+        "than the chord does (its sigma); otherwise it only checks the heading (a refused "
+        "chord counts towards chord_reject_limit). A chord is made of fixes the filter "
+        "has fused already: fused again it counts them twice and makes the heading "
+        "over-confident, while with the heading unknown the fixes' linearised update "
+        "cannot draw out what the chord can.",
+        "",
+        _positive,
+    )
     chord_reject_limit: int = _key(
         2,
         "After this many consecutive rejected chords the heading is reset to the chord "

@@ -12,7 +12,7 @@ from conftest import make_cfg as _cfg
 from msd700d import config
 from msd700d.commands.replay import replay_frames
 from msd700d.fusion import motion
-from msd700d.fusion.chord import ChordTracker
+from msd700d.fusion.chord import Chord, ChordTracker
 from msd700d.fusion.estimator import Estimator, heading_to_yaw, yaw_to_heading
 from msd700d.messages import Command, GpsEpoch, GpsFix, WheelSpeeds
 from msd700d.sim import Segment, presets, simulate
@@ -205,6 +205,37 @@ def test_chord_brings_back_a_heading_set_wrong_by_hand():
     assert err < 3.0
 
 
+def test_chord_is_fused_only_while_the_heading_is_known_much_worse_than_it():
+    """A chord is made of fixes the filter has fused: with the heading known about as
+    well as the chord knows it, fusing it would count those fixes twice, so it only
+    checks the heading (state and covariance untouched); with the heading unknown
+    (beyond chord_fuse_ratio × the chord's sigma) it is fused."""
+    est = Estimator(_cfg())
+    _drive_estimator(est, 0.3, [(1.0, 0.0, 0.0)])
+    assert math.degrees(math.sqrt(est.ekf.cov3()[8])) > 50.0  # the heading unknown
+    sd = math.radians(2.0)
+    t = est._last_odo_t
+    est._chord(t, Chord(t - 10.0, t, 0.3, sd * sd, 8.0, 0.0))
+    assert est.stats["chord_used"] == 1
+    assert _err_deg(est.ekf.yaw, 0.3) < 0.5
+    var = est.ekf.cov3()[8]
+    assert var < 1.1 * sd * sd
+    # Now the heading is known to ~2°: a chord 1° off (well inside its gate) is a check.
+    before = (list(est.ekf.s), list(est.ekf.p_flat))
+    est._chord(t, Chord(t - 10.0, t, 0.3 + math.radians(1.0), sd * sd, 8.0, 0.0))
+    assert est.stats["chord_used"] == 1
+    assert est.stats["chord_checked"] == 1
+    assert (list(est.ekf.s), list(est.ekf.p_flat)) == before
+    # A chord far off is refused and counted: two in a row reset the heading to it.
+    far = 0.3 + math.radians(60.0)
+    est._chord(t, Chord(t - 10.0, t, far, sd * sd, 8.0, 0.0))
+    assert est.stats["chord_rejected"] == 1
+    assert est.stats["heading_resets"] == 0
+    est._chord(t, Chord(t - 10.0, t, far, sd * sd, 8.0, 0.0))
+    assert est.stats["heading_resets:chord"] == 1
+    assert _err_deg(est.ekf.yaw, far) < 1e-9
+
+
 def test_chord_fixes_a_heading_that_starts_30_degrees_wrong_backwards():
     true_yaw = heading_to_yaw(120.0)
     est = Estimator(
@@ -223,7 +254,9 @@ def test_chord_fixes_a_heading_that_starts_30_degrees_wrong_backwards():
         [(40.0, -0.8, 0.0), (6.0, -0.5, 0.26), (40.0, -0.8, 0.0), (3.0, -0.5, 0.3)],
         sigma=0.8,
     )
-    assert est.stats["chord_used"] >= 2
+    # Fused while the heading was known worse than the chord; checked (not fused twice)
+    # once the fixes had drawn it out.
+    assert est.stats["chord_used"] + est.stats["chord_checked"] >= 2
     assert est.stats["chord_rejected"] == 0
     assert _err_deg(est.ekf.yaw, end_yaw) < 3.0
 
@@ -303,7 +336,7 @@ def test_simulated_gga_only_drive_heading_starts_30_degrees_wrong():
     )
     res = replay_frames(run.frames, cfg, keep=True)
     counters = res.estimator["counters"]
-    assert counters["chord_used"] >= 3
+    assert counters.get("chord_used", 0) + counters.get("chord_checked", 0) >= 3
     assert counters.get("course_used", 0) == 0
     # Over the last row (its second half), the heading is within a few degrees.
     t = np.array([p.t for p in res.poses])

@@ -224,10 +224,22 @@ class AidingMixin(EstimatorState):
         var = max(c.var, math.radians(h.sigma_floor_deg) ** 2)
         z = wrap_angle(c.yaw_a + c.turn_since_a)
         t_now = self._last_odo_t if self._last_odo_t is not None else t
-        ok = self._fuse_at(t_now, "yaw", (z, var, h.gate_nis), "chord")
-        if ok is None:  # pragma: no cover - t_now is the latest event
-            return
-        reason = self._watch("chord", ok, t)
+        ekf = self.ekf
+        pyy = ekf.cov3()[8]
+        if pyy > h.chord_fuse_ratio**2 * var:
+            ok = self._fuse_at(t_now, "yaw", (z, var, h.gate_nis), "chord")
+            if ok is None:  # pragma: no cover - t_now is the latest event
+                return
+            reason = self._watch("chord", ok, t)
+        else:
+            # The filter has drawn the heading from these very fixes: the chord checks it
+            # (the heading watch sees its innovation, a refusal counts towards a reset)
+            # and is not fused a second time (docs/accuracy.md, "chords that check").
+            y = wrap_angle(z - ekf.yaw)
+            nis = y * y / (pyy + var)
+            ok = nis <= h.gate_nis
+            self.stats["chord_checked" if ok else "chord_rejected"] += 1
+            reason = self.watch.on_innovation("chord", y, nis, ok, t)
         if reason is not None:
             self._reset_heading(t_now, "chord", reason, z, var)
 
