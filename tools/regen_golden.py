@@ -22,6 +22,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from stale_build import stale_extensions  # noqa: E402  (tools/ is on the path)
+
 from msd700d import config  # noqa: E402
 from msd700d.commands.replay import replay_file  # noqa: E402
 from msd700d.config import toml_value  # noqa: E402
@@ -73,6 +75,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--logs", action="store_true", help="re-record the logs from the simulator")
     args = ap.parse_args(argv)
+    if stale := stale_extensions():
+        # Goldens from an old build would record the old filter as the expected output.
+        print(f"stale build, run pip install -e . first: {', '.join(stale)}", file=sys.stderr)
+        return 1
     GOLDEN.mkdir(parents=True, exist_ok=True)
     for name, preset, seed, duration in CASES:
         log, cfg_path, poses = (GOLDEN / f"{name}.{ext}" for ext in ("log", "toml", "poses"))
