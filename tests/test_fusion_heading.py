@@ -104,6 +104,34 @@ def test_one_sided_streak_resets_but_white_innovations_do_not():
     assert alarms <= 3
 
 
+def test_a_one_sided_window_the_updates_have_already_put_right_does_not_reset():
+    # A heading 4 sigma off after a spin that slipped, taken out over ten courses: all
+    # of one sign, far beyond chance together, but the latest agrees with the heading.
+    w = _watch()
+    zs = (-4.0, -3.5, -3.0, -2.5, -2.0, -1.5, -1.2, -0.8, -0.5, -0.3)
+    got = [w.on_innovation("course", 0.01 * z, z * z, True) for z in zs]
+    assert got == [None] * 10
+    # Still one-sided, and now an innovation beyond 1 sigma again: a bias after all.
+    assert w.on_innovation("course", -0.015, 1.5**2, True) == "one-sided"
+
+
+def test_a_slip_corrected_by_the_courses_does_not_distrust_the_odometry():
+    """slip, seed 8003: a spin that slipped left the heading 65° off; the courses after
+    it took that out in 5 s, then the one-sided window reset it by 0.1° and counted a
+    wrong heading, which distrusted the odometry for the rest of the run (heading sigma
+    30-90°, 1.44 m against 0.60 m)."""
+    from msd700d import config
+    from msd700d.commands.replay import replay_frames
+    from msd700d.sim import evaluation, presets, simulate
+
+    run = simulate(presets.preset("slip", seed=8003, duration_s=300))
+    res = replay_frames(run.frames, config.from_dict({"datum": run.datum_section()}), keep=True)
+    c = res.estimator["counters"]
+    assert c.get("odometry_turn_distrusted", 0) == 0
+    fused = evaluation.pose_errors("f", run, res.poses, evaluation.scoring_start(run))
+    assert fused.rmse < 1.0
+
+
 def _alarms(rate_hz: float, block_s: float, seconds: float, rho: float, bias: float = 0.0):
     """One-sided resets of a course at ``rate_hz`` whose normalised innovations are an
     AR(1) of unit variance (``rho`` from one epoch to the next: a receiver's filtered

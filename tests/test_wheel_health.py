@@ -9,6 +9,7 @@ from conftest import LAT0, LON0, make_fix
 
 from msd700d import config
 from msd700d.fusion.estimator import Estimator
+from msd700d.fusion.motion import wrap_angle
 from msd700d.fusion.wheel_health import FixVelocity, Pivot, WheelHealth
 from msd700d.messages import WheelSpeeds
 
@@ -141,6 +142,87 @@ def test_a_dead_encoder_does_not_spin_the_heading_before_it_is_found():
     assert est.stats["odometry_implausible:left"] == 1
     assert max(abs(y) for t, y in yaws.items() if 10.6 <= t < 13.5) < math.radians(10.0)
     assert est.stats["odometry_held_turns"] == 0  # dropped, never made good
+
+
+def test_a_side_stuck_at_its_limit_stays_held_while_the_robot_stops():
+    # The right side saturates (2 m/s, unchanged) while the left drives, then the left
+    # slows to a stop: the right is still the stuck one, though neither side changes.
+    h = WheelHealth(stuck_s=3.0, hold_s=0.5)
+    left = _noisy(0.8, 6)
+    _drive(h, 0.0, 1.0, left, lambda t: 2.0)
+    assert h.held == 1 and h.ok
+
+    def stopping(t):
+        return left(t) * max(0.0, 1.0 - (t - 1.0) / 0.5)
+
+    _drive(h, 1.0, 1.5, stopping, lambda t: 2.0)
+    held = [(_drive(h, t, t + 0.5, lambda t: 0.0, lambda t: 2.0), h.held)[1] for t in (1.5, 3, 5)]
+    assert held == [1, 1, 1] and h.ok  # held, not found implausible while it stands
+
+
+def test_a_saturated_encoder_does_not_spin_a_standing_robot():
+    """East at 0.8 m/s; at 10 s the right encoder sticks at 2 m/s and at 10.5 s the robot
+    stops for 6 s: the odometry then says 6 rad/s of turn (7° a sample), which must stay
+    held back while it stands (the fixes alone may move the heading)."""
+    cfg = config.from_dict(
+        {
+            "datum": {"lat": LAT0, "lon": LON0, "alt": 0.0},
+            "filter": {"initial_heading_deg": 90.0, "initial_heading_sigma_deg": 2.0},
+            "gps": {"delay_s": 0.0},
+        }
+    )
+    est = Estimator(cfg)
+    rng = np.random.default_rng(9)
+    steps = []
+    x = 0.0
+    for k in range(17 * 50):
+        t = k * 0.02
+        v = 0.8 if t < 10.5 else max(0.0, 0.8 - 1.6 * (t - 10.5))
+        x += v * 0.02
+        fix = k % 50 == 0
+        if fix:
+            est.handle(_fix(t, x, 0.0))
+        left = v + rng.normal(0, 0.01) if v > 0 else 0.0
+        right = 2.0 if t >= 10.0 else v + rng.normal(0, 0.01)
+        yaw = est.ekf.yaw
+        est.handle(WheelSpeeds(t, left, right, None if k == 0 else 0.02))
+        if t >= 11.0 and not fix:
+            steps.append(abs(wrap_angle(est.ekf.yaw - yaw)))
+    assert est.wheels.held == 1 and est.wheels.ok
+    assert max(steps) < math.radians(0.1)
+
+
+def test_a_velocity_is_known_from_the_receiver_or_from_a_line_well_beyond_its_noise():
+    v = FixVelocity(span_s=4.0)
+    rng = np.random.default_rng(4)
+    # A start from standstill: four 1 Hz fixes of a 1.2 m receiver, the robot moving
+    # only over the last. Their line may point anywhere at ±0.4 m/s: not known.
+    for k, x in enumerate((0.0, 0.0, 0.0, 0.4)):
+        v.on_fix(float(k), x + float(rng.normal(0, 1.2)), float(rng.normal(0, 1.2)), 1.44)
+    assert not v.along_known(3.0, 0.0) and not v.along_known(3.0, math.pi)
+    # Driving at 1.5 m/s for 5 s, 0.3 m white: known, either way along it.
+    v.clear()
+    for k in range(6):
+        v.on_fix(float(k), 1.5 * k + float(rng.normal(0, 0.3)), 0.0, 0.09)
+    assert v.along_known(5.0, 0.0) and v.along_known(5.0, math.pi)
+    assert not v.along_known(5.0, math.pi / 2)  # nothing across it
+    v.clear()
+    v.on_course(5.0, 0.5, 0.0)  # the receiver's Doppler speed and course
+    assert v.along_known(6.0, 0.3)
+
+
+def test_a_dead_encoder_does_not_turn_a_right_heading_round_on_noisy_fixes():
+    """broken_encoder, seed 8002: the left side reads zero 93-149 s. At two starts from
+    standstill the line through the last fixes pointed backwards and turned a heading
+    4° off by 180°, until a course turned it back (heading 22° RMS over the run)."""
+    from msd700d.commands.replay import replay_frames
+    from msd700d.sim import evaluation, presets, simulate
+
+    run = simulate(presets.preset("broken_encoder", seed=8002, duration_s=300))
+    res = replay_frames(run.frames, config.from_dict({"datum": run.datum_section()}), keep=True)
+    assert res.estimator["counters"].get("odometry_fallback_heading_flips", 0) == 0
+    fused = evaluation.pose_errors("f", run, res.poses, evaluation.scoring_start(run))
+    assert fused.heading_rmse_deg < 17.0
 
 
 def test_a_pivot_on_one_track_is_made_good_when_the_track_moves_again():

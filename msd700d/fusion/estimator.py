@@ -456,7 +456,12 @@ class Estimator(
             self.stats["odometry_fallback_spin_steps"] += 1
             return (-v_good, v_good) if left_bad else (v_good, -v_good)
         speed = self.fix_velocity.along(t, ekf.yaw)
-        if speed * v_good < 0.0 and abs(speed) > 0.3 and abs(v_good) > 0.3:
+        if (
+            speed * v_good < 0.0
+            and abs(speed) > 0.3
+            and abs(v_good) > 0.3
+            and self.fix_velocity.along_known(t, ekf.yaw)
+        ):
             ekf.set_yaw(ekf.yaw + math.pi, ekf.cov3()[8])
             self.history.clear()
             self.stats["odometry_fallback_heading_flips"] += 1

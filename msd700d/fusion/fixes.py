@@ -156,7 +156,7 @@ class FixesMixin(EstimatorState):
                 self._watch_fix(t_meas, zx, zy, var, r_white, bias_var, before)
             # RTK fixes carry a sigma the calibration may scale with; others do not.
             self.cal.on_fix(zx, zy, sigma if regime != 1 and src == "gst" else None)
-            self.fix_velocity.on_fix(t_meas, zx, zy)
+            self.fix_velocity.on_fix(t_meas, zx, zy, r_white)
             chord = self.chords.on_fix(t_meas, zx, zy, r_white, bias_var) if live else None
             if chord is not None:
                 self._chord(m.t, chord)

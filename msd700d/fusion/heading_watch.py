@@ -12,7 +12,9 @@ Two streaks over the heading innovations of the course, the chords and the compa
 - *rejected*: ``limit`` consecutive rejections at the gate from one source (each source
   has its own limit: chords are minutes apart, courses a second);
 - *one-sided*: the last ``window`` normalised innovations z = y/√S (accepted or not)
-  all of one sign with |Σz|/√n above ``one_sided_z`` — a consistent filter's
+  all of one sign with |Σz|/√n above ``one_sided_z``, the latest of them at least
+  ``settled_nis`` (a window of one sign that has shrunk to nothing is the heading
+  already put right by its updates) — a consistent filter's
   innovations are white, so that is a bias, not bad luck. The window is one of time,
   not of counts: innovations less than ``block_s`` after the first of their block are
   one block, whose z is Σz/√m (still unit variance when they are white), and the test
@@ -64,6 +66,13 @@ class WatchParams:
     lateral_window: int = 50
     lateral_t: float = 4.0
     lateral_min_m: float = 0.2
+    # The one-sided test fires only on an innovation at least this NIS: one within 1σ
+    # says the heading agrees with its measurement now. A heading error that the
+    # updates themselves are taking out (a spin that slipped, corrected over a few
+    # courses) leaves a one-sided but shrinking window; a reset at its end moved the
+    # heading 0.1° and counted as a wrong heading, which distrusted the odometry for
+    # the rest of the run (slip, seed 8003: heading 12.7° RMS, 4° of it after).
+    settled_nis: float = 1.0
 
 
 class HeadingWatch:
@@ -149,7 +158,7 @@ class HeadingWatch:
             limit = self.limits.get(source)
             if limit is not None and self._rejects[source] >= limit:
                 return "rejected"
-        if source in self.limits and self._one_sided():
+        if source in self.limits and nis >= self.p.settled_nis and self._one_sided():
             return "one-sided"
         return None
 

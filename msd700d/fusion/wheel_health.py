@@ -102,7 +102,16 @@ class WheelHealth:
             if t - changed[0] < hold and t - changed[1] < hold:
                 self.held = None
                 return True
-            self.held = self._standing(t, hold)
+            held = self._standing(t, hold)
+            was = self.held
+            if held is None and was is not None and t - changed[was] >= hold:
+                # The other side stopped too, the held one still unchanged: still held.
+                # A side stuck at its limit (2 m/s) while the robot stands would turn it
+                # at 6 rad/s, never found implausible with the other side standing
+                # (broken_encoder, seed 8009: 100° off in 2 s at a stop); a pivot's
+                # standing side held on at a stop changes nothing (both read 0).
+                held = was
+            self.held = held
             if t - changed[0] < self.stuck_s and t - changed[1] < self.stuck_s:
                 return True
             side = self._standing(t, self.stuck_s)
@@ -166,19 +175,23 @@ class FixVelocity:
     line fitted to the fixes of the last ``span_s``; or the receiver's own speed and
     course when it sends them (fresher and without the fixes' noise)."""
 
-    __slots__ = ("_fixes", "_sog", "span_s")
+    __slots__ = ("_fixes", "_sog", "_var", "span_s")
 
     def __init__(self, span_s: float = 4.0) -> None:
         self.span_s = span_s
         self._fixes: deque[tuple[float, float, float]] = deque()
         self._sog: tuple[float, float, float] | None = None  # (t, ve, vn)
+        self._var = 0.0  # the latest fix's white variance per axis (m²)
 
     def clear(self) -> None:
         self._fixes.clear()
         self._sog = None
 
-    def on_fix(self, t: float, x: float, y: float) -> None:
+    def on_fix(self, t: float, x: float, y: float, var: float = 0.0) -> None:
+        """A fix at ``t`` with its white (epoch-to-epoch) variance per axis ``var``."""
         f = self._fixes
+        if math.isfinite(var) and var > 0.0:
+            self._var = var
         f.append((t, x, y))
         while f and f[0][0] < t - self.span_s:
             f.popleft()
@@ -219,6 +232,22 @@ class FixVelocity:
         """The velocity's component along the heading ``yaw`` (m/s)."""
         ve, vn = self.velocity(t)
         return ve * math.cos(yaw) + vn * math.sin(yaw)
+
+    def along_known(self, t: float, yaw: float, z: float = 3.0) -> bool:
+        """Whether :meth:`along` is known beyond its noise: from the receiver's own
+        speed and course (Doppler, a few cm/s), or from the line through the fixes when
+        it is ``z`` of its standard errors (the fixes' white sigma / √Σ(t − t̄)²) from
+        zero. Four 1 Hz fixes of a consumer receiver (1.2 m white) give ±0.4 m/s, and
+        across a start from standstill the line is not even one: believed, it turned a
+        right heading round (broken_encoder, seed 8002: 180° off until the next course)."""
+        if self.sog(t) is not None:
+            return True
+        fit = self._fit(t)
+        if fit is None or not self._var > 0.0:
+            return False
+        ve, vn, stt = fit
+        a = ve * math.cos(yaw) + vn * math.sin(yaw)
+        return a * a * stt > z * z * self._var
 
 
 class Pivot:
