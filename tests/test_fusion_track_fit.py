@@ -20,10 +20,11 @@ from msd700d.sim import presets, simulate
 L2 = 0.325
 
 
-def _drive(k, c, a, *, white=1.2, wander=1.8, tau=30.0, yaw0=0.7, rotate=0.0, seed=1):
+def _drive(k, c, a, *, white=1.2, wander=1.8, tau=30.0, yaw0=0.7, rotate=0.0, seed=1, outage=None):
     """A robot on slow S-bends at 0.7 m/s for 130 s: raw odometry whose turns are 1/k,
     speed 1/c and asymmetry a off the truth, and 1 Hz fixes (white + Gauss–Markov
-    wander), the whole track turned by ``rotate``. Returns the fits."""
+    wander; none inside ``outage``, a (from, to) in s), the whole track turned by
+    ``rotate``. Returns the fits."""
     rng = np.random.default_rng(seed)
     fit = TrackFit(FitParams(window_s=60.0, l2=L2))
     x = y = bx = by = t = 0.0
@@ -45,6 +46,8 @@ def _drive(k, c, a, *, white=1.2, wander=1.8, tau=30.0, yaw0=0.7, rotate=0.0, se
             bx, by = rho * bx + q * rng.normal(), rho * by + q * rng.normal()
             ex, ey = x + bx + white * rng.normal(), y + by + white * rng.normal()
             zx, zy = cr * ex - sr * ey, sr * ex + cr * ey
+            if outage is not None and outage[0] < t < outage[1]:
+                continue
             r = fit.on_fix(t, zx, zy, white**2 + 1e-9, wander**2 + 1e-9, tau)
             if r is not None:
                 fits.append(r)
@@ -85,6 +88,19 @@ def test_the_fit_does_not_depend_on_the_tracks_heading():
         )
         for ma, mb in zip(ra.measurements, rb.measurements, strict=True):
             assert mb.z == pytest.approx(ma.z, rel=1e-3, abs=1e-4)
+
+
+def test_a_window_ends_at_a_gap_in_the_fixes():
+    # Across an outage the track's shape is the odometry's alone (its turn noise, which
+    # the fit does not model, would read as a scale or an asymmetry): the window before
+    # the gap is fitted on its own (it spans half a window), the next starts after it.
+    fits = _drive(0.9, 1.0, 0.0, white=0.3, wander=0.3, outage=(40.0, 75.0))
+    assert len(fits) == 1
+    assert fits[0].t_end < 40.5 and fits[0].t_end - fits[0].t_start > 30.0
+    assert fits[0].scales[0] == pytest.approx(0.9, abs=0.1)
+    # Too short a stretch before the gap: dropped, and the window after it still whole.
+    fits = _drive(0.9, 1.0, 0.0, white=0.3, wander=0.3, outage=(20.0, 50.0))
+    assert len(fits) == 1 and fits[0].t_start > 50.0 and fits[0].t_end > 110.0
 
 
 def test_a_standing_robot_gives_no_fit():

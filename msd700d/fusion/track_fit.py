@@ -58,7 +58,8 @@ class FitParams:
     window needs; ``l2``: the wheel spacing (m); ``lever_arm``: antenna ahead of the axle
     (m); ``prior``: (k, c, a) start values and ``prior_sigma`` their sigmas;
     ``max_nis``: the fit's normalised residual (χ² per degree of freedom) above which the
-    window is refused (the odometry and the fixes do not fit: a slip, a bad stretch).
+    window is refused (the odometry and the fixes do not fit: a slip, a bad stretch);
+    ``max_gap_s``: a longer gap between two fixes starts the window afresh.
     """
 
     window_s: float = 90.0
@@ -68,6 +69,12 @@ class FitParams:
     prior: tuple[float, float, float] = (1.0, 1.0, 0.0)
     prior_sigma: tuple[float, float, float] = (0.25, 0.04, 0.005)
     max_nis: float = 4.0
+    # Fixes further apart than this (an outage) end the window: across the gap the
+    # track's shape is the odometry's alone, whose turn noise the fit does not model,
+    # and over 30 s it reads as a scale or an asymmetry (gga_outages, seed 8016: a
+    # window across a 32 s outage saw an asymmetry of -0.012 at 3.7 sigma on a robot
+    # without one; learnt, it turned the heading 1°/s through the next outage).
+    max_gap_s: float = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,13 +166,25 @@ class TrackFit:
         """An accepted fix at its epoch ``t``; a fit when its window is complete."""
         if not self._bin_t or t > self._bin_t[-1] + 0.5 or t < self._bin_t[0]:
             return None  # not covered by the odometry (yet)
-        self._fixes.append((t, zx, zy, white_var, bias_var, tau_s))
-        if t - self._fixes[0][0] < self.p.window_s:
-            return None
-        fixes = self._fixes
-        self._fixes = [fixes[-1]]  # the next window starts at this fix
-        out = self._fit(fixes)
-        self._trim(fixes[-1][0])
+        fix = (t, zx, zy, white_var, bias_var, tau_s)
+        if self._fixes and t - self._fixes[-1][0] > self.p.max_gap_s:
+            # The window ends at the gap: fitted if it spans half a window, and the next
+            # starts afresh at this fix.
+            fixes = self._fixes
+            self._fixes = [fix]
+            if fixes[-1][0] - fixes[0][0] < 0.5 * self.p.window_s:
+                self._trim(t)
+                return None
+            out = self._fit(fixes)
+            self._trim(t)
+        else:
+            self._fixes.append(fix)
+            if t - self._fixes[0][0] < self.p.window_s:
+                return None
+            fixes = self._fixes
+            self._fixes = [fixes[-1]]  # the next window starts at this fix
+            out = self._fit(fixes)
+            self._trim(fixes[-1][0])
         if out is None:
             self.refused += 1
         else:
