@@ -77,6 +77,25 @@ def test_fix_velocity_from_a_line_of_fixes_and_from_the_course():
     assert v.velocity(9.5) == (0.0, 0.0)  # the course is stale, the fixes too
 
 
+def test_a_spin_seen_late_makes_good_the_turn_it_missed():
+    p = Pivot(min_speed_mps=0.1, ratio=0.3)
+    standing = (1.5, 0.02, -0.01)  # the receiver sees the robot stand at t = 1.5 s
+    driving = (0.98, 0.5, 0.0)  # ...and drive at 0.98 s
+    for k in range(80):  # driving at 0.5 until 1 s, then the good wheel spins at 0.3
+        t = 0.02 * k
+        v = 0.5 if t < 0.99 else 0.3
+        p.on_good(t, v)
+        sog = driving if t >= 0.98 else None
+        assert p.onset(t, v, p.spinning(t, v, sog, 0.0)) == 0.0
+    # The spin shows at the next epoch: its travel since 1 s (the epoch at 0.98 s saw
+    # the drive before it), made good once.
+    p.on_good(1.6, 0.3)
+    assert p.onset(1.6, 0.3, p.spinning(1.6, 0.3, standing, 0.0)) == pytest.approx(0.18)
+    p.on_good(1.62, 0.3)
+    assert p.spinning(1.62, 0.3, standing, 0.0)
+    assert p.onset(1.62, 0.3, True) == 0.0
+
+
 def _fix(t, x, y):
     return make_fix(t, x, y)
 
@@ -310,3 +329,17 @@ def test_the_transitions_are_warnings_for_the_daemons_log():
         est.handle(WheelSpeeds(t, left, 0.5 + rng.normal(0, 0.01), 0.02))
     msgs = [m for m, _ in est.take_warnings()]
     assert msgs == ["odometry side left implausible", "odometry side left plausible"]
+
+
+def test_a_spin_the_receiver_shows_late_is_turned_with_a_dead_encoder():
+    """broken_encoder, seed 8012: spins while a side is dead, each shown by the speed
+    over ground only at the first epoch inside it; their turn until then was lost (the
+    heading 16.7° RMS over the run)."""
+    from msd700d.commands.replay import replay_frames
+    from msd700d.sim import evaluation, presets, simulate
+
+    run = simulate(presets.preset("broken_encoder", seed=8012, duration_s=300))
+    res = replay_frames(run.frames, config.from_dict({"datum": run.datum_section()}), keep=True)
+    assert res.estimator["counters"].get("odometry_fallback_spins_made_good", 0) >= 1
+    fused = evaluation.pose_errors("f", run, res.poses, evaluation.scoring_start(run))
+    assert fused.heading_rmse_deg < 13.0

@@ -452,7 +452,18 @@ class Estimator(
         left_bad = self.wheels.bad == 0
         v_good = vr if left_bad else vl
         self.pivot.on_good(t, v_good)
-        if self.pivot.spinning(t, v_good, self.fix_velocity.sog(t), ekf.yaw):
+        spinning = self.pivot.spinning(t, v_good, self.fix_velocity.sog(t), ekf.yaw)
+        travel = self.pivot.onset(t, v_good, spinning)
+        if travel:
+            # The spin began before the epoch that showed it: its turn so far, made good
+            # now (broken_encoder, seed 8019: two one-second spins at 1 Hz went unseen,
+            # the heading 150° off through the stop after them).
+            turn = ekf.s[IK] * 2.0 * (travel if left_bad else -travel) / self._l2
+            frac = ekf.noise.yaw_rate_frac
+            ekf.set_yaw(ekf.yaw + turn, ekf.cov3()[8] + (frac * turn) ** 2)
+            self.history.clear()
+            self.stats["odometry_fallback_spins_made_good"] += 1
+        if spinning:
             self.stats["odometry_fallback_spin_steps"] += 1
             return (-v_good, v_good) if left_bad else (v_good, -v_good)
         speed = self.fix_velocity.along(t, ekf.yaw)

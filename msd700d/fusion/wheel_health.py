@@ -262,16 +262,39 @@ class Pivot:
     between two epochs must not turn the heading at a drive's wheel speed.
     """
 
-    __slots__ = ("_samples", "min_speed_mps", "ratio", "span_s")
+    __slots__ = ("_drive_t", "_samples", "_was", "min_speed_mps", "ratio", "span_s")
 
     def __init__(self, min_speed_mps: float = 0.1, ratio: float = 0.3, span_s: float = 3.0):
         self.min_speed_mps = min_speed_mps
         self.ratio = ratio
         self.span_s = span_s
         self._samples: deque[tuple[float, float]] = deque()
+        self._was = False  # the last verdict
+        self._drive_t = -math.inf  # the latest epoch that saw the good wheel drive it
 
     def clear(self) -> None:
         self._samples.clear()
+        self._was = False
+        self._drive_t = -math.inf
+
+    def onset(self, t: float, v_good: float, spinning: bool) -> float:
+        """Called with each verdict of :meth:`spinning`: at a spin's first verdict, the
+        good wheel's travel (m, signed) since the spin began, which no turn was made for
+        (the verdict comes at the first epoch inside the spin, up to a receiver period
+        and its latency late: at 1 Hz most of a one-second spin); 0 otherwise. The spin
+        began where the good wheel's run of motion in this direction began, and not
+        before the latest epoch that saw the robot drive."""
+        was, self._was = self._was, spinning
+        if not spinning or was:
+            return 0.0
+        travel = 0.0
+        later = t
+        for ts, v in reversed(self._samples):
+            if ts <= self._drive_t or v * v_good <= 0.0 or abs(v) < self.min_speed_mps:
+                break
+            travel += v * (later - ts)
+            later = ts
+        return travel
 
     def on_good(self, t: float, v_good: float) -> None:
         """The good wheel's reading (odometry units) at ``t``."""
@@ -301,4 +324,7 @@ class Pivot:
         if v_good * then <= 0.0 or abs(v_good) > 2.0 * abs(then) + self.min_speed_mps:
             return False  # the wheel does something else since the epoch
         along = sog[1] * math.cos(yaw) + sog[2] * math.sin(yaw)
-        return abs(along) < self.ratio * abs(then)
+        if abs(along) < self.ratio * abs(then):
+            return True
+        self._drive_t = max(self._drive_t, sog[0])
+        return False
