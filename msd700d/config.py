@@ -421,6 +421,17 @@ class HeadingAidingConfig:
         "rad/s",
         _positive,
     )
+    turn_max_yaw_rate_rad_s: float = _key(
+        0.3,
+        "max_yaw_rate_rad_s for other epochs on a steady turn (its rate since the epoch "
+        "within max_yaw_rate_rad_s of the 0.2 s before), the lever arm's sideways angle "
+        "taken out at the learnt k as on straights: a robot that stops, spins and drives "
+        "off on an arc (a spin that slipped, the first spin before the skid is known) "
+        "otherwise has no course to set its heading right until the next straight "
+        "(docs/accuracy.md). Set it to max_yaw_rate_rad_s for straights only.",
+        "rad/s",
+        _positive,
+    )
     speed_sigma_mps: float = _key(
         0.1,
         "1-sigma of the receiver's velocity per axis; the course sigma is "

@@ -54,3 +54,21 @@ def test_without_a_course_the_wander_does_not_distrust_the_odometry():
     fused = evaluation.pose_errors("fused", run, res.poses, t_from)
     assert fused.heading_rmse_deg < 15.0
     assert fused.rmse < evaluation.gps_errors(run, t_from).rmse
+
+
+def test_a_course_on_a_steady_arc_puts_a_spin_that_turned_wrong_right():
+    """skid_2_0, seed 8022: spins before the skid is known turn the heading tens of
+    degrees too far, and the robot drives off on arcs (0.2-0.3 rad/s). Courses on the
+    straights only left the heading wrong along each arc; on steady turns too they set
+    it right within the arc."""
+    run = simulate(presets.preset("skid_2_0", seed=8022, duration_s=300.0))
+    t_from = evaluation.scoring_start(run)
+    rmse = {}
+    for rate in (0.15, 0.3):  # straights only (the old default), steady turns too
+        cfg = config.from_dict(
+            {"datum": run.datum_section(), "heading_aiding": {"turn_max_yaw_rate_rad_s": rate}}
+        )
+        res = replay_frames(run.frames, cfg, keep=True)
+        rmse[rate] = evaluation.pose_errors("fused", run, res.poses, t_from).heading_rmse_deg
+    assert rmse[0.15] > 12.0
+    assert rmse[0.3] < 10.0

@@ -46,7 +46,9 @@ class AidingMixin(EstimatorState):
                 m.t, m.speed_mps, m.course_deg, h.rtk_speed_sigma_mps, h.rtk_max_yaw_rate_rad_s
             )
         else:
-            self._gps_motion(m.t, m.speed_mps, m.course_deg, h.speed_sigma_mps)
+            self._gps_motion(
+                m.t, m.speed_mps, m.course_deg, h.speed_sigma_mps, h.turn_max_yaw_rate_rad_s
+            )
 
     def _gps_motion(
         self,
