@@ -407,7 +407,9 @@ class HeadingAidingConfig:
     )
     max_yaw_rate_rad_s: float = _key(
         0.15,
-        "Largest odometry yaw rate at which the course is used (straight driving).",
+        "Largest odometry yaw rate at which the course is used on a turn's onset or "
+        "change (straight driving; a steady turn up to turn_max_yaw_rate_rad_s, or "
+        "rtk_max_yaw_rate_rad_s for RTK epochs).",
         "rad/s",
         _positive,
     )
