@@ -407,9 +407,9 @@ class HeadingAidingConfig:
     )
     max_yaw_rate_rad_s: float = _key(
         0.15,
-        "Largest odometry yaw rate at which the course is used on a turn's onset or "
-        "change (straight driving; a steady turn up to turn_max_yaw_rate_rad_s, or "
-        "rtk_max_yaw_rate_rad_s for RTK epochs).",
+        "Largest odometry yaw rate at which the course is used while the turn rate "
+        "changes (straight driving; any turn up to turn_max_yaw_rate_rad_s, a steady one "
+        "up to rtk_max_yaw_rate_rad_s for RTK epochs).",
         "rad/s",
         _positive,
     )
@@ -425,9 +425,9 @@ class HeadingAidingConfig:
     )
     turn_max_yaw_rate_rad_s: float = _key(
         0.3,
-        "max_yaw_rate_rad_s for other epochs on a steady turn (its rate since the epoch "
-        "within max_yaw_rate_rad_s of the 0.2 s before), the lever arm's sideways angle "
-        "taken out at the learnt k as on straights: a robot that stops, spins and drives "
+        "max_yaw_rate_rad_s for other epochs, on any turn up to this rate (with the "
+        "antenna off the axle its rate since the epoch too), the lever arm's sideways "
+        "angle taken out at the learnt k as on straights: a robot that stops, spins and drives "
         "off on an arc (a spin that slipped, the first spin before the skid is known) "
         "otherwise has no course to set its heading right until the next straight "
         "(docs/accuracy.md). Set it to max_yaw_rate_rad_s for straights only.",

@@ -43,7 +43,12 @@ class AidingMixin(EstimatorState):
         h = self.cfg.heading_aiding
         if m.quality in (4, 5):
             self._gps_motion(
-                m.t, m.speed_mps, m.course_deg, h.rtk_speed_sigma_mps, h.rtk_max_yaw_rate_rad_s
+                m.t,
+                m.speed_mps,
+                m.course_deg,
+                h.rtk_speed_sigma_mps,
+                h.rtk_max_yaw_rate_rad_s,
+                steady=True,
             )
         else:
             self._gps_motion(
@@ -57,10 +62,15 @@ class AidingMixin(EstimatorState):
         course_deg: float | None,
         sigma: float,
         max_rate: float | None = None,
+        steady: bool = False,
     ) -> None:
         """Fuse the epoch's speed and course over ground when they mean something: the
-        robot drives straight (|ω| ≤ ``max_yaw_rate_rad_s``, or ``max_rate`` on a steady
-        turn) faster than ``min_speed_mps`` by the odometry at the epoch's time.
+        robot drives straight (|ω| ≤ ``max_yaw_rate_rad_s``) or turns at most
+        ``max_rate``, faster than ``min_speed_mps`` by the odometry at the epoch's time.
+        ``steady``: with the antenna off the axle, only on a steady turn (RTK: a course
+        of a degree, against which the lever arm's angle at a turn's change is a bias;
+        a consumer course of 5-10° gained from the turns' changes too, random seeds
+        8004 and 8015 4.3 / 4.6° against 6.0 / 5.3° without them).
         ``sigma``: the velocity's, per axis (m/s)."""
         h = self.cfg.heading_aiding
         onset = h.max_yaw_rate_rad_s
@@ -86,7 +96,7 @@ class AidingMixin(EstimatorState):
             w = self._mean_yaw_rate(t_meas, w)
             # A turn starting at the epoch (or, on a steady turn, changing): its lever-arm
             # angle is not known yet.
-            if abs(since) > max_rate or (max_rate > onset and abs(since - w) > onset):
+            if abs(since) > max_rate or (steady and max_rate > onset and abs(since - w) > onset):
                 return
         if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0 and self.wheels.ok:
             self._speed(speed, v, w, sigma)
