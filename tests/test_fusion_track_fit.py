@@ -222,3 +222,17 @@ def test_the_whitening_inverts_the_receivers_covariance():
     assert w is not None
     assert w @ cov @ w.T == pytest.approx(np.eye(40), abs=1e-9)
     assert np.allclose(w, np.tril(w))
+
+
+def test_no_asymmetry_is_read_into_a_window_across_an_outage():
+    """gga_outages, seed 8016 (no asymmetry): a window across the 32 s outage read one of
+    -0.012 at 3.7 sigma, opened the filter's, which learnt -0.0086 and turned the heading
+    1°/s through the next 40 s outage: 7.9 m, 3.2x raw GPS."""
+    from msd700d.sim import evaluation
+
+    run = simulate(presets.preset("gga_outages", seed=8016, duration_s=300.0))
+    res = replay_frames(run.frames, config.from_dict({"datum": run.datum_section()}), keep=True)
+    assert "asymmetry_opened_by_track_fit" not in res.estimator["counters"]
+    t_from = evaluation.scoring_start(run)
+    fused = evaluation.pose_errors("fused", run, res.poses, t_from)
+    assert fused.rmse < 1.6 * evaluation.gps_errors(run, t_from).rmse
