@@ -456,8 +456,8 @@ class Estimator(
         travel = self.pivot.onset(t, v_good, spinning)
         if travel:
             # The spin began before the epoch that showed it: its turn so far, made good
-            # now (broken_encoder, seed 8019: two one-second spins at 1 Hz went unseen,
-            # the heading 150° off through the stop after them).
+            # now (broken_encoder, seed 8012: the heading 16.7° RMS over the run with
+            # those turns lost, 10.8° with them).
             turn = ekf.s[IK] * 2.0 * (travel if left_bad else -travel) / self._l2
             frac = ekf.noise.yaw_rate_frac
             ekf.set_yaw(ekf.yaw + turn, ekf.cov3()[8] + (frac * turn) ** 2)
