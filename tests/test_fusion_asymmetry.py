@@ -35,7 +35,11 @@ def test_the_asymmetry_is_learnt_and_the_track_beats_gps(asymmetric):
     st = est.status()
     assert st["wheel_asymmetry"] == pytest.approx(true, abs=0.004)
     assert 0 < st["sigma_wheel_asymmetry"] < 0.004
-    assert learnt.rmse < 0.6 * gps.rmse < fixed.rmse
+    assert learnt.rmse < 0.6 * gps.rmse
+    # Without the state the heading is what the asymmetry shows in: with courses on
+    # turns too (heading_aiding.turn_max_yaw_rate_rad_s) the track keeps close to the
+    # courses' (1.30 m here, 2.20 m with courses on straights only), the heading not
+    # (8.4° against 1.6°).
     assert learnt.heading_rmse_deg < 0.5 * fixed.heading_rmse_deg
     kept = est.learned()
     assert kept is not None and kept["wheel_asymmetry"] == pytest.approx(true, abs=0.004)
