@@ -119,11 +119,14 @@ def test_rtk_fixes_correct_a_heading_the_course_gets_wrong():
 
 
 def test_the_course_of_a_steady_rtk_turn_is_used():
-    """At 0.25 rad/s the antenna's sideways angle is 6°: a consumer course is not used
-    above heading_aiding.max_yaw_rate_rad_s, an RTK one up to rtk_max_yaw_rate_rad_s,
-    the angle taken out at the learnt yaw-rate scale; the heading stays on the truth."""
+    """At 0.25 rad/s the antenna's sideways angle is 6°: an RTK course is used up to
+    rtk_max_yaw_rate_rad_s, the angle taken out at the learnt yaw-rate scale; the heading
+    stays on the truth. A consumer course is used up to turn_max_yaw_rate_rad_s (0.3),
+    not on a 0.4 rad/s turn."""
     rtk = _drive(10.0, 0.0, w=0.25)
     consumer = _drive(10.0, 0.0, w=0.25, quality=1)
+    assert consumer.stats["course_used"] > 150
+    consumer = _drive(10.0, 0.0, w=0.4, quality=1)
     assert consumer.stats["course_used"] == 0
     assert rtk.stats["course_used"] > 150 and rtk.stats["course_rejected"] == 0
     err = math.remainder(rtk.ekf.yaw - 0.25 * 40.0, 2 * math.pi)
