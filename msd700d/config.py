@@ -410,7 +410,9 @@ class HeadingAidingConfig:
     )
     max_yaw_rate_rad_s: float = _key(
         0.15,
-        "Largest odometry yaw rate at which the course is used (straight driving).",
+        "Largest odometry yaw rate at which the course is used while the turn rate "
+        "changes (straight driving; any turn up to turn_max_yaw_rate_rad_s, a steady one "
+        "up to rtk_max_yaw_rate_rad_s for RTK epochs).",
         "rad/s",
         _positive,
     )
@@ -421,6 +423,17 @@ class HeadingAidingConfig:
         "with the scales learnt from centimetre fixes, the lever arm's sideways angle "
         "in a turn is known to a fraction of the course's noise, and without a course "
         "a turn in a float spell lost 2-3 deg (docs/rtk.md).",
+        "rad/s",
+        _positive,
+    )
+    turn_max_yaw_rate_rad_s: float = _key(
+        0.3,
+        "max_yaw_rate_rad_s for other epochs, on any turn up to this rate (with the "
+        "antenna off the axle its rate since the epoch too), the lever arm's sideways "
+        "angle taken out at the learnt k as on straights: a robot that stops, spins and drives "
+        "off on an arc (a spin that slipped, the first spin before the skid is known) "
+        "otherwise has no course to set its heading right until the next straight "
+        "(docs/accuracy.md). Set it to max_yaw_rate_rad_s for straights only.",
         "rad/s",
         _positive,
     )

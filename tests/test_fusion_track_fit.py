@@ -20,10 +20,11 @@ from msd700d.sim import presets, simulate
 L2 = 0.325
 
 
-def _drive(k, c, a, *, white=1.2, wander=1.8, tau=30.0, yaw0=0.7, rotate=0.0, seed=1):
+def _drive(k, c, a, *, white=1.2, wander=1.8, tau=30.0, yaw0=0.7, rotate=0.0, seed=1, outage=None):
     """A robot on slow S-bends at 0.7 m/s for 130 s: raw odometry whose turns are 1/k,
     speed 1/c and asymmetry a off the truth, and 1 Hz fixes (white + Gauss–Markov
-    wander), the whole track turned by ``rotate``. Returns the fits."""
+    wander; none inside ``outage``, a (from, to) in s), the whole track turned by
+    ``rotate``. Returns the fits."""
     rng = np.random.default_rng(seed)
     fit = TrackFit(FitParams(window_s=60.0, l2=L2))
     x = y = bx = by = t = 0.0
@@ -45,6 +46,8 @@ def _drive(k, c, a, *, white=1.2, wander=1.8, tau=30.0, yaw0=0.7, rotate=0.0, se
             bx, by = rho * bx + q * rng.normal(), rho * by + q * rng.normal()
             ex, ey = x + bx + white * rng.normal(), y + by + white * rng.normal()
             zx, zy = cr * ex - sr * ey, sr * ex + cr * ey
+            if outage is not None and outage[0] < t < outage[1]:
+                continue
             r = fit.on_fix(t, zx, zy, white**2 + 1e-9, wander**2 + 1e-9, tau)
             if r is not None:
                 fits.append(r)
@@ -85,6 +88,19 @@ def test_the_fit_does_not_depend_on_the_tracks_heading():
         )
         for ma, mb in zip(ra.measurements, rb.measurements, strict=True):
             assert mb.z == pytest.approx(ma.z, rel=1e-3, abs=1e-4)
+
+
+def test_a_window_ends_at_a_gap_in_the_fixes():
+    # Across an outage the track's shape is the odometry's alone (its turn noise, which
+    # the fit does not model, would read as a scale or an asymmetry): the window before
+    # the gap is fitted on its own (it spans half a window), the next starts after it.
+    fits = _drive(0.9, 1.0, 0.0, white=0.3, wander=0.3, outage=(40.0, 75.0))
+    assert len(fits) == 1
+    assert fits[0].t_end < 40.5 and fits[0].t_end - fits[0].t_start > 30.0
+    assert fits[0].scales[0] == pytest.approx(0.9, abs=0.1)
+    # Too short a stretch before the gap: dropped, and the window after it still whole.
+    fits = _drive(0.9, 1.0, 0.0, white=0.3, wander=0.3, outage=(20.0, 50.0))
+    assert len(fits) == 1 and fits[0].t_start > 50.0 and fits[0].t_end > 110.0
 
 
 def test_a_standing_robot_gives_no_fit():
@@ -206,3 +222,17 @@ def test_the_whitening_inverts_the_receivers_covariance():
     assert w is not None
     assert w @ cov @ w.T == pytest.approx(np.eye(40), abs=1e-9)
     assert np.allclose(w, np.tril(w))
+
+
+def test_no_asymmetry_is_read_into_a_window_across_an_outage():
+    """gga_outages, seed 8016 (no asymmetry): a window across the 32 s outage read one of
+    -0.012 at 3.7 sigma, opened the filter's, which learnt -0.0086 and turned the heading
+    1°/s through the next 40 s outage: 7.9 m, 3.2x raw GPS."""
+    from msd700d.sim import evaluation
+
+    run = simulate(presets.preset("gga_outages", seed=8016, duration_s=300.0))
+    res = replay_frames(run.frames, config.from_dict({"datum": run.datum_section()}), keep=True)
+    assert "asymmetry_opened_by_track_fit" not in res.estimator["counters"]
+    t_from = evaluation.scoring_start(run)
+    fused = evaluation.pose_errors("fused", run, res.poses, t_from)
+    assert fused.rmse < 1.6 * evaluation.gps_errors(run, t_from).rmse

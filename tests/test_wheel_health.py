@@ -9,6 +9,7 @@ from conftest import LAT0, LON0, make_fix
 
 from msd700d import config
 from msd700d.fusion.estimator import Estimator
+from msd700d.fusion.motion import wrap_angle
 from msd700d.fusion.wheel_health import FixVelocity, Pivot, WheelHealth
 from msd700d.messages import WheelSpeeds
 
@@ -76,6 +77,25 @@ def test_fix_velocity_from_a_line_of_fixes_and_from_the_course():
     assert v.velocity(9.5) == (0.0, 0.0)  # the course is stale, the fixes too
 
 
+def test_a_spin_seen_late_makes_good_the_turn_it_missed():
+    p = Pivot(min_speed_mps=0.1, ratio=0.3)
+    standing = (1.5, 0.02, -0.01)  # the receiver sees the robot stand at t = 1.5 s
+    driving = (0.98, 0.5, 0.0)  # ...and drive at 0.98 s
+    for k in range(80):  # driving at 0.5 until 1 s, then the good wheel spins at 0.3
+        t = 0.02 * k
+        v = 0.5 if t < 0.99 else 0.3
+        p.on_good(t, v)
+        sog = driving if t >= 0.98 else None
+        assert p.onset(t, v, p.spinning(t, v, sog, 0.0)) == 0.0
+    # The spin shows at the next epoch: its travel since 1 s (the epoch at 0.98 s saw
+    # the drive before it), made good once.
+    p.on_good(1.6, 0.3)
+    assert p.onset(1.6, 0.3, p.spinning(1.6, 0.3, standing, 0.0)) == pytest.approx(0.18)
+    p.on_good(1.62, 0.3)
+    assert p.spinning(1.62, 0.3, standing, 0.0)
+    assert p.onset(1.62, 0.3, True) == 0.0
+
+
 def _fix(t, x, y):
     return make_fix(t, x, y)
 
@@ -141,6 +161,87 @@ def test_a_dead_encoder_does_not_spin_the_heading_before_it_is_found():
     assert est.stats["odometry_implausible:left"] == 1
     assert max(abs(y) for t, y in yaws.items() if 10.6 <= t < 13.5) < math.radians(10.0)
     assert est.stats["odometry_held_turns"] == 0  # dropped, never made good
+
+
+def test_a_side_stuck_at_its_limit_stays_held_while_the_robot_stops():
+    # The right side saturates (2 m/s, unchanged) while the left drives, then the left
+    # slows to a stop: the right is still the stuck one, though neither side changes.
+    h = WheelHealth(stuck_s=3.0, hold_s=0.5)
+    left = _noisy(0.8, 6)
+    _drive(h, 0.0, 1.0, left, lambda t: 2.0)
+    assert h.held == 1 and h.ok
+
+    def stopping(t):
+        return left(t) * max(0.0, 1.0 - (t - 1.0) / 0.5)
+
+    _drive(h, 1.0, 1.5, stopping, lambda t: 2.0)
+    held = [(_drive(h, t, t + 0.5, lambda t: 0.0, lambda t: 2.0), h.held)[1] for t in (1.5, 3, 5)]
+    assert held == [1, 1, 1] and h.ok  # held, not found implausible while it stands
+
+
+def test_a_saturated_encoder_does_not_spin_a_standing_robot():
+    """East at 0.8 m/s; at 10 s the right encoder sticks at 2 m/s and at 10.5 s the robot
+    stops for 6 s: the odometry then says 6 rad/s of turn (7° a sample), which must stay
+    held back while it stands (the fixes alone may move the heading)."""
+    cfg = config.from_dict(
+        {
+            "datum": {"lat": LAT0, "lon": LON0, "alt": 0.0},
+            "filter": {"initial_heading_deg": 90.0, "initial_heading_sigma_deg": 2.0},
+            "gps": {"delay_s": 0.0},
+        }
+    )
+    est = Estimator(cfg)
+    rng = np.random.default_rng(9)
+    steps = []
+    x = 0.0
+    for k in range(17 * 50):
+        t = k * 0.02
+        v = 0.8 if t < 10.5 else max(0.0, 0.8 - 1.6 * (t - 10.5))
+        x += v * 0.02
+        fix = k % 50 == 0
+        if fix:
+            est.handle(_fix(t, x, 0.0))
+        left = v + rng.normal(0, 0.01) if v > 0 else 0.0
+        right = 2.0 if t >= 10.0 else v + rng.normal(0, 0.01)
+        yaw = est.ekf.yaw
+        est.handle(WheelSpeeds(t, left, right, None if k == 0 else 0.02))
+        if t >= 11.0 and not fix:
+            steps.append(abs(wrap_angle(est.ekf.yaw - yaw)))
+    assert est.wheels.held == 1 and est.wheels.ok
+    assert max(steps) < math.radians(0.1)
+
+
+def test_a_velocity_is_known_from_the_receiver_or_from_a_line_well_beyond_its_noise():
+    v = FixVelocity(span_s=4.0)
+    rng = np.random.default_rng(4)
+    # A start from standstill: four 1 Hz fixes of a 1.2 m receiver, the robot moving
+    # only over the last. Their line may point anywhere at ±0.4 m/s: not known.
+    for k, x in enumerate((0.0, 0.0, 0.0, 0.4)):
+        v.on_fix(float(k), x + float(rng.normal(0, 1.2)), float(rng.normal(0, 1.2)), 1.44)
+    assert not v.along_known(3.0, 0.0) and not v.along_known(3.0, math.pi)
+    # Driving at 1.5 m/s for 5 s, 0.3 m white: known, either way along it.
+    v.clear()
+    for k in range(6):
+        v.on_fix(float(k), 1.5 * k + float(rng.normal(0, 0.3)), 0.0, 0.09)
+    assert v.along_known(5.0, 0.0) and v.along_known(5.0, math.pi)
+    assert not v.along_known(5.0, math.pi / 2)  # nothing across it
+    v.clear()
+    v.on_course(5.0, 0.5, 0.0)  # the receiver's Doppler speed and course
+    assert v.along_known(6.0, 0.3)
+
+
+def test_a_dead_encoder_does_not_turn_a_right_heading_round_on_noisy_fixes():
+    """broken_encoder, seed 8002: the left side reads zero 93-149 s. At two starts from
+    standstill the line through the last fixes pointed backwards and turned a heading
+    4° off by 180°, until a course turned it back (heading 22° RMS over the run)."""
+    from msd700d.commands.replay import replay_frames
+    from msd700d.sim import evaluation, presets, simulate
+
+    run = simulate(presets.preset("broken_encoder", seed=8002, duration_s=300))
+    res = replay_frames(run.frames, config.from_dict({"datum": run.datum_section()}), keep=True)
+    assert res.estimator["counters"].get("odometry_fallback_heading_flips", 0) == 0
+    fused = evaluation.pose_errors("f", run, res.poses, evaluation.scoring_start(run))
+    assert fused.heading_rmse_deg < 17.0
 
 
 def test_a_pivot_on_one_track_is_made_good_when_the_track_moves_again():
@@ -228,3 +329,17 @@ def test_the_transitions_are_warnings_for_the_daemons_log():
         est.handle(WheelSpeeds(t, left, 0.5 + rng.normal(0, 0.01), 0.02))
     msgs = [m for m, _ in est.take_warnings()]
     assert msgs == ["odometry side left implausible", "odometry side left plausible"]
+
+
+def test_a_spin_the_receiver_shows_late_is_turned_with_a_dead_encoder():
+    """broken_encoder, seed 8012: spins while a side is dead, each shown by the speed
+    over ground only at the first epoch inside it; their turn until then was lost (the
+    heading 16.7° RMS over the run)."""
+    from msd700d.commands.replay import replay_frames
+    from msd700d.sim import evaluation, presets, simulate
+
+    run = simulate(presets.preset("broken_encoder", seed=8012, duration_s=300))
+    res = replay_frames(run.frames, config.from_dict({"datum": run.datum_section()}), keep=True)
+    assert res.estimator["counters"].get("odometry_fallback_spins_made_good", 0) >= 1
+    fused = evaluation.pose_errors("f", run, res.poses, evaluation.scoring_start(run))
+    assert fused.heading_rmse_deg < 13.0

@@ -455,11 +455,27 @@ class Estimator(
         left_bad = self.wheels.bad == 0
         v_good = vr if left_bad else vl
         self.pivot.on_good(t, v_good)
-        if self.pivot.spinning(t, v_good, self.fix_velocity.sog(t), ekf.yaw):
+        spinning = self.pivot.spinning(t, v_good, self.fix_velocity.sog(t), ekf.yaw)
+        travel = self.pivot.onset(t, v_good, spinning)
+        if travel:
+            # The spin began before the epoch that showed it: its turn so far, made good
+            # now (broken_encoder, seed 8012: the heading 16.7° RMS over the run with
+            # those turns lost, 10.8° with them).
+            turn = ekf.s[IK] * 2.0 * (travel if left_bad else -travel) / self._l2
+            frac = ekf.noise.yaw_rate_frac
+            ekf.set_yaw(ekf.yaw + turn, ekf.cov3()[8] + (frac * turn) ** 2)
+            self.history.clear()
+            self.stats["odometry_fallback_spins_made_good"] += 1
+        if spinning:
             self.stats["odometry_fallback_spin_steps"] += 1
             return (-v_good, v_good) if left_bad else (v_good, -v_good)
         speed = self.fix_velocity.along(t, ekf.yaw)
-        if speed * v_good < 0.0 and abs(speed) > 0.3 and abs(v_good) > 0.3:
+        if (
+            speed * v_good < 0.0
+            and abs(speed) > 0.3
+            and abs(v_good) > 0.3
+            and self.fix_velocity.along_known(t, ekf.yaw)
+        ):
             ekf.set_yaw(ekf.yaw + math.pi, ekf.cov3()[8])
             self.history.clear()
             self.stats["odometry_fallback_heading_flips"] += 1
