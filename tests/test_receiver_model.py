@@ -246,3 +246,79 @@ def test_the_compiled_grid_refuses_arrays_it_cannot_use() -> None:
         fast.grid_update(*good[:4])
     with pytest.raises(TypeError, match="log_s"):  # scoring needs the logs
         fast.grid_update(*good[:4], np.ones(n), None, np.zeros(n), 0.0, 0.0, True, 25.0)
+
+
+def _dr_check_numpy(steps: list[tuple]) -> tuple[np.ndarray, np.ndarray]:
+    """The dead-reckoning check as matrices (x ← F x, P ← F P Fᵀ + Q, the Kalman update
+    with H = [I₂ I₂ 0]): what the scalar step must compute, to rounding."""
+    from msd700d.fusion import receiver_model as rm
+
+    x = np.zeros(6)
+    P = np.diag([0.0, 0.0, rm._BIG, rm._BIG, rm._SCALE_VAR, rm._HEADING_VAR])
+    H = np.array([[1.0, 0, 1, 0, 0, 0], [0, 1.0, 0, 1, 0, 0]])
+    for dt, (dx, dy), r, (qw, qb, tau), var, drift in steps:
+        if dt is None:
+            P[0, 0] = P[1, 1] = qb * var
+        else:
+            phi = math.exp(-dt / tau)
+            F = np.eye(6)
+            F[0, 0] = F[1, 1] = phi
+            F[2, 4] = F[3, 5] = dx
+            F[2, 5], F[3, 4] = -dy, dy
+            qa = (drift * math.hypot(dx, dy)) ** 2 + rm._FLOOR
+            q = [qb * var * (1 - phi * phi)] * 2 + [qa, qa]
+            q += [rm._SCALE_DENSITY * dt, rm._HEADING_DENSITY * dt]
+            x, P = F @ x, F @ P @ F.T + np.diag(q)
+        S = H @ P @ H.T + qw * var * np.eye(2)
+        K = P @ H.T @ np.linalg.inv(S)
+        x = x + K @ (np.asarray(r) - H @ x)
+        P = P - K @ H @ P
+        P = 0.5 * (P + P.T)
+    return x, P
+
+
+def _dr_steps(seed: int, n: int = 30) -> list[tuple]:
+    rng = np.random.default_rng(seed)
+    out: list[tuple] = []
+    for k in range(n):
+        dt = None if k == 0 or rng.random() < 0.1 else float(rng.uniform(0.9, 3.0))
+        move = (float(rng.normal(0, 1)), float(rng.normal(0, 1)))
+        r = (float(rng.normal(0, 2)), float(rng.normal(0, 2)))
+        model = (float(rng.uniform(0.1, 1)), float(rng.uniform(0.1, 1)), float(rng.uniform(5, 150)))
+        out.append((dt, move, r, model, float(rng.uniform(0.5, 9.0)), 0.03))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_dead_reckoning_check_is_the_matrix_filter(seed: int) -> None:
+    from msd700d.fusion.receiver_model import _DeadReckoningCheck
+
+    steps = _dr_steps(seed)
+    check = _DeadReckoningCheck()
+    for s in steps:
+        check.step(*s)
+    x, P = _dr_check_numpy(steps)
+    got = np.array(check.st)
+    # The ε, δ the receiver model reads, and the covariance (its offsets start at 1e8 m²).
+    np.testing.assert_allclose(got[4:6], x[4:6], rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(got[:6], x, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(got[6:].reshape(6, 6), P, rtol=1e-6, atol=1e-9)
+    assert got[6:].reshape(6, 6).tolist() == got[6:].reshape(6, 6).T.tolist()  # symmetric
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_compiled_dead_reckoning_check_is_pythons_bit_for_bit(seed: int, monkeypatch) -> None:
+    rm = pytest.importorskip("msd700d.fusion.receiver_model")
+    fast = pytest.importorskip("msd700d.fusion._receiver_grid")
+    assert rm.dr_check_step is fast.dr_check_step  # the compiled one is in use
+    steps = _dr_steps(seed)
+    compiled = rm._DeadReckoningCheck()
+    for s in steps:
+        compiled.step(*s)
+    monkeypatch.setattr(rm, "dr_check_step", rm.dr_check_step_py)
+    python = rm._DeadReckoningCheck()
+    for s in steps:
+        python.step(*s)
+    assert compiled.st.tobytes() == python.st.tobytes()
+    with pytest.raises(ValueError, match="st"):
+        fast.dr_check_step(np.zeros(41), True, *[0.0] * 10)

@@ -212,6 +212,88 @@ static PyObject *grid_update(PyObject *self, PyObject *const *args, Py_ssize_t n
     Py_RETURN_NONE;
 }
 
+/* dr_check_step(st, predict, phi, dx, dy, grow, qa, d_scale, d_heading, w, rx, ry): one
+ * step of the dead-reckoning check (receiver_model._DeadReckoningCheck) on its state
+ * ``st`` (x: 6, then P: 6x6 row-major), in place. The same operations in the same order
+ * as receiver_model.dr_check_step_py, so the same doubles. */
+static PyObject *dr_check_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    double sc[10];
+    int predict = -1;
+    Py_ssize_t n = 42;
+    Views vs = {.n = 0};
+    if (check_nargs(nargs, 12, "dr_check_step") < 0 ||
+        (predict = PyObject_IsTrue(args[1])) < 0 || doubles(args, 2, 10, sc) < 0) {
+        return NULL;
+    }
+    double *st = array(&vs, args[0], &n, 1, "st");
+    if (!st) {
+        release(&vs);
+        return NULL;
+    }
+    const double phi = sc[0], dx = sc[1], dy = sc[2], grow = sc[3], qa = sc[4];
+    const double d_scale = sc[5], d_heading = sc[6], w = sc[7], rx = sc[8], ry = sc[9];
+    double *x = st, *p = st + 6;
+    double x0 = x[0], x1 = x[1], x2 = x[2], x3 = x[3], x4 = x[4], x5 = x[5];
+    if (predict) {
+        x0 = x0 * phi;
+        x1 = x1 * phi;
+        double n2 = x2 + dx * x4 - dy * x5;
+        double n3 = x3 + dy * x4 + dx * x5;
+        x2 = n2;
+        x3 = n3;
+        for (int j = 0; j < 6; j++) {
+            double p4 = p[24 + j], p5 = p[30 + j];
+            p[j] = phi * p[j];
+            p[6 + j] = phi * p[6 + j];
+            p[12 + j] = p[12 + j] + dx * p4 - dy * p5;
+            p[18 + j] = p[18 + j] + dy * p4 + dx * p5;
+        }
+        for (int i = 0; i < 36; i += 6) {
+            double a4 = p[i + 4], a5 = p[i + 5];
+            p[i] = phi * p[i];
+            p[i + 1] = phi * p[i + 1];
+            p[i + 2] = p[i + 2] + dx * a4 - dy * a5;
+            p[i + 3] = p[i + 3] + dy * a4 + dx * a5;
+        }
+        p[0] += grow;
+        p[7] += grow;
+        p[14] += qa;
+        p[21] += qa;
+        p[28] += d_scale;
+        p[35] += d_heading;
+    }
+    double g[6], h[6], k0[6], k1[6], q[36];
+    for (int i = 0; i < 6; i++) {
+        g[i] = p[6 * i] + p[6 * i + 2];
+        h[i] = p[6 * i + 1] + p[6 * i + 3];
+    }
+    double s00 = g[0] + g[2] + w;
+    double s01 = h[0] + h[2];
+    double s10 = g[1] + g[3];
+    double s11 = h[1] + h[3] + w;
+    double det = s00 * s11 - s01 * s10;
+    double i00 = s11 / det, i01 = -s01 / det, i10 = -s10 / det, i11 = s00 / det;
+    for (int i = 0; i < 6; i++) {
+        k0[i] = g[i] * i00 + h[i] * i10;
+        k1[i] = g[i] * i01 + h[i] * i11;
+    }
+    double y0 = rx - (x0 + x2);
+    double y1 = ry - (x1 + x3);
+    const double xs[6] = {x0, x1, x2, x3, x4, x5};
+    for (int i = 0; i < 6; i++)
+        x[i] = xs[i] + k0[i] * y0 + k1[i] * y1;
+    for (int i = 0; i < 6; i++)
+        for (int j = 0; j < 6; j++)
+            q[6 * i + j] = p[6 * i + j] - (k0[i] * g[j] + k1[i] * h[j]);
+    for (int i = 0; i < 6; i++)
+        for (int j = 0; j < 6; j++)
+            p[6 * i + j] = 0.5 * (q[6 * i + j] + q[6 * j + i]);
+    release(&vs);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"grid_predict", (PyCFunction)(void (*)(void))grid_predict, METH_FASTCALL,
      "grid_predict(st, pbb, pba, paa, qb, phi, var, qa): carry the hypotheses over dt."},
@@ -219,6 +301,8 @@ static PyMethodDef methods[] = {
      "grid_innovation(s, pbb, pba, paa, qw, var): the innovation variances into s."},
     {"grid_update", (PyCFunction)(void (*)(void))grid_update, METH_FASTCALL,
      "grid_update(st, pbb, pba, paa, s, log_s, loglik, rx, ry, score, cap): score, fuse."},
+    {"dr_check_step", (PyCFunction)(void (*)(void))dr_check_step, METH_FASTCALL,
+     "dr_check_step(st, predict, phi, dx, dy, grow, qa, d_scale, d_heading, w, rx, ry)."},
     {NULL, NULL, 0, NULL},
 };
 

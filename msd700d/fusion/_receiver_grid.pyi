@@ -1,6 +1,8 @@
 # Type stub for the optional compiled grid arithmetic (_receiver_grid.c); the numpy
 # fallbacks (receiver_model.grid_predict_py, grid_innovation_py, grid_update_py) have the
-# same signatures.
+# same signatures, and so has receiver_model.dr_check_step_py.
+from array import array
+
 import numpy as np
 
 def grid_predict(
@@ -28,4 +30,18 @@ def grid_update(
     ry: float,
     score: bool,
     cap: float,
+) -> None: ...
+def dr_check_step(
+    st: array[float],
+    predict: bool,
+    phi: float,
+    dx: float,
+    dy: float,
+    grow: float,
+    qa: float,
+    d_scale: float,
+    d_heading: float,
+    w: float,
+    rx: float,
+    ry: float,
 ) -> None: ...

@@ -33,6 +33,7 @@ the development machine; the estimate itself every 5 s).
 from __future__ import annotations
 
 import math
+from array import array
 from typing import Any
 
 import numpy as np
@@ -139,26 +140,106 @@ except ImportError:  # pragma: no cover - no compiler at install
     grid_predict, grid_innovation, grid_update = grid_predict_py, grid_innovation_py, grid_update_py
 
 
-# The check's constant matrices, built once: allocating them per fix cost more than the
-# arithmetic (it runs once a second of fixes, on 6x6 and 2x2 arrays).
-_H = np.array([[1.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 1.0, 0.0, 0.0]])
-_HT = _H.T
-_EYE2 = np.eye(2)
-_EYE6 = np.eye(6)  # copied, not rebuilt, for each step's transition matrix
-_EYE2.flags.writeable = _EYE6.flags.writeable = _H.flags.writeable = False
+def dr_check_step_py(
+    st: array[float],
+    predict: bool,
+    phi: float,
+    dx: float,
+    dy: float,
+    grow: float,
+    qa: float,
+    d_scale: float,
+    d_heading: float,
+    w: float,
+    rx: float,
+    ry: float,
+) -> None:
+    """One step of :class:`_DeadReckoningCheck` on its state ``st`` (x: 6, then P: 6×6
+    row-major), in place: with ``predict``, x ← F x and P ← F P Fᵀ + Q (F the identity
+    but for F00 = F11 = ``phi``, F24 = F35 = ``dx``, F25 = −``dy``, F34 = ``dy``; Q's
+    diagonal ``grow``, ``grow``, ``qa``, ``qa``, ``d_scale``, ``d_heading``), then the
+    update by the residual (``rx``, ``ry``) of H = [1 0 1 0 0 0; 0 1 0 1 0 0] with white
+    variance ``w``, P symmetrised. Written out in scalars, in the order the C twin
+    (fusion/_receiver_grid.c) computes them, so the two give the same doubles."""
+    x0, x1, x2, x3, x4, x5 = st[0:6]
+    p = st[6:42].tolist()
+    if predict:
+        x0 = x0 * phi
+        x1 = x1 * phi
+        x2, x3 = x2 + dx * x4 - dy * x5, x3 + dy * x4 + dx * x5
+        # F P: rows 0, 1 scaled, rows 2, 3 mixed with rows 4, 5.
+        for j in range(6):
+            p4, p5 = p[24 + j], p[30 + j]
+            p[j] = phi * p[j]
+            p[6 + j] = phi * p[6 + j]
+            p[12 + j] = p[12 + j] + dx * p4 - dy * p5
+            p[18 + j] = p[18 + j] + dy * p4 + dx * p5
+        # (F P) Fᵀ: the same on the columns.
+        for i in range(0, 36, 6):
+            a4, a5 = p[i + 4], p[i + 5]
+            p[i] = phi * p[i]
+            p[i + 1] = phi * p[i + 1]
+            p[i + 2] = p[i + 2] + dx * a4 - dy * a5
+            p[i + 3] = p[i + 3] + dy * a4 + dx * a5
+        p[0] += grow
+        p[7] += grow
+        p[14] += qa
+        p[21] += qa
+        p[28] += d_scale
+        p[35] += d_heading
+    # P Hᵀ: two sums of columns.
+    g = [p[i] + p[i + 2] for i in range(0, 36, 6)]
+    h = [p[i + 1] + p[i + 3] for i in range(0, 36, 6)]
+    s00 = g[0] + g[2] + w
+    s01 = h[0] + h[2]
+    s10 = g[1] + g[3]
+    s11 = h[1] + h[3] + w
+    det = s00 * s11 - s01 * s10
+    i00 = s11 / det
+    i01 = -s01 / det
+    i10 = -s10 / det
+    i11 = s00 / det
+    k0 = [g[i] * i00 + h[i] * i10 for i in range(6)]
+    k1 = [g[i] * i01 + h[i] * i11 for i in range(6)]
+    y0 = rx - (x0 + x2)
+    y1 = ry - (x1 + x3)
+    xs = (x0, x1, x2, x3, x4, x5)
+    for i in range(6):
+        st[i] = xs[i] + k0[i] * y0 + k1[i] * y1
+    # P − K (P Hᵀ)ᵀ, symmetrised.
+    q = [p[6 * i + j] - (k0[i] * g[j] + k1[i] * h[j]) for i in range(6) for j in range(6)]
+    for i in range(6):
+        for j in range(6):
+            st[6 + 6 * i + j] = 0.5 * (q[6 * i + j] + q[6 * j + i])
+
+
+try:  # the same in C (fusion/_receiver_grid.c), held to it bit for bit by the tests
+    from ._receiver_grid import dr_check_step
+except ImportError:  # pragma: no cover - no compiler at install
+    dr_check_step = dr_check_step_py
 
 
 class _DeadReckoningCheck:
     """One Kalman filter over the residuals with the current receiver model and two
     more states, the dead reckoning's speed-scale error ε and heading error δ: the
     residual's offset grows by [ε −δ; δ ε] · (the move), so an error that turns with
-    the robot's direction is told apart from the receiver's wander."""
+    the robot's direction is told apart from the receiver's wander.
 
-    __slots__ = ("P", "x")
+    Its six states and 6×6 covariance are scalars in one flat array (``st``: x, then P
+    row-major), stepped by :func:`dr_check_step`: in numpy (6×6 and 2×2 arrays, an
+    ``inv``) a step cost ~100 µs here, a tenth of a replay, for ~300 flops."""
+
+    __slots__ = ("st",)
 
     def __init__(self) -> None:
-        self.x = np.zeros(6)  # bx, by, ax, ay, ε, δ
-        self.P = np.diag([0.0, 0.0, _BIG, _BIG, _SCALE_VAR, _HEADING_VAR])
+        st = array("d", bytes(8 * 42))
+        for i, v in enumerate((0.0, 0.0, _BIG, _BIG, _SCALE_VAR, _HEADING_VAR)):
+            st[6 + 7 * i] = v
+        self.st = st  # bx, by, ax, ay, ε, δ; then P
+
+    @property
+    def x(self) -> tuple[float, ...]:
+        return tuple(self.st[0:6])
 
     def step(
         self,
@@ -170,33 +251,27 @@ class _DeadReckoningCheck:
         drift_frac: float,
     ) -> None:
         qw, qb, tau = model
-        x, P = self.x, self.P
+        st = self.st
         if dt is None:
-            P[0, 0] = P[1, 1] = qb * var
-        else:
-            dx, dy = move
-            phi = math.exp(-dt / tau)
-            F = _EYE6.copy()
-            F[0, 0] = F[1, 1] = phi
-            F[2, 4] = F[3, 5] = dx
-            F[2, 5] = -dy
-            F[3, 4] = dy
-            x = F @ x
-            P = F @ P @ F.T
-            P[0, 0] += qb * var * (1.0 - phi * phi)
-            P[1, 1] += qb * var * (1.0 - phi * phi)
-            qa = (drift_frac * math.hypot(dx, dy)) ** 2 + _FLOOR
-            P[2, 2] += qa
-            P[3, 3] += qa
-            P[4, 4] += _SCALE_DENSITY * dt
-            P[5, 5] += _HEADING_DENSITY * dt
-        H = _H
-        PHt = P @ _HT
-        S = H @ PHt + qw * var * _EYE2
-        K = PHt @ np.linalg.inv(S)
-        x = x + K @ (np.asarray(r) - H @ x)
-        P = P - K @ PHt.T
-        self.x, self.P = x, 0.5 * (P + P.T)
+            st[6] = st[13] = qb * var
+            dr_check_step(st, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, qw * var, r[0], r[1])
+            return
+        dx, dy = move
+        phi = math.exp(-dt / tau)
+        dr_check_step(
+            st,
+            True,
+            phi,
+            dx,
+            dy,
+            qb * var * (1.0 - phi * phi),
+            (drift_frac * math.hypot(dx, dy)) ** 2 + _FLOOR,
+            _SCALE_DENSITY * dt,
+            _HEADING_DENSITY * dt,
+            qw * var,
+            r[0],
+            r[1],
+        )
 
 
 class ReceiverModel:
@@ -340,7 +415,8 @@ class ReceiverModel:
             self.fixes += 1
         if self.learning_done and t - self._estimated_t >= _ESTIMATE_EVERY_S:
             self._estimated_t = t
-            self.dr_error = (float(self._check.x[4]), float(self._check.x[5]))
+            st = self._check.st
+            self.dr_error = (st[4], st[5])
             if self.dead_reckoning_ok:
                 self.value = self._estimate()
             else:
