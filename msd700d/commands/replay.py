@@ -140,8 +140,8 @@ def replay_lines(
     reader = LineReader(stats)
     read_line = reader.feed
     feed = pipe.feed
-    sample = odo.canonical
-    on_wheels = pipe.estimator.on_wheels
+    sample_dt = odo.canonical_dt
+    on_wheels = pipe.estimator.on_wheel_speeds
     fixes: list[GpsFix] | None = [] if keep else None
     write = out.write if out is not None else None
     kept = res.poses if keep else None
@@ -153,13 +153,13 @@ def replay_lines(
             r = odo_line(line)
             if r is not None:
                 t, t_ms, v_left, v_right = r
-                ws = sample(t, t_ms, v_left, v_right)
-                if ws is not None:
+                dt = sample_dt(t_ms, v_left, v_right)
+                if dt is not False:
                     fast += 1
                     if pacer is not None:
                         pacer.wait_until(t)
                     last_t = t
-                    pose = on_wheels(ws)
+                    pose = on_wheels(t, v_left, v_right, dt)
                     if pose is not None:
                         n_poses += 1
                         if write is not None:

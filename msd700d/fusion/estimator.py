@@ -128,6 +128,13 @@ class Estimator(
             )
             if sigma > 0
         ]
+        # Each with its edges (lo + margin, hi - margin) for arriving (1 % of the range)
+        # and for leaving (5 %), worked out once: they are checked after every fix.
+        self._bounded_edges = [
+            (name, i, lo, hi, (lo + m1, hi - m1), (lo + m5, hi - m5))
+            for name, i, lo, hi in self._bounded
+            for m1, m5 in [((hi - lo) * 0.01, (hi - lo) * 0.05)]
+        ]
         self.at_bound = set()
         self.standstill = StandstillTurn()
         self.warnings = []
@@ -315,12 +322,16 @@ class Estimator(
     # -- odometry -------------------------------------------------------------------------
 
     def on_wheels(self, m: WheelSpeeds) -> Pose | None:
+        return self.on_wheel_speeds(m.t, m.v_left, m.v_right, m.dt)
+
+    def on_wheel_speeds(
+        self, t: float, v_left: float, v_right: float, dt: float | None
+    ) -> Pose | None:
+        """:meth:`on_wheels` of the sample's numbers (``msd700d replay``'s odometry fast
+        path builds no ``WheelSpeeds``)."""
         if not self.initialised:
             self.stats["odometry_before_first_fix"] += 1
             return None
-        # Once per odometry sample: attributes are read once into locals.
-        t = m.t
-        dt = m.dt
         if dt is None:
             self.stats["odometry_gaps"] += 1
             self.chords.clear()  # the motion over the gap is unknown
@@ -331,8 +342,8 @@ class Estimator(
             # Two csv lines with one receive stamp: the second covers no time, so no motion.
             self.stats["odometry_zero_dt"] += 1
         else:
-            vl = m.v_left
-            vr = m.v_right
+            vl = v_left
+            vr = v_right
             wheels = self.wheels
             ok = wheels.on_wheels(t, vl, vr)
             if ok is not self._wheels_were_ok:
@@ -400,7 +411,7 @@ class Estimator(
                 self.cal.on_motion(w * dt, abs(v) * dt)
         self._last_odo_t = t
         if self.auto.active:
-            self.auto.on_odometry(t, m.v_left, m.v_right)
+            self.auto.on_odometry(t, v_left, v_right)
         return self._pose(t)
 
     def _wheels_switch(self, ok: bool) -> None:

@@ -60,6 +60,8 @@ class EstimatorState:
     _c0: tuple[float, float]
     _a0: tuple[float, float]
     _bounded: list[tuple[str, int, float, float]]  # (name, index, low, high)
+    # The same with the (low, high) edges of arriving on and of leaving a bound.
+    _bounded_edges: list[tuple[str, int, float, float, tuple[float, float], tuple[float, float]]]
     at_bound: set[str]
     standstill: StandstillTurn
     warnings: list[tuple[str, dict[str, Any]]]  # for the daemon's log

@@ -81,22 +81,24 @@ class LearningMixin(EstimatorState):
         counted once per arrival (``bound_hit:<name>``), listed in status ``at_bound`` while
         it stays, and a warning for the log."""
         s = self.ekf.s
-        for name, i, lo, hi in self._bounded:
+        at_bound = self.at_bound
+        for name, i, lo, hi, arrive, leave in self._bounded_edges:
             v = s[i]
             # Within 1 % of the range of a bound is on it; it has left beyond 5 %: an
             # estimate pressing on its bound moves by a hair between clamps, and that is
             # one arrival, not one per fix.
-            margin = (hi - lo) * (0.01 if name not in self.at_bound else 0.05)
-            on = v <= lo + margin or v >= hi - margin
-            if on and name not in self.at_bound:
+            was = name in at_bound
+            low, high = leave if was else arrive
+            on = v <= low or v >= high
+            if on and not was:
                 self.at_bound.add(name)
                 self.stats[f"bound_hit:{name}"] += 1
                 self.warnings.append(
                     (f"{name} reached its bound", {"t": t, "value": v, "bound": [lo, hi]})
                 )
                 del self.warnings[:-20]  # nobody drains them in a replay
-            elif not on and name in self.at_bound:
-                self.at_bound.discard(name)
+            elif not on and was:
+                at_bound.discard(name)
 
     def _open_asymmetry(self, sigma: float, by: str = "course") -> None:
         """Widen the wheel asymmetry's uncertainty to at least ``sigma`` (its value and

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Any
+from typing import Any, Literal
 
 from msd700d.messages import WheelSpeeds
 from msd700d.protocol.checksum import xor_checksum
@@ -170,6 +170,15 @@ class OdomDecoder(_LineDecoder):
         """The sample of a canonical line's numbers (``canonical_odom``), counted as used;
         None, counting nothing, when the general path must decide (and count): a speed
         beyond the limit or not finite, a duplicate, a counter beyond 32 bits."""
+        dt = self.canonical_dt(t_ms, v_left, v_right)
+        return None if dt is False else WheelSpeeds(t, v_left, v_right, dt)
+
+    def canonical_dt(
+        self, t_ms: int, v_left: float, v_right: float
+    ) -> float | Literal[False] | None:
+        """:meth:`canonical` without its message: the sample's ``dt`` (None: the first
+        sample or a gap), counted as used, or False when the general path must decide.
+        ``msd700d replay`` takes the numbers straight to ``Estimator.on_wheel_speeds``."""
         limit = self.max_wheel_speed
         # inf fails these comparisons and goes to the general path, as do a
         # duplicate and a counter beyond 32 bits.
@@ -178,15 +187,13 @@ class OdomDecoder(_LineDecoder):
             if last is None:
                 self._last_ms = t_ms
                 self.tally["used"] += 1  # Tally.used, inline: once per sample
-                return WheelSpeeds(t, v_left, v_right, None)
+                return None
             diff = (t_ms - last) % _U32
             if diff:
                 self._last_ms = t_ms
                 self.tally["used"] += 1
-                return WheelSpeeds(
-                    t, v_left, v_right, diff / 1000.0 if diff <= self._max_ms else None
-                )
-        return None
+                return diff / 1000.0 if diff <= self._max_ms else None
+        return False
 
     def _decode_general(self, t: float, line: bytes) -> list[WheelSpeeds]:
         """Every line the canonical form does not cover, with its tally reason."""
