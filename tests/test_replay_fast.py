@@ -54,6 +54,30 @@ def test_odo_log_line_gives_what_the_reader_and_decoder_give(line: bytes) -> Non
         assert rawlog.canonical_odom_py(frame.payload) == parsed[1:]
 
 
+@settings(max_examples=1500, deadline=None)
+@given(line=_LINES)
+def test_compiled_log_line_matches_python(line: bytes) -> None:
+    fast = pytest.importorskip("msd700d.protocol._fastcodec")
+    got, want = fast.log_line(line), rawlog.log_line_py(line)
+    assert got == want
+    if got is not None:  # by repr too: the sign of a zero time counts
+        assert repr(got[0]) == repr(want[0]) and type(got[2]) is bytes  # type: ignore[index]
+
+
+@settings(max_examples=500, deadline=None)
+@given(line=_LINES)
+def test_log_line_gives_the_frame_the_reader_gives(line: bytes) -> None:
+    split = rawlog.log_line_py(line)
+    stats = LogStats()
+    frames = list(parse_lines([line], stats))
+    if split is not None:
+        (frame,) = frames
+        assert (frame.t, frame.stream, frame.payload) == split
+        assert stats.lines == 1 and not stats.bad_lines and not stats.torn
+    elif frames:  # only an escaped payload is a frame the split leaves to the reader
+        assert b"\\" in line
+
+
 def _damaged(lines: list[bytes], seed: int) -> list[bytes]:
     """The log with what a reader must count: garbage, unknown streams, bad and good
     escapes, CRLF, blank lines, duplicates, comments."""
@@ -97,8 +121,12 @@ def _replay(cfg, lines, how):
     if how == "frames":
         res = replay_frames(parse_lines(lines, stats), cfg, out, keep=True)
     else:
-        odo_line = odo_log_line_py if how == "python" else rawlog.odo_log_line
-        res = replay_lines(lines, cfg, out, keep=True, stats=stats, odo_line=odo_line)
+        py = how == "python"
+        odo_line = odo_log_line_py if py else rawlog.odo_log_line
+        plain_line = rawlog.log_line_py if py else rawlog.log_line
+        res = replay_lines(
+            lines, cfg, out, keep=True, stats=stats, odo_line=odo_line, plain_line=plain_line
+        )
     return out.getvalue(), stats, res
 
 

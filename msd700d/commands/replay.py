@@ -15,7 +15,7 @@ from typing import IO, Any
 
 from ..config import Config
 from ..fusion.augmented import PyAugmentedEkf as Filter  # the static type of either core
-from ..messages import Frame, GpsFix, Message, Pose
+from ..messages import Frame, GpsFix, Message, Pose, Stream
 from ..pipeline import Pipeline
 from ..protocol.odom import OdomDecoder
 from ..protocol.pose_json import encode_pose
@@ -25,6 +25,7 @@ from ..recording.rawlog import (
     LineReader,
     LogFormatError,
     LogStats,
+    log_line,
     looks_like_log,
     odo_log_line,
     parse_lines,
@@ -115,6 +116,7 @@ def _finish(
 
 
 OdoLine = Callable[[bytes], "tuple[float, int, float, float] | None"]
+PlainLine = Callable[[bytes], "tuple[float, Stream, bytes] | None"]
 
 
 def replay_lines(
@@ -126,12 +128,14 @@ def replay_lines(
     core: type[Filter] | None = None,
     stats: LogStats | None = None,
     odo_line: OdoLine = odo_log_line,
+    plain_line: PlainLine = log_line,
 ) -> ReplayResult:
     """:func:`replay_frames` of the log ``lines``, with the odometry's common case taken
     straight from the line: ``odo_line`` frames and decodes a canonical ``$ODOM`` line in
     one call, so most lines never become a ``Frame`` or a message list. Everything else
-    (GPS, control, any other odometry line) goes through the log reader and the pipeline
-    as in :func:`replay_frames`, and the output is the same, byte for byte."""
+    (GPS, control, any other odometry line) goes through the pipeline as in
+    :func:`replay_frames`, its frame split by ``plain_line`` when it is a plain one and by
+    the log reader otherwise; the output is the same, byte for byte."""
     pipe = Pipeline(cfg, core)
     res = ReplayResult(pipeline=pipe)
     odo = pipe.decoders.odo
@@ -167,9 +171,14 @@ def replay_lines(
                         if kept is not None:
                             kept.append(pose)
                     continue
-            reader.took(fast)  # first: the reader numbers the lines it diagnoses
-            fast = 0
-            frame = read_line(line)  # the decoder decides (and counts) the odd sample
+            f = plain_line(line)
+            if f is not None:  # a plain frame: the reader's counts in the batch too
+                fast += 1
+                frame: Frame | None = Frame(*f)
+            else:
+                reader.took(fast)  # first: the reader numbers the lines it diagnoses
+                fast = 0
+                frame = read_line(line)  # the decoder decides (and counts) the odd sample
             if frame is None:
                 continue
             if pacer is not None:

@@ -229,6 +229,63 @@ static PyObject *odo_log_line(PyObject *module, PyObject *arg)
     return Py_BuildValue("(dNdd)", t, ms, vl, vr);
 }
 
+/* ---- any raw-log line of a plain frame ------------------------------------------------ */
+
+static PyObject *s_gps, *s_odo, *s_ctl;
+
+/* "<t> <stream> <payload>\n" (or \r\n) as recording/rawlog.py's _LINE reads it, with a
+ * payload of printable bytes and no backslash (no escapes to undo): (t, stream, payload),
+ * the fields of its Frame. Anything else (an escape, a comment, a bad or torn line) gives
+ * None and goes through LineReader, which diagnoses and counts it. */
+static PyObject *log_line(PyObject *module, PyObject *arg)
+{
+    (void)module;
+    char *s;
+    Py_ssize_t n;
+    if (PyBytes_AsStringAndSize(arg, &s, &n) < 0)
+        return NULL;
+    if (n < 1 || s[n - 1] != '\n')
+        Py_RETURN_NONE;
+    Py_ssize_t end = n - 1;
+    if (end > 0 && s[end - 1] == '\r')
+        end--;
+    Py_ssize_t i = 0;
+    while (i < end && s[i] >= '0' && s[i] <= '9')
+        i++;
+    if (i == 0 || i > 16)
+        Py_RETURN_NONE;
+    if (i < end && s[i] == '.') {
+        i++;
+        while (i < end && s[i] >= '0' && s[i] <= '9')
+            i++;
+    }
+    Py_ssize_t ts_end = i;
+    if (end - i < 5 || s[i] != ' ' || s[i + 4] != ' ')
+        Py_RETURN_NONE;
+    PyObject *stream;
+    if (memcmp(s + i + 1, "gps", 3) == 0)
+        stream = s_gps;
+    else if (memcmp(s + i + 1, "odo", 3) == 0)
+        stream = s_odo;
+    else if (memcmp(s + i + 1, "ctl", 3) == 0)
+        stream = s_ctl;
+    else
+        Py_RETURN_NONE;
+    Py_ssize_t p0 = i + 5;
+    for (Py_ssize_t k = p0; k < end; k++) {
+        unsigned char c = (unsigned char)s[k];
+        if (c < 0x20 || c > 0x7e || c == '\\')
+            Py_RETURN_NONE;
+    }
+    double t;
+    int ok = parse_double(s, 0, ts_end, &t);
+    if (ok < 0)
+        return NULL;
+    if (!ok)
+        Py_RETURN_NONE;
+    return Py_BuildValue("(dOy#)", t, stream, s + p0, end - p0);
+}
+
 /* ---- the pose object -------------------------------------------------------------- */
 
 static PyObject *s_t, *s_lat, *s_lon, *s_x, *s_y, *s_yaw, *s_heading, *s_cov, *s_calibrated,
@@ -513,6 +570,8 @@ static PyMethodDef methods[] = {
      "XOR of all bytes of a bytes-like object (the NMEA checksum)."},
     {"canonical_odom", (PyCFunction)canonical_odom, METH_O,
      "(t_ms, v_left, v_right) of a canonical $ODOM line with a right checksum, else None."},
+    {"log_line", (PyCFunction)log_line, METH_O,
+     "log_line(line): (t, stream, payload) of a raw-log line of a plain frame, else None."},
     {"odo_log_line", (PyCFunction)odo_log_line, METH_O,
      "(t, t_ms, v_left, v_right) of a raw-log line holding a canonical $ODOM frame, else "
      "None."},
@@ -535,6 +594,7 @@ PyMODINIT_FUNC PyInit__fastcodec(void)
         {&s_t, "t"},     {&s_lat, "lat"}, {&s_lon, "lon"},         {&s_x, "x"},
         {&s_y, "y"},     {&s_yaw, "yaw"}, {&s_heading, "heading"}, {&s_cov, "cov"},
         {&s_calibrated, "calibrated"},    {&s_fix_age, "fix_age"},
+        {&s_gps, "gps"}, {&s_odo, "odo"}, {&s_ctl, "ctl"},
     };
     for (size_t i = 0; i < sizeof names / sizeof names[0]; i++) {
         *names[i].slot = PyUnicode_InternFromString(names[i].name);

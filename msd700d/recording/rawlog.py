@@ -49,6 +49,8 @@ __all__ = [
     "LogWriter",
     "escape",
     "format_line",
+    "log_line",
+    "log_line_py",
     "looks_like_log",
     "odo_log_line",
     "odo_log_line_py",
@@ -278,10 +280,23 @@ def odo_log_line_py(line: bytes) -> tuple[float, int, float, float] | None:
     return (float(m[1]), *parsed)
 
 
-try:  # the same in C (protocol/_fastcodec.c), held to this one by the tests
-    from msd700d.protocol._fastcodec import odo_log_line
+def log_line_py(line: bytes) -> tuple[float, Stream, bytes] | None:
+    """(t, stream, payload) of a log line of a plain frame (a payload without escapes),
+    else None: the fields of the ``Frame`` :meth:`LineReader.feed` gives for it, without
+    its bookkeeping (the caller hands that over with :meth:`LineReader.took`); anything
+    else, comments and bad lines included, goes through the reader (the compiled version
+    is ``log_line``)."""
+    m = _LINE.fullmatch(line)
+    if m is None or b"\\" in m[3]:
+        return None
+    return float(m[1]), _BYTES_STREAM[m[2]], m[3]
+
+
+try:  # the same in C (protocol/_fastcodec.c), held to these by the tests
+    from msd700d.protocol._fastcodec import log_line, odo_log_line
 except ImportError:  # pragma: no cover - built wherever a C compiler is
     odo_log_line = odo_log_line_py
+    log_line = log_line_py
 
 
 def read_log(path: str | os.PathLike[str], stats: LogStats | None = None) -> Iterator[Frame]:
