@@ -9,11 +9,13 @@ outputs of the stage before it prepared up front, so its time is that stage's al
   remainder (the event loop, the syscalls, the wake-ups), which the caller gets by
   subtracting this budget from what it measured as a whole;
 - frame: a log line → ``Frame`` (replay: a canonical ``$ODOM`` line → its numbers by
-  ``odo_log_line``, as ``msd700d replay`` does, any other line by ``LineReader.feed``),
+  ``odo_log_line``, as ``msd700d replay`` does, any other plain line → its frame by
+  ``log_line``, the rest by ``LineReader.feed``),
   or a received chunk of one line → its line (live: ``LineFramer.feed``);
 - decode: ``Decoders.decode`` (NMEA, odometry, control; replay: a canonical line's
-  numbers → its sample by ``OdomDecoder.canonical``);
-- filter: ``Estimator.handle`` of every message, the pose building taken out;
+  numbers → its sample's ``dt`` by ``OdomDecoder.canonical_dt``);
+- filter: ``Estimator.handle`` of every message (replay: a sample's numbers by
+  ``Estimator.on_wheel_speeds``), the pose building taken out;
 - pose: ``Estimator._pose`` once per pose;
 - encode: ``encode_pose`` once per pose;
 - send: one datagram per pose to a UDP socket on this host (live only);
@@ -39,7 +41,13 @@ from msd700d.pipeline import Decoders
 from msd700d.protocol.framing import LineFramer
 from msd700d.protocol.odom import OdomDecoder
 from msd700d.protocol.pose_json import encode_pose
-from msd700d.recording.rawlog import LineReader, LogWriter, odo_log_line, parse_lines
+from msd700d.recording.rawlog import (
+    LineReader,
+    LogWriter,
+    log_line,
+    odo_log_line,
+    parse_lines,
+)
 
 Budget = list[tuple[str, float]]  # (stage, seconds over all frames)
 
@@ -67,7 +75,7 @@ def measure(lines: list[bytes], cfg: Config, *, live: bool) -> tuple[Budget, int
     budget: Budget = []
     frames = list(parse_lines(lines))
     decoders = Decoders(cfg)
-    messages: list[list] = []
+    messages: list[list | tuple] = []
     if live:
         framer = LineFramer()
         chunks = [f.payload + b"\r\n" for f in frames]
@@ -85,7 +93,8 @@ def measure(lines: list[bytes], cfg: Config, *, live: bool) -> tuple[Budget, int
 
             budget.append(("read", _timed(read)))
         # As msd700d replay reads them (commands/replay.py replay_lines): a canonical
-        # $ODOM line to its numbers in one call, the others by the log reader.
+        # $ODOM line to its numbers in one call, any other plain line to its frame's
+        # fields in one call, the rest by the log reader.
         fast = odo_log_line if type(decoders.odo) is OdomDecoder else lambda _line: None
         parsed: list[tuple[tuple | None, bytes, Frame | None]] = []
 
@@ -94,20 +103,26 @@ def measure(lines: list[bytes], cfg: Config, *, live: bool) -> tuple[Budget, int
             add = parsed.append
             for line in lines:
                 r = fast(line)
-                add((r, line, None) if r is not None else (None, line, feed(line)))
+                if r is not None:
+                    add((r, line, None))
+                    continue
+                f = log_line(line)
+                add((None, line, Frame(*f) if f is not None else feed(line)))
 
         budget.append(("frame", _timed(frame)))
         decode = decoders.decode
 
         def decode_all() -> None:
-            sample = getattr(decoders.odo, "canonical", None)
+            sample_dt = getattr(decoders.odo, "canonical_dt", None)
             add = messages.append
             for r, line, f in parsed:
                 if r is not None:
-                    ws = sample(*r)  # type: ignore[misc]
-                    # The odd sample (a duplicate, a speed beyond the limit): the
-                    # decoder's general path decides, as in replay.
-                    add([ws] if ws is not None else decode(next(parse_lines([line]))))
+                    t, t_ms, vl, vr = r
+                    dt = sample_dt(t_ms, vl, vr)  # type: ignore[misc]
+                    # A sample's numbers go to on_wheel_speeds as in replay; the odd
+                    # one (a duplicate, a speed beyond the limit): the decoder's general
+                    # path decides.
+                    add((t, vl, vr, dt) if dt is not False else decode(next(parse_lines([line]))))
                 elif f is not None:
                     add(decode(f))
 
@@ -117,8 +132,14 @@ def measure(lines: list[bytes], cfg: Config, *, live: bool) -> tuple[Budget, int
 
     def run_filter() -> None:
         handle = est.handle
+        on_wheel_speeds = est.on_wheel_speeds
         add = poses.append
         for msgs in messages:
+            if type(msgs) is tuple:  # a sample's numbers (replay's fast path)
+                p = on_wheel_speeds(*msgs)
+                if p is not None:
+                    add(p)
+                continue
             for m in msgs:
                 p = handle(m)
                 if p is not None:

@@ -296,9 +296,10 @@ typedef struct {
     Py_ssize_t len;
 } Out;
 
-static int put(Out *o, const char *text)
+/* ``k`` bytes of ``text``; put() a NUL-terminated text, PUT_LIT a literal (its length
+ * known at compile time: a pose is ~35 pieces, and strlen was a percent of a replay). */
+static int put_n(Out *o, const char *text, size_t k)
 {
-    size_t k = strlen(text);
     if (o->len + (Py_ssize_t)k >= (Py_ssize_t)sizeof o->buf) {
         PyErr_SetString(PyExc_OverflowError, "pose too long for the fast encoder");
         return -1;
@@ -307,6 +308,13 @@ static int put(Out *o, const char *text)
     o->len += (Py_ssize_t)k;
     return 0;
 }
+
+static int put(Out *o, const char *text)
+{
+    return put_n(o, text, strlen(text));
+}
+
+#define PUT_LIT(o, lit) put_n((o), (lit), sizeof(lit) - 1)
 
 /* Exact decimal printing without dtoa, for the numbers a pose holds. A finite double is
  * m·2^e exactly (m < 2^53), so |v|·10^p = m·5^p·2^(e+p), and m·5^p fits in 128 bits for
@@ -330,10 +338,17 @@ static int scaled_round(double a, int p, unsigned long long *out)
         *out = 0;
         return 1;
     }
-    int e;
-    double f = frexp(a, &e); /* a = f·2^e, 0.5 ≤ f < 1 */
-    unsigned __int128 x = (unsigned __int128)(unsigned long long)ldexp(f, 53) * POW5[p];
-    int sh = e - 53 + p; /* a·10^p = x·2^sh */
+    /* a = m·2^e from its bits (not frexp and ldexp: two library calls per number); for
+     * a normal number m is frexp's mantissa times 2^53, the same integer. */
+    unsigned long long bits;
+    memcpy(&bits, &a, sizeof bits);
+    int field = (int)((bits >> 52) & 0x7ff);
+    unsigned long long m = bits & ((1ULL << 52) - 1);
+    int e = field ? field - 1075 : -1074;
+    if (field)
+        m |= 1ULL << 52;
+    unsigned __int128 x = (unsigned __int128)m * POW5[p];
+    int sh = e + p; /* a·10^p = x·2^sh */
     unsigned __int128 q;
     if (sh >= 0) {
         if (sh > 10)
@@ -368,7 +383,7 @@ static int digits_of(unsigned long long n, char *d)
     return k;
 }
 
-/* '%.<p>f' % v: 1 and the text in buf, or 0 to fall back. */
+/* '%.<p>f' % v: the text's length (> 0) and the text in buf, or 0 to fall back. */
 static int format_f(double v, int p, char *buf)
 {
     unsigned long long n;
@@ -391,10 +406,10 @@ static int format_f(double v, int p, char *buf)
     for (; j < k; j++)
         buf[i++] = d[j];
     buf[i] = '\0';
-    return 1;
+    return i;
 }
 
-/* '%.6g' % v: 1 and the text in buf, or 0 to fall back. */
+/* '%.6g' % v: the text's length (> 0) and the text in buf, or 0 to fall back. */
 static int format_g6(double v, char *buf)
 {
     int i = 0;
@@ -406,7 +421,7 @@ static int format_g6(double v, char *buf)
     if (a == 0.0) {
         buf[i++] = '0';
         buf[i] = '\0';
-        return 1;
+        return i;
     }
     /* The decimal exponent x of the value rounded to 6 digits: 10^5 ≤ round(a·10^(5−x)) <
      * 10^6; log10 is only the first guess. */
@@ -457,7 +472,7 @@ static int format_g6(double v, char *buf)
         }
     }
     buf[i] = '\0';
-    return 1;
+    return i;
 }
 
 /* '%.<prec><code>' % value ('f', or 'g' with prec 6), exactly as Python's %-format prints
@@ -468,8 +483,9 @@ static int put_number(Out *o, PyObject *value, char code, int prec)
     if (v == -1.0 && PyErr_Occurred())
         return -1;
     char fast[64];
-    if (code == 'f' ? format_f(v, prec, fast) : prec == 6 && format_g6(v, fast))
-        return put(o, fast);
+    int k = code == 'f' ? format_f(v, prec, fast) : prec == 6 ? format_g6(v, fast) : 0;
+    if (k > 0)
+        return put_n(o, fast, (size_t)k);
     char *text = PyOS_double_to_string(v, code, prec, 0, NULL);
     if (!text)
         return -1;
@@ -502,14 +518,14 @@ static PyObject *encode_pose(PyObject *module, PyObject *const *args, Py_ssize_t
     Out o;
     o.len = 0;
     PyObject *cov = NULL, *fast = NULL;
-    if (put(&o, "{\"t\": ") < 0 || put_attr_number(&o, p, s_t, 'f', 6) < 0 ||
-        put(&o, ", \"lat\": ") < 0 || put_attr_number(&o, p, s_lat, 'f', 9) < 0 ||
-        put(&o, ", \"lon\": ") < 0 || put_attr_number(&o, p, s_lon, 'f', 9) < 0 ||
-        put(&o, ", \"x\": ") < 0 || put_attr_number(&o, p, s_x, 'f', 4) < 0 ||
-        put(&o, ", \"y\": ") < 0 || put_attr_number(&o, p, s_y, 'f', 4) < 0 ||
-        put(&o, ", \"yaw\": ") < 0 || put_attr_number(&o, p, s_yaw, 'f', 6) < 0 ||
-        put(&o, ", \"heading\": ") < 0 || put_attr_number(&o, p, s_heading, 'f', 4) < 0 ||
-        put(&o, ", \"cov\": [") < 0)
+    if (PUT_LIT(&o, "{\"t\": ") < 0 || put_attr_number(&o, p, s_t, 'f', 6) < 0 ||
+        PUT_LIT(&o, ", \"lat\": ") < 0 || put_attr_number(&o, p, s_lat, 'f', 9) < 0 ||
+        PUT_LIT(&o, ", \"lon\": ") < 0 || put_attr_number(&o, p, s_lon, 'f', 9) < 0 ||
+        PUT_LIT(&o, ", \"x\": ") < 0 || put_attr_number(&o, p, s_x, 'f', 4) < 0 ||
+        PUT_LIT(&o, ", \"y\": ") < 0 || put_attr_number(&o, p, s_y, 'f', 4) < 0 ||
+        PUT_LIT(&o, ", \"yaw\": ") < 0 || put_attr_number(&o, p, s_yaw, 'f', 6) < 0 ||
+        PUT_LIT(&o, ", \"heading\": ") < 0 || put_attr_number(&o, p, s_heading, 'f', 4) < 0 ||
+        PUT_LIT(&o, ", \"cov\": [") < 0)
         return NULL;
     cov = PyObject_GetAttr(p, s_cov);
     if (!cov)
@@ -525,7 +541,7 @@ static PyObject *encode_pose(PyObject *module, PyObject *const *args, Py_ssize_t
     }
     PyObject **items = PySequence_Fast_ITEMS(fast);
     for (int i = 0; i < 9; i++) {
-        if ((i && put(&o, ", ") < 0) || put_number(&o, items[i], 'g', 6) < 0) {
+        if ((i && PUT_LIT(&o, ", ") < 0) || put_number(&o, items[i], 'g', 6) < 0) {
             Py_DECREF(fast);
             return NULL;
         }
@@ -536,15 +552,15 @@ static PyObject *encode_pose(PyObject *module, PyObject *const *args, Py_ssize_t
         return NULL;
     int truth = PyObject_IsTrue(cal);
     Py_DECREF(cal);
-    if (truth < 0 || put(&o, truth ? "], \"calibrated\": true, \"fix_age\": " :
-                                     "], \"calibrated\": false, \"fix_age\": ") < 0)
+    if (truth < 0 || (truth ? PUT_LIT(&o, "], \"calibrated\": true, \"fix_age\": ")
+                            : PUT_LIT(&o, "], \"calibrated\": false, \"fix_age\": ")) < 0)
         return NULL;
     PyObject *age = PyObject_GetAttr(p, s_fix_age);
     if (!age)
         return NULL;
-    int rc = age == Py_None ? put(&o, "null") : put_number(&o, age, 'f', 3);
+    int rc = age == Py_None ? PUT_LIT(&o, "null") : put_number(&o, age, 'f', 3);
     Py_DECREF(age);
-    if (rc < 0 || put(&o, newline ? "}\n" : "}") < 0)
+    if (rc < 0 || (newline ? PUT_LIT(&o, "}\n") : PUT_LIT(&o, "}")) < 0)
         return NULL;
     return PyBytes_FromStringAndSize(o.buf, o.len);
 }
