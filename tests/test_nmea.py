@@ -608,3 +608,36 @@ def test_misc_captures_count_every_line(path: Path) -> None:
     out += dec.flush(0.0)
     assert dec.tally.frames == len(lines)
     assert len(fixes(out)) <= len(epochs(out))
+
+
+def test_the_epochs_messages_carry_each_field_where_its_name_says() -> None:
+    """The decoder builds GpsFix and GpsEpoch positionally: every field must land in
+    its own name (distinct values, so a swap shows)."""
+    import dataclasses
+
+    from msd700d.protocol.nmea import _Epoch
+
+    ep = _Epoch(10.0, 3600.5, 3600500, (2024, 3, 14))
+    values = {
+        "alt": 11.0, "gga_quality": 4, "gga_sats": 17, "hdop": 0.7, "speed": 1.25,
+        "course": 33.0, "sigma_lat": 0.01, "sigma_lon": 0.02, "sigma_alt": 0.03,
+        "geoid_sep": 5.5, "status": "A", "mode": "R", "lat": 47.1, "lon": 8.2,
+    }  # fmt: skip
+    for k, v in values.items():
+        setattr(ep, k, v)
+    ep.sentences.extend(["GGA", "RMC"])
+    fix = ep.fix(12.0, 47.5, 8.5, "GN", "GGA")
+    want_fix = {
+        "t": 12.0, "lat": 47.5, "lon": 8.5, "alt": 11.0, "quality": 4, "satellites": 17,
+        "hdop": 0.7, "utc": 3600.5, "date": (2024, 3, 14), "speed_mps": 1.25,
+        "course_deg": 33.0, "sigma_lat": 0.01, "sigma_lon": 0.02, "sigma_alt": 0.03,
+        "talker": "GN", "sentence": "GGA", "geoid_sep": 5.5,
+    }  # fmt: skip
+    assert dataclasses.asdict(fix) == want_fix
+    want_epoch = {
+        "t": 10.0, "utc": 3600.5, "date": (2024, 3, 14), "lat": 47.1, "lon": 8.2,
+        "alt": 11.0, "quality": 4, "satellites": 17, "hdop": 0.7, "speed_mps": 1.25,
+        "course_deg": 33.0, "sigma_lat": 0.01, "sigma_lon": 0.02, "sigma_alt": 0.03,
+        "status": "A", "mode": "R", "sentences": ("GGA", "RMC"),
+    }  # fmt: skip
+    assert dataclasses.asdict(ep.epoch()) == want_epoch

@@ -227,50 +227,51 @@ class _Epoch:
 
     # The messages are built with the fields spelt out rather than from a shared dict
     # unpacked with **: that halves the cost of building them (~2.5 µs each, twice an
-    # epoch), a tenth of a GPS line's decode.
+    # epoch), a tenth of a GPS line's decode. Positionally, in the dataclass's field
+    # order (the comments name them): keywords cost ~1.2 µs more a message here.
 
     def fix(self, t: float, lat: float, lon: float, talker: str, sentence: str) -> GpsFix:
         """The epoch's position ``lat``/``lon`` as a GpsFix received at ``t``."""
         return GpsFix(
-            t=t,
-            utc=self.utc,
-            date=self.date,
-            lat=lat,
-            lon=lon,
-            alt=self.alt,
-            quality=self.quality(),
-            satellites=self.satellites(),
-            hdop=self.best_hdop(),
-            speed_mps=self.speed,
-            course_deg=self.course,
-            sigma_lat=self.sigma_lat,
-            sigma_lon=self.sigma_lon,
-            sigma_alt=self.sigma_alt,
-            geoid_sep=self.geoid_sep,
-            talker=talker,
-            sentence=sentence,
+            t,
+            lat,
+            lon,
+            self.alt,
+            self.quality(),
+            self.satellites(),
+            self.best_hdop(),  # hdop
+            self.utc,
+            self.date,
+            self.speed,  # speed_mps
+            self.course,  # course_deg
+            self.sigma_lat,
+            self.sigma_lon,
+            self.sigma_alt,
+            talker,
+            sentence,
+            self.geoid_sep,
         )
 
     def epoch(self) -> GpsEpoch:
         """Everything the epoch knows, as the GpsEpoch that closes it."""
         return GpsEpoch(
-            t=self.t,
-            utc=self.utc,
-            date=self.date,
-            lat=self.lat,
-            lon=self.lon,
-            alt=self.alt,
-            quality=self.quality(),
-            satellites=self.satellites(),
-            hdop=self.best_hdop(),
-            speed_mps=self.speed,
-            course_deg=self.course,
-            sigma_lat=self.sigma_lat,
-            sigma_lon=self.sigma_lon,
-            sigma_alt=self.sigma_alt,
-            status=self.status,
-            mode=self.mode,
-            sentences=tuple(self.sentences),
+            self.t,
+            self.utc,
+            self.date,
+            self.lat,
+            self.lon,
+            self.alt,
+            self.quality(),
+            self.satellites(),
+            self.best_hdop(),  # hdop
+            self.speed,  # speed_mps
+            self.course,  # course_deg
+            self.sigma_lat,
+            self.sigma_lon,
+            self.sigma_alt,
+            self.status,
+            self.mode,
+            tuple(self.sentences),
         )
 
 
