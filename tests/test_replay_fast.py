@@ -154,3 +154,21 @@ def test_fast_path_replays_like_the_frame_path(damaged_log, how, tail) -> None:
     assert res.tallies == want_res.tallies
     assert res.tallies["odo"]["rejected:duplicate"] > 10
     assert res.estimator["counters"] == want_res.estimator["counters"]
+
+
+def test_an_error_mid_replay_leaves_every_pose_before_it_written(damaged_log) -> None:
+    """The pose lines are written in batches: an input that fails part-way (a read
+    error) must still leave every pose replayed before it in the output."""
+    cfg, clean = damaged_log
+    n = 3001  # not a multiple of the batch
+
+    def failing():
+        yield from clean[:n]
+        raise OSError("read error")
+
+    out = io.BytesIO()
+    with pytest.raises(OSError, match="read error"):
+        replay_lines(failing(), cfg, out)
+    want = io.BytesIO()
+    replay_frames(parse_lines(clean[:n]), cfg, want)
+    assert out.getvalue() == want.getvalue() and want.getvalue().count(b"\n") > 1000

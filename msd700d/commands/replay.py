@@ -115,6 +115,7 @@ def _finish(
     return res
 
 
+_BATCH = 256
 OdoLine = Callable[[bytes], "tuple[float, int, float, float] | None"]
 PlainLine = Callable[[bytes], "tuple[float, Stream, bytes] | None"]
 
@@ -147,7 +148,16 @@ def replay_lines(
     sample_dt = odo.canonical_dt
     on_wheels = pipe.estimator.on_wheel_speeds
     fixes: list[GpsFix] | None = [] if keep else None
-    write = out.write if out is not None else None
+    # The pose lines go out in batches of _BATCH (one write call each instead of one a
+    # pose), except when paced: a real-time replay's consumer wants each as it comes.
+    batch: list[bytes] = []
+    write: Callable[[bytes], object] | None
+    if out is None:
+        write = None
+    elif pacer is not None:
+        write = out.write
+    else:
+        write = batch.append
     kept = res.poses if keep else None
     last_t = 0.0
     n_poses = 0
@@ -168,6 +178,9 @@ def replay_lines(
                         n_poses += 1
                         if write is not None:
                             write(encode_pose(pose, True))
+                            if len(batch) >= _BATCH:
+                                out.write(b"".join(batch))  # type: ignore[union-attr]
+                                batch.clear()
                         if kept is not None:
                             kept.append(pose)
                     continue
@@ -194,6 +207,8 @@ def replay_lines(
         reader.end()
         n_frames = reader.frames
     finally:
+        if batch:  # also on an error: what was replayed before it is written
+            out.write(b"".join(batch))  # type: ignore[union-attr]
         reader.close()
     res.n_poses = n_poses
     return _finish(pipe, res, n_frames, last_t, fixes)
