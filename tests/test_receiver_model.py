@@ -322,3 +322,14 @@ def test_the_compiled_dead_reckoning_check_is_pythons_bit_for_bit(seed: int, mon
     assert compiled.st.tobytes() == python.st.tobytes()
     with pytest.raises(ValueError, match="st"):
         fast.dr_check_step(np.zeros(41), True, *[0.0] * 10)
+    # A singular innovation covariance (a broken state): both predict and skip the update.
+    for predict in (False, True):
+        got = []
+        for step in (fast.dr_check_step, rm.dr_check_step_py):
+            st = rm.array("d", [1.0] * 6 + [0.0] * 36)
+            step(st, predict, 0.5, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 4.0)
+            got.append(st.tobytes())
+        assert got[0] == got[1]
+        assert list(rm.array("d", got[0]))[:6] == (
+            [0.5, 0.5, 1.0 + 1.0 - 2.0, 1.0 + 2.0 + 1.0, 1.0, 1.0] if predict else [1.0] * 6
+        )

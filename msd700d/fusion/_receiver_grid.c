@@ -274,6 +274,12 @@ static PyObject *dr_check_step(PyObject *self, PyObject *const *args, Py_ssize_t
     double s10 = g[1] + g[3];
     double s11 = h[1] + h[3] + w;
     double det = s00 * s11 - s01 * s10;
+    const double xs[6] = {x0, x1, x2, x3, x4, x5};
+    if (det == 0.0) { /* singular: no update (the Python twin's rule, not inf and NaN) */
+        memcpy(x, xs, sizeof xs);
+        release(&vs);
+        Py_RETURN_NONE;
+    }
     double i00 = s11 / det, i01 = -s01 / det, i10 = -s10 / det, i11 = s00 / det;
     for (int i = 0; i < 6; i++) {
         k0[i] = g[i] * i00 + h[i] * i10;
@@ -281,7 +287,6 @@ static PyObject *dr_check_step(PyObject *self, PyObject *const *args, Py_ssize_t
     }
     double y0 = rx - (x0 + x2);
     double y1 = ry - (x1 + x3);
-    const double xs[6] = {x0, x1, x2, x3, x4, x5};
     for (int i = 0; i < 6; i++)
         x[i] = xs[i] + k0[i] * y0 + k1[i] * y1;
     for (int i = 0; i < 6; i++)

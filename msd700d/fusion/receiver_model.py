@@ -195,6 +195,14 @@ def dr_check_step_py(
     s10 = g[1] + g[3]
     s11 = h[1] + h[3] + w
     det = s00 * s11 - s01 * s10
+    xs = (x0, x1, x2, x3, x4, x5)
+    if det == 0.0:
+        # Singular (only a broken state gets here; with the 1e8 m² start a rounded det
+        # may well be negative, and is used): no update, as in C, where the division
+        # would fill the state with inf and NaN instead of raising.
+        st[0:6] = array("d", xs)
+        st[6:42] = array("d", p)
+        return
     i00 = s11 / det
     i01 = -s01 / det
     i10 = -s10 / det
@@ -203,7 +211,6 @@ def dr_check_step_py(
     k1 = [g[i] * i01 + h[i] * i11 for i in range(6)]
     y0 = rx - (x0 + x2)
     y1 = ry - (x1 + x3)
-    xs = (x0, x1, x2, x3, x4, x5)
     for i in range(6):
         st[i] = xs[i] + k0[i] * y0 + k1[i] * y1
     # P − K (P Hᵀ)ᵀ, symmetrised.
