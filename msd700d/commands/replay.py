@@ -15,7 +15,7 @@ from typing import IO, Any
 
 from ..config import Config
 from ..fusion.augmented import PyAugmentedEkf as Filter  # the static type of either core
-from ..messages import Frame, GpsFix, Message, Pose
+from ..messages import Frame, GpsFix, Message, Pose, Stream
 from ..pipeline import Pipeline
 from ..protocol.odom import OdomDecoder
 from ..protocol.pose_json import encode_pose
@@ -25,6 +25,7 @@ from ..recording.rawlog import (
     LineReader,
     LogFormatError,
     LogStats,
+    log_line,
     looks_like_log,
     odo_log_line,
     parse_lines,
@@ -114,7 +115,9 @@ def _finish(
     return res
 
 
+_BATCH = 256
 OdoLine = Callable[[bytes], "tuple[float, int, float, float] | None"]
+PlainLine = Callable[[bytes], "tuple[float, Stream, bytes] | None"]
 
 
 def replay_lines(
@@ -126,12 +129,14 @@ def replay_lines(
     core: type[Filter] | None = None,
     stats: LogStats | None = None,
     odo_line: OdoLine = odo_log_line,
+    plain_line: PlainLine = log_line,
 ) -> ReplayResult:
     """:func:`replay_frames` of the log ``lines``, with the odometry's common case taken
     straight from the line: ``odo_line`` frames and decodes a canonical ``$ODOM`` line in
     one call, so most lines never become a ``Frame`` or a message list. Everything else
-    (GPS, control, any other odometry line) goes through the log reader and the pipeline
-    as in :func:`replay_frames`, and the output is the same, byte for byte."""
+    (GPS, control, any other odometry line) goes through the pipeline as in
+    :func:`replay_frames`, its frame split by ``plain_line`` when it is a plain one and by
+    the log reader otherwise; the output is the same, byte for byte."""
     pipe = Pipeline(cfg, core)
     res = ReplayResult(pipeline=pipe)
     odo = pipe.decoders.odo
@@ -140,10 +145,19 @@ def replay_lines(
     reader = LineReader(stats)
     read_line = reader.feed
     feed = pipe.feed
-    sample = odo.canonical
-    on_wheels = pipe.estimator.on_wheels
+    sample_dt = odo.canonical_dt
+    on_wheels = pipe.estimator.on_wheel_speeds
     fixes: list[GpsFix] | None = [] if keep else None
-    write = out.write if out is not None else None
+    # The pose lines go out in batches of _BATCH (one write call each instead of one a
+    # pose), except when paced: a real-time replay's consumer wants each as it comes.
+    batch: list[bytes] = []
+    write: Callable[[bytes], object] | None
+    if out is None:
+        write = None
+    elif pacer is not None:
+        write = out.write
+    else:
+        write = batch.append
     kept = res.poses if keep else None
     last_t = 0.0
     n_poses = 0
@@ -153,23 +167,31 @@ def replay_lines(
             r = odo_line(line)
             if r is not None:
                 t, t_ms, v_left, v_right = r
-                ws = sample(t, t_ms, v_left, v_right)
-                if ws is not None:
+                dt = sample_dt(t_ms, v_left, v_right)
+                if dt is not False:
                     fast += 1
                     if pacer is not None:
                         pacer.wait_until(t)
                     last_t = t
-                    pose = on_wheels(ws)
+                    pose = on_wheels(t, v_left, v_right, dt)
                     if pose is not None:
                         n_poses += 1
                         if write is not None:
                             write(encode_pose(pose, True))
+                            if len(batch) >= _BATCH:
+                                out.write(b"".join(batch))  # type: ignore[union-attr]
+                                batch.clear()
                         if kept is not None:
                             kept.append(pose)
                     continue
-            reader.took(fast)  # first: the reader numbers the lines it diagnoses
-            fast = 0
-            frame = read_line(line)  # the decoder decides (and counts) the odd sample
+            f = plain_line(line)
+            if f is not None:  # a plain frame: the reader's counts in the batch too
+                fast += 1
+                frame: Frame | None = Frame(*f)
+            else:
+                reader.took(fast)  # first: the reader numbers the lines it diagnoses
+                fast = 0
+                frame = read_line(line)  # the decoder decides (and counts) the odd sample
             if frame is None:
                 continue
             if pacer is not None:
@@ -185,6 +207,8 @@ def replay_lines(
         reader.end()
         n_frames = reader.frames
     finally:
+        if batch:  # also on an error: what was replayed before it is written
+            out.write(b"".join(batch))  # type: ignore[union-attr]
         reader.close()
     res.n_poses = n_poses
     return _finish(pipe, res, n_frames, last_t, fixes)
