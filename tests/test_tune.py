@@ -13,7 +13,7 @@ import pytest
 
 from msd700d import config
 from msd700d.commands import cli
-from msd700d.commands.tune import _fixed_settings, read_log
+from msd700d.commands.tune import read_log
 from msd700d.sim import presets, simulate, write_log
 from msd700d.tuning import objective, wander
 from msd700d.tuning.cmaes import CmaEs, clip
@@ -97,9 +97,6 @@ def test_tune_improves_a_bad_base_and_writes_a_config_check_config_accepts(
     data = tomllib.loads(text)
     assert data["datum"]["lat"] == -6.8915
     assert cli.main(["check-config", str(out)]) == 0
-    # The tuned split would be overridden by the online learner: it is turned off.
-    assert data["receiver_model"]["enabled"] is False
-    assert "enabled = false  # tuned: true → false" in text
 
     base_cfg = config.load(tmp_path / "base.toml")
     decoded = read_log(str(sim_log), base_cfg)
@@ -227,18 +224,6 @@ def test_profile_median_is_the_peak_of_a_peaked_profile_and_the_middle_of_a_flat
     flat = [0.0 for _ in taus]
     mid = wander.profile_median(taus, flat)
     assert taus[len(taus) // 2 - 1] <= mid <= taus[len(taus) // 2 + 1]
-
-
-def test_the_receiver_learner_is_turned_off_only_when_its_keys_are_tuned() -> None:
-    on = config.Config()
-    assert on.receiver_model.enabled
-    off = {"receiver_model.enabled": False}
-    assert _fixed_settings(on, ["gps.uere_m", "gps.bias_tau_s"], False) == off
-    assert _fixed_settings(on, ["gps.bias_fraction"], False) == off
-    assert _fixed_settings(on, ["gps.uere_m", "noise.after.wheel_sigma_mps"], False) == {}
-    assert _fixed_settings(on, ["gps.bias_tau_s"], True) == {}  # --keep-receiver-model
-    already_off = with_values(on, off)
-    assert _fixed_settings(already_off, ["gps.bias_tau_s"], False) == {}
 
 
 def test_decode_counts_what_the_log_has(sim_log: Path) -> None:

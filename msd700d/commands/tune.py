@@ -89,12 +89,6 @@ def add_tune_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="keep the search's wander time constant (default: its profile's median)",
     )
-    p.add_argument(
-        "--keep-receiver-model",
-        action="store_true",
-        help="leave the online receiver-model learner as BASE has it (default: a tune of "
-        "gps.bias_fraction or gps.bias_tau_s turns it off in TUNED.toml)",
-    )
     p.add_argument("--seed", type=int, default=0, help="the optimiser's random seed")
     p.add_argument("--plot", metavar="FILE.png", help="the objective over the trials")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
@@ -247,26 +241,6 @@ def search(
 # -- the command ----------------------------------------------------------------------------
 
 
-# The online learner of the receiver's error model re-fits the white/wander split and
-# the wander's time constant from each run's own fixes, in a prior around the configured
-# ones, and replaces them after receiver_model.min_time_s: a tune of those keys would
-# otherwise fit the learner's starting point rather than the model the filter runs with.
-# The tune is the same fit done offline over the whole log(s), so the tuned config keeps
-# the tuned model and turns the learner off (docs/tuning.md, "The online learner").
-RECEIVER_MODEL_KEYS = ("gps.bias_fraction", "gps.bias_tau_s")
-
-
-def _fixed_settings(
-    base: config_mod.Config, key_names: list[str], keep_learner: bool
-) -> dict[str, bool]:
-    """Settings the trials run with and TUNED.toml gets, beside the tuned keys."""
-    if keep_learner or not base.receiver_model.enabled:
-        return {}
-    if not any(k in key_names for k in RECEIVER_MODEL_KEYS):
-        return {}
-    return {"receiver_model.enabled": False}
-
-
 def _check_log(path: str, d: obj.Decoded) -> None:
     missing = []
     if d.fixes == 0:
@@ -417,10 +391,6 @@ def _run(args: argparse.Namespace, out: IO[str], err: IO[str]) -> int:
         sources.update(k for k, v in s.sigma_sources.items() if v)
     keys = requested or keys_mod.default_keys(sorted(sources))
     start = {k.name: float(keys_mod.get_value(base, k.name)) for k in keys}
-    fixed = _fixed_settings(base, [k.name for k in keys], args.keep_receiver_model)
-    # Trials run with the fixed settings; the base's score above is the base's own.
-    search_base = keys_mod.with_values(base, fixed) if fixed else base
-    _BASE = search_base
 
     jobs = args.jobs or os.cpu_count() or 1
     err.write(
@@ -441,17 +411,15 @@ def _run(args: argparse.Namespace, out: IO[str], err: IO[str]) -> int:
         with ProcessPoolExecutor(
             max_workers=jobs,
             initializer=_init_worker,
-            initargs=(list(args.logs), search_base, args.objective, holdout),
+            initargs=(list(args.logs), base, args.objective, holdout),
         ) as ex:
             best_vals, best_f, trace, note = tune(ex)
 
-    changes: dict[str, tuple[Any, Any]] = (
+    changes = (
         {name: (start[name], v) for name, v in best_vals.items() if v != start[name]}
         if best_f < base_value
         else {}
     )
-    if changes:
-        changes.update({n: (keys_mod.get_value(base, n), v) for n, v in fixed.items()})
     tuned = keys_mod.with_values(base, {n: new for n, (_, new) in changes.items()})
     _DECODED[:] = decoded
     _BASE = tuned

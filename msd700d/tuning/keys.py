@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -148,7 +148,7 @@ def get_value(cfg: Config, name: str) -> Any:
     return node
 
 
-def with_values(cfg: Config, values: Mapping[str, float]) -> Config:
+def with_values(cfg: Config, values: dict[str, float]) -> Config:
     """``cfg`` with the dotted keys in ``values`` replaced, validated as a file would be."""
     data: dict[str, Any] = {}
     for name, v in values.items():
