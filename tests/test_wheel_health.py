@@ -129,10 +129,8 @@ def test_a_spin_is_told_by_the_speed_over_ground_at_the_good_wheels_epoch():
     assert not p.spinning(1.5, 0.9, standing, 0.0)  # ...or drives off faster
 
 
-def _pivot_then_dead(seconds_standing):
-    """Heading east, driving at 0.6 m/s; at 10 s the left wheel reads 0 for
-    ``seconds_standing`` (the right still at 0.6): a pivot on the left track if short,
-    an encoder fault if long. Fixes say the robot went on east (a dead encoder)."""
+def _estimator_heading_east():
+    """An estimator told it heads east (2°), fixes on time."""
     cfg = config.from_dict(
         {
             "datum": {"lat": LAT0, "lon": LON0, "alt": 0.0},
@@ -140,7 +138,14 @@ def _pivot_then_dead(seconds_standing):
             "gps": {"delay_s": 0.0},
         }
     )
-    est = Estimator(cfg)
+    return Estimator(cfg)
+
+
+def _pivot_then_dead(seconds_standing):
+    """Heading east, driving at 0.6 m/s; at 10 s the left wheel reads 0 for
+    ``seconds_standing`` (the right still at 0.6): a pivot on the left track if short,
+    an encoder fault if long. Fixes say the robot went on east (a dead encoder)."""
+    est = _estimator_heading_east()
     rng = np.random.default_rng(5)
     yaws = []
     for k in range(20 * 50):
@@ -183,14 +188,7 @@ def test_a_saturated_encoder_does_not_spin_a_standing_robot():
     """East at 0.8 m/s; at 10 s the right encoder sticks at 2 m/s and at 10.5 s the robot
     stops for 6 s: the odometry then says 6 rad/s of turn (7° a sample), which must stay
     held back while it stands (the fixes alone may move the heading)."""
-    cfg = config.from_dict(
-        {
-            "datum": {"lat": LAT0, "lon": LON0, "alt": 0.0},
-            "filter": {"initial_heading_deg": 90.0, "initial_heading_sigma_deg": 2.0},
-            "gps": {"delay_s": 0.0},
-        }
-    )
-    est = Estimator(cfg)
+    est = _estimator_heading_east()
     rng = np.random.default_rng(9)
     steps = []
     x = 0.0

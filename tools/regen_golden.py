@@ -21,8 +21,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))  # stale_build, also when imported by a test
 
-from stale_build import stale_extensions  # noqa: E402  (tools/ is on the path)
+from stale_build import stale_extensions  # noqa: E402
 
 from msd700d import config  # noqa: E402
 from msd700d.commands.replay import replay_file  # noqa: E402

@@ -183,6 +183,30 @@ static PyObject *canonical_odom(PyObject *module, PyObject *arg)
 
 /* ---- a raw-log line of a canonical $ODOM frame ------------------------------------ */
 
+/* The head of a raw-log line, "<t> ...\n" (or \r\n) with t \d{1,16}(\.\d*)?: 1 with
+ * *end at the line end (before \r\n) and *ts_end after the timestamp, 0 if it is not one. */
+static int scan_log_time(const char *s, Py_ssize_t n, Py_ssize_t *end, Py_ssize_t *ts_end)
+{
+    if (n < 1 || s[n - 1] != '\n')
+        return 0;
+    Py_ssize_t e = n - 1;
+    if (e > 0 && s[e - 1] == '\r')
+        e--;
+    Py_ssize_t i = 0;
+    while (i < e && s[i] >= '0' && s[i] <= '9')
+        i++;
+    if (i == 0 || i > 16)
+        return 0;
+    if (i < e && s[i] == '.') {
+        i++;
+        while (i < e && s[i] >= '0' && s[i] <= '9')
+            i++;
+    }
+    *end = e;
+    *ts_end = i;
+    return 1;
+}
+
 /* "<t> odo <payload>\n" (or \r\n) as recording/rawlog.py's _LINE reads it, with t
  * \d{1,16}(\.\d*)? and a payload that is a canonical $ODOM line: the frame and its
  * decoded numbers in one call. Anything else (another stream, an escape, a torn line)
@@ -191,25 +215,12 @@ static PyObject *odo_log_line(PyObject *module, PyObject *arg)
 {
     (void)module;
     char *s;
-    Py_ssize_t n;
+    Py_ssize_t n, end, ts_end;
     if (PyBytes_AsStringAndSize(arg, &s, &n) < 0)
         return NULL;
-    if (n < 1 || s[n - 1] != '\n')
+    if (!scan_log_time(s, n, &end, &ts_end))
         Py_RETURN_NONE;
-    Py_ssize_t end = n - 1;
-    if (end > 0 && s[end - 1] == '\r')
-        end--;
-    Py_ssize_t i = 0;
-    while (i < end && s[i] >= '0' && s[i] <= '9')
-        i++;
-    if (i == 0 || i > 16)
-        Py_RETURN_NONE;
-    if (i < end && s[i] == '.') {
-        i++;
-        while (i < end && s[i] >= '0' && s[i] <= '9')
-            i++;
-    }
-    Py_ssize_t ts_end = i;
+    Py_ssize_t i = ts_end;
     if (end - i < 5 || memcmp(s + i, " odo ", 5) != 0)
         Py_RETURN_NONE;
     const char *payload = s + i + 5;
@@ -241,25 +252,12 @@ static PyObject *log_line(PyObject *module, PyObject *arg)
 {
     (void)module;
     char *s;
-    Py_ssize_t n;
+    Py_ssize_t n, end, ts_end;
     if (PyBytes_AsStringAndSize(arg, &s, &n) < 0)
         return NULL;
-    if (n < 1 || s[n - 1] != '\n')
+    if (!scan_log_time(s, n, &end, &ts_end))
         Py_RETURN_NONE;
-    Py_ssize_t end = n - 1;
-    if (end > 0 && s[end - 1] == '\r')
-        end--;
-    Py_ssize_t i = 0;
-    while (i < end && s[i] >= '0' && s[i] <= '9')
-        i++;
-    if (i == 0 || i > 16)
-        Py_RETURN_NONE;
-    if (i < end && s[i] == '.') {
-        i++;
-        while (i < end && s[i] >= '0' && s[i] <= '9')
-            i++;
-    }
-    Py_ssize_t ts_end = i;
+    Py_ssize_t i = ts_end;
     if (end - i < 5 || s[i] != ' ' || s[i + 4] != ' ')
         Py_RETURN_NONE;
     PyObject *stream;
