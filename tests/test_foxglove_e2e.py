@@ -78,7 +78,14 @@ async def test_live_view_streams_every_channel_at_odometry_rate(tmp_path):
         topics = await _handshake(ws)
         stalled = await _connect(port)  # subscribes, then never reads again
         await _handshake(stalled)
-        watched = await harness.wait_status(lambda s: s["outputs"]["foxglove"]["clients"] == 2)
+        # Both viewers' subscriptions, not only their connections: the server counts a
+        # client at its handshake and each subscribe message as it reads it.
+        watched = await harness.wait_status(
+            lambda s: (
+                s["outputs"]["foxglove"]["clients"] == 2
+                and s["outputs"]["foxglove"]["subscriptions"] == 2 * len(topics)
+            )
+        )
 
         async def receive():
             async for m in ws:
