@@ -183,10 +183,16 @@ static PyObject *canonical_odom(PyObject *module, PyObject *arg)
 
 /* ---- a raw-log line of a canonical $ODOM frame ------------------------------------ */
 
-/* The head of a raw-log line, "<t> ...\n" (or \r\n) with t \d{1,16}(\.\d*)?: 1 with
- * *end at the line end (before \r\n) and *ts_end after the timestamp, 0 if it is not one. */
-static int scan_log_time(const char *s, Py_ssize_t n, Py_ssize_t *end, Py_ssize_t *ts_end)
+/* The head of a raw-log line (bytes), "<t> ...\n" (or \r\n) with t \d{1,16}(\.\d*)?: 1
+ * with *s its bytes, *end at the line end (before \r\n) and *ts_end after the timestamp,
+ * 0 if it is not one, -1 with an exception set if it is not bytes. */
+static int log_head(PyObject *arg, char **sp, Py_ssize_t *end, Py_ssize_t *ts_end)
 {
+    char *s;
+    Py_ssize_t n;
+    if (PyBytes_AsStringAndSize(arg, &s, &n) < 0)
+        return -1;
+    *sp = s;
     if (n < 1 || s[n - 1] != '\n')
         return 0;
     Py_ssize_t e = n - 1;
@@ -215,11 +221,10 @@ static PyObject *odo_log_line(PyObject *module, PyObject *arg)
 {
     (void)module;
     char *s;
-    Py_ssize_t n, end, ts_end;
-    if (PyBytes_AsStringAndSize(arg, &s, &n) < 0)
-        return NULL;
-    if (!scan_log_time(s, n, &end, &ts_end))
-        Py_RETURN_NONE;
+    Py_ssize_t end, ts_end;
+    int head = log_head(arg, &s, &end, &ts_end);
+    if (head <= 0)
+        return head < 0 ? NULL : Py_NewRef(Py_None);
     Py_ssize_t i = ts_end;
     if (end - i < 5 || memcmp(s + i, " odo ", 5) != 0)
         Py_RETURN_NONE;
@@ -252,11 +257,10 @@ static PyObject *log_line(PyObject *module, PyObject *arg)
 {
     (void)module;
     char *s;
-    Py_ssize_t n, end, ts_end;
-    if (PyBytes_AsStringAndSize(arg, &s, &n) < 0)
-        return NULL;
-    if (!scan_log_time(s, n, &end, &ts_end))
-        Py_RETURN_NONE;
+    Py_ssize_t end, ts_end;
+    int head = log_head(arg, &s, &end, &ts_end);
+    if (head <= 0)
+        return head < 0 ? NULL : Py_NewRef(Py_None);
     Py_ssize_t i = ts_end;
     if (end - i < 5 || s[i] != ' ' || s[i + 4] != ' ')
         Py_RETURN_NONE;
