@@ -13,7 +13,10 @@ with it, playing starts once that daemon reports both its ports open.
 The ports behave like lines with flow control: a reader that falls behind delays the
 play rather than losing bytes (after 5 s stuck, a frame's rest is dropped and counted).
 Point a daemon's ``gps.device`` / ``odometry.device`` at the paths — or any other program
-that reads serial ports. When the log is played the ports stay open, quiet, until
+that reads serial ports. Playing faster than real time into msd700d, start the daemon with
+``MSD700D_CLOCK_SPEED`` set to the same ``--speed`` (transport/clock.py): its stamps then
+advance at the log's rate, and its time-valued settings (``gps.delay_s``) keep their
+meaning. When the log is played the ports stay open, quiet, until
 SIGINT/SIGTERM (``--exit`` to close them at the end instead); a summary goes to stderr.
 """
 

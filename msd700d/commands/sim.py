@@ -230,7 +230,9 @@ async def _run_on_bench(
 
     out = sys.stdout
     bench = Bench(tmp, sections)
-    daemon = DaemonProcess(bench.config_path)
+    # The daemon's clock runs at the play's speed: its stamps are robot seconds, so the
+    # config's times (gps.delay_s above all) mean robot seconds too, as on the robot.
+    daemon = DaemonProcess(bench.config_path, clock_speed=args.speed)
     poses: list[dict[str, Any]] = []
     raw_poses: list[bytes] = []
     receiving = True
@@ -319,11 +321,11 @@ async def _run_on_bench(
         sys.stderr.write("msd700d sim: no poses received\n")
         return 1
     t_from = evaluation.scoring_start(run)
-    # Daemon stamps are monotonic seconds; map them onto the simulation's clock.
+    # Daemon stamps are monotonic seconds × the speed; map them onto the simulation's clock.
     speed = args.speed
     fused = [
         Pose(
-            t0_log + (p["t"] - t0_wall) * speed,
+            t0_log + (p["t"] / daemon.clock_speed - t0_wall) * speed,
             p["lat"],
             p["lon"],
             p["x"],

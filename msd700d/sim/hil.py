@@ -33,6 +33,7 @@ from typing import Any, Protocol
 
 from ..config import toml_value
 from ..messages import Frame
+from ..transport.clock import SPEED_ENV
 from ..transport.pty import FakePty
 
 
@@ -126,8 +127,16 @@ class DaemonProcess:
         watchdog_s: float | None = None,
         log_path: Path | None = None,
         env: dict[str, str] | None = None,
+        clock_speed: float = 1.0,
     ) -> None:
+        """``clock_speed``: the daemon's stamps advance this many times faster than the
+        monotonic clock (``$MSD700D_CLOCK_SPEED``, transport/clock.py). Pass the speed
+        :func:`play` is given, so that a run played faster than real time is stamped in
+        the frames' own time, as on the robot: the time-valued settings (``gps.delay_s``,
+        windows in seconds) then mean what they say. A stamp T is then monotonic time
+        T / clock_speed."""
         self.config_path = config_path
+        self.clock_speed = clock_speed
         self.notify_path = config_path.parent / "notify.sock"
         with contextlib.suppress(FileNotFoundError):
             self.notify_path.unlink()
@@ -138,6 +147,8 @@ class DaemonProcess:
         env = dict(
             os.environ, **(env or {}), NOTIFY_SOCKET=str(self.notify_path), PYTHONUNBUFFERED="1"
         )
+        if clock_speed != 1.0:
+            env[SPEED_ENV] = repr(float(clock_speed))
         if watchdog_s:
             env["WATCHDOG_USEC"] = str(int(watchdog_s * 1e6))
         self.log_path = log_path or config_path.parent / "daemon.log"
@@ -303,8 +314,9 @@ async def play(
     reader has no room for, as a UART does; with ``lossless`` the play waits instead (as
     if the line had flow control) — up to ``stall_timeout`` per frame, then the rest of
     that frame is dropped; bytes not written are counted in ``dropped`` by stream.
-    Returns (frames played, first frame's log time, its monotonic time): a daemon time T
-    then corresponds to log time t0_log + (T − t0_wall)·speed."""
+    Returns (frames played, first frame's log time, its monotonic time): a stamp T of a
+    daemon whose clock runs at ``clock_speed`` (:class:`DaemonProcess`) then corresponds
+    to log time t0_log + (T / clock_speed − t0_wall)·speed."""
     loop = asyncio.get_running_loop()
     if dropped is None:
         dropped = Counter()
