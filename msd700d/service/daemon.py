@@ -43,6 +43,7 @@ from ..sources.base import Source
 from ..sources.ntrip import NtripClient
 from ..sources.port import PortSource
 from ..sources.rosserial import RosserialSource
+from ..transport import clock
 from ..transport.clock import stamp
 from ..transport.control_socket import ControlServer, Peer
 from ..transport.serial import SerialPort
@@ -553,6 +554,9 @@ class Daemon:
             if self.ntrip.enabled
             else None,
         )
+        if clock.SPEED != 1.0:
+            # Only a simulated play sets it; on a robot it would skew every timing.
+            self.log.warning("clock scaled", env=clock.SPEED_ENV, speed=clock.SPEED)
         stop_wait = asyncio.create_task(self._stop.wait(), name="stop")
         done, _ = await asyncio.wait(
             [stop_wait, ekf, *inputs, *helpers], return_when=asyncio.FIRST_COMPLETED
