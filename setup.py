@@ -25,6 +25,16 @@ setup(
             extra_compile_args=["-O2", "-Wall", "-Wextra", "-ffp-contract=off"],
             optional=True,
         ),
+        # The odometry sample's common case in replay (canonical_dt, on_wheel_speeds, the
+        # pose); it falls back to fusion/odo_sample.py. No fused multiply-adds: Python
+        # rounds each step.
+        Extension(
+            "msd700d.fusion._odofast",
+            ["msd700d/fusion/_odofast.c"],
+            extra_compile_args=["-O2", "-Wall", "-Wextra", "-ffp-contract=off"],
+            libraries=["m"],  # fmod, fabs
+            optional=True,
+        ),
         # The per-sample codecs ($ODOM line, pose JSON); protocol/ falls back to Python.
         Extension(
             "msd700d.protocol._fastcodec",

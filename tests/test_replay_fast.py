@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from msd700d import config
 from msd700d.commands.replay import replay_frames, replay_lines
+from msd700d.fusion.odo_sample import odo_sample, odo_sample_py
 from msd700d.protocol.odom import encode_odom
 from msd700d.recording import rawlog
 from msd700d.recording.rawlog import LogStats, odo_log_line_py, parse_lines
@@ -124,8 +125,16 @@ def _replay(cfg, lines, how):
         py = how == "python"
         odo_line = odo_log_line_py if py else rawlog.odo_log_line
         plain_line = rawlog.log_line_py if py else rawlog.log_line
+        sample = odo_sample_py if py else odo_sample
         res = replay_lines(
-            lines, cfg, out, keep=True, stats=stats, odo_line=odo_line, plain_line=plain_line
+            lines,
+            cfg,
+            out,
+            keep=True,
+            stats=stats,
+            odo_line=odo_line,
+            plain_line=plain_line,
+            sample=sample,
         )
     return out.getvalue(), stats, res
 

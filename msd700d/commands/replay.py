@@ -11,10 +11,11 @@ import os
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import IO, Any
+from typing import IO, Any, Literal
 
 from ..config import Config
 from ..fusion.augmented import PyAugmentedEkf as Filter  # the static type of either core
+from ..fusion.odo_sample import odo_sample
 from ..messages import Frame, GpsFix, Message, Pose, Stream
 from ..pipeline import Pipeline
 from ..protocol.odom import OdomDecoder
@@ -118,6 +119,7 @@ def _finish(
 _BATCH = 256
 OdoLine = Callable[[bytes], "tuple[float, int, float, float] | None"]
 PlainLine = Callable[[bytes], "tuple[float, Stream, bytes] | None"]
+OdoSample = Callable[..., "Pose | Literal[False] | None"]
 
 
 def replay_lines(
@@ -130,6 +132,7 @@ def replay_lines(
     stats: LogStats | None = None,
     odo_line: OdoLine = odo_log_line,
     plain_line: PlainLine = log_line,
+    sample: OdoSample = odo_sample,
 ) -> ReplayResult:
     """:func:`replay_frames` of the log ``lines``, with the odometry's common case taken
     straight from the line: ``odo_line`` frames and decodes a canonical ``$ODOM`` line in
@@ -146,7 +149,8 @@ def replay_lines(
     read_line = reader.feed
     feed = pipe.feed
     sample_dt = odo.canonical_dt
-    on_wheels = pipe.estimator.on_wheel_speeds
+    est = pipe.estimator
+    on_wheels = est.on_wheel_speeds
     fixes: list[GpsFix] | None = [] if keep else None
     # The pose lines go out in batches of _BATCH (one write call each instead of one a
     # pose), except when paced: a real-time replay's consumer wants each as it comes.
@@ -167,13 +171,18 @@ def replay_lines(
             r = odo_line(line)
             if r is not None:
                 t, t_ms, v_left, v_right = r
-                dt = sample_dt(t_ms, v_left, v_right)
-                if dt is not False:
-                    fast += 1
-                    if pacer is not None:
+                if pacer is None:  # the decoder's dt and the estimator's sample in one call
+                    pose = sample(odo, est, t, t_ms, v_left, v_right)
+                else:  # paced: the wait comes before the sample, as for any frame
+                    dt = sample_dt(t_ms, v_left, v_right)
+                    if dt is not False:
                         pacer.wait_until(t)
+                        pose = on_wheels(t, v_left, v_right, dt)
+                    else:
+                        pose = False
+                if pose is not False:
+                    fast += 1
                     last_t = t
-                    pose = on_wheels(t, v_left, v_right, dt)
                     if pose is not None:
                         n_poses += 1
                         if write is not None:

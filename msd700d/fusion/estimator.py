@@ -401,11 +401,8 @@ class Estimator(
                 var_w = ekf.yaw_rate_var(vl, vr, dt)
                 w_avg, w_var = self.scale_regressor.on_sample(w, dt, var_w)
             step = self.history.append(ekf, t, "odo", (v, w, dt, vl, vr, w_avg, w_var))
-            if self._chords_live(t):  # the state copied (``s``) only for them
-                s = ekf.s
-                self.chords.on_odometry(t, *body_rates(s[IK], s[IC], s[IASYM], v, w, l2), dt)
-                if self.track_fit is not None and ok:
-                    self.track_fit.on_odometry(t, v, w, dt)
+            if self._chords_live(t):
+                self._chords_odometry(t, v, w, dt, ok)
             step.turn = ekf.predict_averaged(v, w, dt, vl, vr, w_avg, w_var)
             self.stats["odometry_integrated"] += 1
             if self.standstill.on_wheels(vl, vr, dt, l2):
@@ -416,6 +413,14 @@ class Estimator(
         if self.auto.active:
             self.auto.on_odometry(t, v_left, v_right)
         return self._pose(t)
+
+    def _chords_odometry(self, t: float, v: float, w: float, dt: float, ok: bool) -> None:
+        """The chord tracker's (and the track fit's) odometry step, while they are live
+        (the state copied, ``s``, only for them; also called by ``fusion._odofast``)."""
+        s = self.ekf.s
+        self.chords.on_odometry(t, *body_rates(s[IK], s[IC], s[IASYM], v, w, self._l2), dt)
+        if self.track_fit is not None and ok:
+            self.track_fit.on_odometry(t, v, w, dt)
 
     def _wheels_switch(self, ok: bool) -> None:
         """A side became implausible, or plausible again: switch the noise set."""
