@@ -12,11 +12,13 @@ outputs of the stage before it prepared up front, so its time is that stage's al
   ``odo_log_line``, as ``msd700d replay`` does, any other plain line → its frame by
   ``log_line``, the rest by ``LineReader.feed``),
   or a received chunk of one line → its line (live: ``LineFramer.feed``);
-- decode: ``Decoders.decode`` (NMEA, odometry, control; replay: a canonical line's
-  numbers → its sample's ``dt`` by ``OdomDecoder.canonical_dt``);
-- filter: ``Estimator.handle`` of every message (replay: a sample's numbers by
-  ``Estimator.on_wheel_speeds``), the pose building taken out;
-- pose: ``Estimator._pose`` once per pose;
+- decode: ``Decoders.decode`` (NMEA, odometry, control; replay: all but the canonical
+  samples, whose dt ``odo_sample`` takes in the next stage);
+- filter: ``Estimator.handle`` of every message, the pose building taken out (live);
+  replay: "filter + pose", a canonical sample's numbers by ``fusion.odo_sample`` as
+  ``msd700d replay`` runs it (its dt, the estimator's sample and the pose in one
+  compiled call), every other message by ``Estimator.handle``;
+- pose: ``Estimator._pose`` once per pose (live);
 - encode: ``encode_pose`` once per pose;
 - send: one datagram per pose to a UDP socket on this host (live only);
 - record: ``LogWriter.write`` of every frame to a file (live only).
@@ -36,6 +38,7 @@ from pathlib import Path
 
 from msd700d.config import Config
 from msd700d.fusion.estimator import Estimator
+from msd700d.fusion.odo_sample import odo_sample
 from msd700d.messages import Frame
 from msd700d.pipeline import Decoders
 from msd700d.protocol.framing import LineFramer
@@ -113,31 +116,33 @@ def measure(lines: list[bytes], cfg: Config, *, live: bool) -> tuple[Budget, int
         decode = decoders.decode
 
         def decode_all() -> None:
-            sample_dt = getattr(decoders.odo, "canonical_dt", None)
+            # A canonical sample's numbers go to odo_sample as in replay, which takes
+            # the decoder's dt itself (timed in the filter stage); the rest is decoded.
             add = messages.append
             for r, line, f in parsed:
                 if r is not None:
-                    t, t_ms, vl, vr = r
-                    dt = sample_dt(t_ms, vl, vr)  # type: ignore[misc]
-                    # A sample's numbers go to on_wheel_speeds as in replay; the odd
-                    # one (a duplicate, a speed beyond the limit): the decoder's general
-                    # path decides.
-                    add((t, vl, vr, dt) if dt is not False else decode(next(parse_lines([line]))))
+                    add((*r, line))
                 elif f is not None:
                     add(decode(f))
 
         budget.append(("decode", _timed(decode_all)))
     est = Estimator(cfg)
     poses = []
+    odo = Decoders(cfg).odo  # the samples' decoder state, fresh for the filter stage
 
     def run_filter() -> None:
         handle = est.handle
-        on_wheel_speeds = est.on_wheel_speeds
         add = poses.append
         for msgs in messages:
             if type(msgs) is tuple:  # a sample's numbers (replay's fast path)
-                p = on_wheel_speeds(*msgs)
-                if p is not None:
+                t, t_ms, vl, vr, line = msgs
+                p = odo_sample(odo, est, t, t_ms, vl, vr)
+                if p is False:  # the odd sample: the decoder's general path
+                    for m in odo.decode(t, next(parse_lines([line])).payload):
+                        p = handle(m)
+                        if p is not None:
+                            add(p)
+                elif p is not None:
                     add(p)
                 continue
             for m in msgs:
@@ -146,11 +151,16 @@ def measure(lines: list[bytes], cfg: Config, *, live: bool) -> tuple[Budget, int
                     add(p)
 
     t_filter = _timed(run_filter)
-    pose_of = est._pose
-    ts = [p.t for p in poses]
-    t_pose = _timed(lambda: [pose_of(t) for t in ts])
-    budget.append(("filter", t_filter - t_pose))
-    budget.append(("pose", t_pose))
+    if live:
+        pose_of = est._pose
+        ts = [p.t for p in poses]
+        t_pose = _timed(lambda: [pose_of(t) for t in ts])
+        budget.append(("filter", t_filter - t_pose))
+        budget.append(("pose", t_pose))
+    else:
+        # The compiled sample builds its pose itself: filter and pose are one stage (and
+        # the odometry samples' decode is in it too).
+        budget.append(("filter + pose", t_filter))
     encoded: list[bytes] = []
     budget.append(("encode", _timed(lambda: encoded.extend(map(encode_pose, poses)))))
     if live:
