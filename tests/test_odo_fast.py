@@ -200,3 +200,17 @@ def test_wrong_arguments_are_a_type_error(started) -> None:
         fast.odo_sample(dec, est, 1.0, 10, 0.5)
     with pytest.raises(TypeError):
         fast.odo_sample(dec, est, 1, 10, 0.5, 0.5)  # an int time: not what the log gives
+
+
+def test_compiled_pose_is_the_estimators(started) -> None:
+    """``_odofast.pose`` (the compiled sample's pose, timed by tools/stage_budget.py) is
+    ``Estimator._pose``, ``last_pose`` too, at any yaw."""
+    a, b = _two(started)
+    ea, eb = a.pipeline.estimator, b.pipeline.estimator  # type: ignore[union-attr]
+    for yaw in (0.3, -math.pi, math.pi, -0.0, -1e-17):
+        for e in (ea, eb):
+            e.ekf.set_yaw(yaw, 0.01)
+        t = ea._last_odo_t + 0.5
+        got, want = fast.pose(ea, t), eb._pose(t)
+        assert repr(got) == repr(want) and ea.last_pose == got
+        assert encode_pose_py(got) == encode_pose_py(want)

@@ -14,11 +14,11 @@ outputs of the stage before it prepared up front, so its time is that stage's al
   or a received chunk of one line → its line (live: ``LineFramer.feed``);
 - decode: ``Decoders.decode`` (NMEA, odometry, control; replay: all but the canonical
   samples, whose dt ``odo_sample`` takes in the next stage);
-- filter: ``Estimator.handle`` of every message, the pose building taken out (live);
-  replay: "filter + pose", a canonical sample's numbers by ``fusion.odo_sample`` as
-  ``msd700d replay`` runs it (its dt, the estimator's sample and the pose in one
-  compiled call), every other message by ``Estimator.handle``;
-- pose: ``Estimator._pose`` once per pose (live);
+- filter: ``Estimator.handle`` of every message (replay: a canonical sample's numbers by
+  ``fusion.odo_sample`` as ``msd700d replay`` runs it: its dt, the estimator's sample and
+  the pose in one compiled call), the pose building taken out;
+- pose: ``Estimator._pose`` once per pose (replay: ``fusion.odo_sample.pose``, the
+  compiled sample's own pose builder);
 - encode: ``encode_pose`` once per pose;
 - send: one datagram per pose to a UDP socket on this host (live only);
 - record: ``LogWriter.write`` of every frame to a file (live only).
@@ -39,6 +39,7 @@ from pathlib import Path
 from msd700d.config import Config
 from msd700d.fusion.estimator import Estimator
 from msd700d.fusion.odo_sample import odo_sample
+from msd700d.fusion.odo_sample import pose as build_pose
 from msd700d.messages import Frame
 from msd700d.pipeline import Decoders
 from msd700d.protocol.framing import LineFramer
@@ -151,16 +152,14 @@ def measure(lines: list[bytes], cfg: Config, *, live: bool) -> tuple[Budget, int
                     add(p)
 
     t_filter = _timed(run_filter)
+    ts = [p.t for p in poses]
     if live:
         pose_of = est._pose
-        ts = [p.t for p in poses]
         t_pose = _timed(lambda: [pose_of(t) for t in ts])
-        budget.append(("filter", t_filter - t_pose))
-        budget.append(("pose", t_pose))
-    else:
-        # The compiled sample builds its pose itself: filter and pose are one stage (and
-        # the odometry samples' decode is in it too).
-        budget.append(("filter + pose", t_filter))
+    else:  # the pose the compiled sample builds, by the same code
+        t_pose = _timed(lambda: [build_pose(est, t) for t in ts])
+    budget.append(("filter", t_filter - t_pose))
+    budget.append(("pose", t_pose))
     encoded: list[bytes] = []
     budget.append(("encode", _timed(lambda: encoded.extend(map(encode_pose, poses)))))
     if live:

@@ -780,7 +780,20 @@ static PyObject *odo_sample(PyObject *Py_UNUSED(module), PyObject *const *args, 
     return pose;
 }
 
+/* pose(est, t) -> Pose: Estimator._pose(t), the pose the sample above builds (for
+ * tools/stage_budget.py's pose stage; its twin is _pose itself). */
+static PyObject *pose(PyObject *Py_UNUSED(module), PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 2 || !PyFloat_CheckExact(args[1])) {
+        PyErr_SetString(PyExc_TypeError, "pose(est, t: float)");
+        return NULL;
+    }
+    return make_pose(args[0], PyFloat_AS_DOUBLE(args[1]), args[1]);
+}
+
 static PyMethodDef methods[] = {
+    {"pose", (PyCFunction)(void (*)(void))pose, METH_FASTCALL,
+     "pose(est, t): est._pose(t), compiled (the pose odo_sample builds)."},
     {"odo_sample", (PyCFunction)(void (*)(void))odo_sample, METH_FASTCALL,
      "odo_sample(dec, est, t, t_ms, v_left, v_right): dec.canonical_dt(t_ms, v_left, "
      "v_right), then est.on_wheel_speeds(t, v_left, v_right, dt): the pose (None before "

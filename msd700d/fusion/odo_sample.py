@@ -17,7 +17,7 @@ if TYPE_CHECKING:
     from ..protocol.odom import OdomDecoder
     from .estimator import Estimator
 
-__all__ = ["odo_sample", "odo_sample_py"]
+__all__ = ["odo_sample", "odo_sample_py", "pose", "pose_py"]
 
 
 def odo_sample_py(
@@ -32,7 +32,15 @@ def odo_sample_py(
     return est.on_wheel_speeds(t, v_left, v_right, dt)
 
 
-try:  # the same compiled (fusion/_odofast.c); held to the twin by the tests
+def pose_py(est: Estimator, t: float) -> Pose:
+    """The pose ``odo_sample`` gives (``Estimator._pose``); tools/stage_budget.py times it
+    as the pose stage."""
+    return est._pose(t)
+
+
+try:  # the same compiled (fusion/_odofast.c); held to the twins by the tests
     from ._odofast import odo_sample as odo_sample
+    from ._odofast import pose as pose
 except ImportError:  # pragma: no cover - built wherever a C compiler is
     odo_sample = odo_sample_py
+    pose = pose_py
