@@ -153,11 +153,21 @@ def measure(lines: list[bytes], cfg: Config, *, live: bool) -> tuple[Budget, int
 
     t_filter = _timed(run_filter)
     ts = [p.t for p in poses]
+    # Each pose dropped as it is built, as in replay: 360 k kept ones would have the
+    # garbage collector walk them again and again, a cost of this loop's, not the pose's.
     if live:
         pose_of = est._pose
-        t_pose = _timed(lambda: [pose_of(t) for t in ts])
+
+        def run_pose() -> None:
+            for t in ts:
+                pose_of(t)
     else:  # the pose the compiled sample builds, by the same code
-        t_pose = _timed(lambda: [build_pose(est, t) for t in ts])
+
+        def run_pose() -> None:
+            for t in ts:
+                build_pose(est, t)
+
+    t_pose = _timed(run_pose)
     budget.append(("filter", t_filter - t_pose))
     budget.append(("pose", t_pose))
     encoded: list[bytes] = []
