@@ -9,6 +9,9 @@ from __future__ import annotations
 import dataclasses
 import io
 import math
+import subprocess
+import sys
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -16,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from msd700d import config
-from msd700d.commands.replay import ReplayResult, replay_lines
+from msd700d.commands.replay import ReplayResult, replay_file, replay_lines
 from msd700d.fusion.augmented import PyAugmentedEkf
 from msd700d.fusion.odo_sample import odo_sample_py
 from msd700d.protocol.pose_json import encode_pose_py
@@ -214,3 +217,32 @@ def test_compiled_pose_is_the_estimators(started) -> None:
         got, want = fast.pose(ea, t), eb._pose(t)
         assert repr(got) == repr(want) and ea.last_pose == got
         assert encode_pose_py(got) == encode_pose_py(want)
+
+
+_HIDDEN = """
+import importlib.abc, sys
+class Hide(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.rsplit(".", 1)[-1] in ("_odofast", "_fastcodec", "_ekf7", "_receiver_grid"):
+            raise ImportError(name)
+sys.meta_path.insert(0, Hide())
+from msd700d import config
+from msd700d.commands.replay import replay_file
+from msd700d.fusion import odo_sample
+assert odo_sample.odo_sample is odo_sample.odo_sample_py, odo_sample.odo_sample
+assert odo_sample.pose is odo_sample.pose_py
+replay_file(sys.argv[1], config.load(sys.argv[2]), sys.stdout.buffer)
+"""
+
+
+def test_without_the_compiled_parts_replay_takes_the_twins() -> None:
+    """No compiler, no ``.so``: the twins run, and the replay is the compiled one's."""
+    golden = Path(__file__).parent / "data" / "golden"
+    log, cfg = str(golden / "nominal.log"), str(golden / "nominal.toml")
+    r = subprocess.run(
+        [sys.executable, "-c", _HIDDEN, log, cfg], capture_output=True, check=False, timeout=600
+    )
+    assert r.returncode == 0, r.stderr.decode()
+    want = io.BytesIO()
+    replay_file(log, config.load(cfg), want)
+    assert r.stdout == want.getvalue() and want.getvalue().count(b"\n") > 1000
