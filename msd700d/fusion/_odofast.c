@@ -639,8 +639,26 @@ static int wheel_sample(PyObject *est, PyObject *t_obj, double t, PyObject *vl_o
         goto done;
     double w_var = a * var_w / (2.0 - a);
     /* The history's event: (v, w, dt, vl, vr, w_avg, w_var) and the state before it. */
-    data = Py_BuildValue("(ddOOOdd)", v, w, dt_obj, vl_obj, vr_obj, m, w_var);
-    if (data == NULL || (step = history_append(p, t, t_obj, data)) == NULL)
+    /* Filled directly: Py_BuildValue's format parsing would be a good part of it. */
+    if ((data = PyTuple_New(7)) == NULL)
+        goto done;
+    {
+        PyObject *items[7] = {PyFloat_FromDouble(v), PyFloat_FromDouble(w), dt_obj, vl_obj,
+                              vr_obj, PyFloat_FromDouble(m), PyFloat_FromDouble(w_var)};
+        Py_INCREF(dt_obj);
+        Py_INCREF(vl_obj);
+        Py_INCREF(vr_obj);
+        int missing = 0;
+        for (int i = 0; i < 7; i++) {
+            if (items[i] == NULL)
+                missing = 1;
+            else
+                PyTuple_SET_ITEM(data, i, items[i]); /* steals; an unset item stays NULL */
+        }
+        if (missing)
+            goto done; /* the tuple's dealloc skips its NULL items */
+    }
+    if ((step = history_append(p, t, t_obj, data)) == NULL)
         goto done;
     if (p->chords_live) {
         /* The chord tracker's step in Python (_chords_live clears it when it comes on). */
