@@ -606,6 +606,16 @@ class HeadingWatchConfig:
         "",
         _positive,
     )
+    rtk_retrust_s: float = _key(
+        20.0,
+        "Distrusted odometry turns are trusted again after this long of RTK fixed fixes "
+        "(GGA quality 4), every one accepted, with no heading reset: five centimetre fixes "
+        "a second watch the heading to a fraction of a degree and teach the yaw-rate scale "
+        "and the asymmetry, while the before noise set kept for the run let the heading "
+        "wander by tens of degrees through the next float spell. 0: never.",
+        "s",
+        _non_negative,
+    )
     lateral_window: int = _key(
         50,
         "Fixes (while driving, after calibration) whose innovation across the track is "

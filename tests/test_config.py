@@ -56,6 +56,10 @@ def test_every_key_has_a_doc():
         ({"robot": {"wheel_bas_m": 0.3}}, "unknown key 'robot.wheel_bas_m' in [robot]"),
         ({"robots": {}}, "unknown key 'robots' in the top level"),
         ({"robot": {"wheel_base_m": 0}}, "robot.wheel_base_m = 0: expected a number > 0"),
+        (
+            {"heading_watch": {"rtk_retrust_s": -1.0}},
+            "heading_watch.rtk_retrust_s = -1.0: expected a number >= 0",
+        ),
         ({"robot": {"wheel_base_m": "0.3"}}, 'robot.wheel_base_m = "0.3": expected a finite'),
         ({"output": {"udp": "127.0.0.1:9"}}, 'output.udp = "127.0.0.1:9": expected a list'),
         ({"output": {"udp": ["nohost"]}}, "bad item 'nohost'"),

@@ -240,3 +240,52 @@ def test_the_first_fixed_fix_after_a_float_spell_takes_a_fixed_sigma():
     assert est.fix_sigma(floated)[0] == pytest.approx(max(0.262, 0.5))  # the float floor
     # No GST of this regime yet: the receiver's HDOP, not another regime's sigma.
     assert est.fix_sigma(_rtk(1.4, 0.0, 0.0, 1, None))[1] == "hdop"
+
+
+def test_rtk_retrust_needs_a_clean_stretch_of_fixed_fixes():
+    """Distrusted turns are trusted again only after ``retrust_s`` of RTK fixed fixes,
+    each accepted; a float fix, a refused one or a heading reset starts it afresh."""
+    from msd700d.fusion.rtk_heading import RtkRetrust
+
+    r = RtkRetrust(2.0)
+    assert not any(r.on_fix(0.2 * i, 4, True, False) for i in range(20))  # trusted anyway
+    assert not any(r.on_fix(10.0 + 0.2 * i, 4, True, True) for i in range(10))  # 1.8 s
+    assert not r.on_fix(12.0, 5, True, True)  # a float fix: afresh
+    assert not any(r.on_fix(12.2 + 0.2 * i, 4, True, True) for i in range(10))
+    assert not r.on_fix(14.2, 4, False, True)  # refused: afresh
+    assert not any(r.on_fix(14.4 + 0.2 * i, 4, True, True) for i in range(5))
+    r.clear()  # a heading reset
+    assert not any(r.on_fix(15.4 + 0.2 * i, 4, True, True) for i in range(10))
+    assert r.on_fix(17.5, 4, True, True)
+    assert not any(RtkRetrust(0.0).on_fix(0.2 * i, 4, True, True) for i in range(100))
+
+
+def test_a_distrusting_heading_reset_does_not_lose_an_rtk_heading_for_the_run():
+    """A reset of a known heading distrusts the odometry's turns: the before noise set
+    (0.1 m/s + 20 % a wheel) kept for the run held the heading sigma at 10-30°, above
+    the limit for the fixes to steer it, and a float spell then dead-reckoned on it
+    (rtk seed 7004, the watch made to fire on white course noise as an honest sigma
+    did, docs/rtk.md: heading 2.37° RMSE, NEES 0.01, 0.058 m). RTK fixed fixes trust
+    the odometry again after a clean stretch: 0.73°, 0.019 m."""
+    from msd700d import config
+    from msd700d.sim import evaluation, presets, simulate
+
+    run = simulate(presets.preset("rtk", seed=7004, duration_s=300.0))
+    cfg = config.from_dict(
+        {
+            "datum": run.datum_section(),
+            "robot": {"gps_offset_m": run.scenario.robot.gps_offset_m},
+            "gps": dict((k, v) for s, k, v in run.scenario.operator if s == "gps"),
+            "heading_watch": {"one_sided_z": 1.5},
+        }
+    )
+    fr = evaluation.run_filter(run.frames, cfg)
+    counters = fr.status["counters"]
+    assert counters["heading_resets:wrong"] >= 1  # the distrust happened
+    assert counters["odometry_turn_retrusted"] >= 1
+    t_from = evaluation.scoring_start(run)
+    err = evaluation.pose_errors("fused", run, fr.poses, t_from)
+    assert err.heading_rmse_deg < 1.2
+    assert err.rmse < 0.03
+    nees = evaluation.consistency(run, fr, t_from).nees_heading
+    assert nees is not None and nees > 0.2

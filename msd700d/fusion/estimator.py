@@ -60,6 +60,7 @@ from .motion import heading_to_yaw, yaw_to_heading
 from .odometry_check import StandstillTurn
 from .position_trust import PositionTrustMixin
 from .receiver_model import ReceiverModel
+from .rtk_heading import RtkRetrust
 from .scale_regressor import ScaleRegressor, sharpened
 from .track_fit import FitParams, TrackFit
 from .wheel_health import FixVelocity, Pivot, WheelHealth
@@ -219,6 +220,7 @@ class Estimator(
         self.heading_events_total = 0
         self.implied_asymmetry = None
         self.odometry_turn_distrusted = False
+        self.rtk_retrust = RtkRetrust(hw.rtk_retrust_s)
         self._course_opened = False
         rm = cfg.receiver_model
         self.receiver = ReceiverModel(

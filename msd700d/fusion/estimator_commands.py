@@ -89,6 +89,7 @@ class CommandsMixin(EstimatorState):
         self.initialised = False
         self.calibrated = False
         self.odometry_turn_distrusted = False
+        self.rtk_retrust.clear()
         self.ekf.noise = self._noise_now()
         self.auto.stop()
         self._new_calibration()

@@ -30,6 +30,7 @@ from .heading_watch import HeadingWatch
 from .history import Event, History
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
+from .rtk_heading import RtkRetrust
 from .scale_regressor import ScaleRegressor
 from .track_fit import TrackFit
 from .wheel_health import FixVelocity, Pivot, WheelHealth
@@ -92,6 +93,7 @@ class EstimatorState:
     heading_events_total: int
     implied_asymmetry: tuple[float, float | None] | None
     odometry_turn_distrusted: bool
+    rtk_retrust: RtkRetrust
     _course_opened: bool  # the asymmetry was widened at the first course
     receiver: ReceiverModel
     fix_nis: NisMonitor
@@ -118,6 +120,7 @@ class EstimatorState:
     _watch: Callable[[str, bool, float], str | None]
     _reset_heading: Callable[[float, str, str, float, float], None]
     _watch_lateral: Callable[[float], None]
+    _retrust_on_rtk: Callable[[float, int, bool], None]
     _heading_event: Callable[[str], None]
     _watch_fix: Callable[
         [float, float, float, float, float, float, tuple[tuple[float, float], tuple[float, float]]],

@@ -143,6 +143,7 @@ class FixesMixin(EstimatorState):
         if regime != self._regime_q:
             self._regime_q = regime
             ekf.noise = self._noise_now()  # RTK fixes have a noise set of their own
+        self._retrust_on_rtk(m.t, regime, bool(accepted))
         if accepted:
             self.stats["fixes_used"] += 1
             if self._heading_lost and ekf.cov3()[8] < FOUND_YAW_VAR:

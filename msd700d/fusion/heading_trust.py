@@ -47,6 +47,7 @@ class HeadingTrustMixin(EstimatorState):
         self.ekf.set_yaw(yaw, var)
         self.history.clear()
         self.watch.reset_done(t, source, reason)
+        self.rtk_retrust.clear()
         self.stats["heading_resets"] += 1
         self.stats[f"heading_resets:{source}"] += 1
         self._heading_event(
@@ -69,6 +70,22 @@ class HeadingTrustMixin(EstimatorState):
             self._heading_event(f"t={t:.1f} odometry turns distrusted: {why}")
             self.stats["odometry_turn_distrusted"] += 1
         self.odometry_turn_distrusted = True
+        self.rtk_retrust.clear()
+        self.ekf.noise = self._noise_now()
+
+    def _retrust_on_rtk(self, t: float, regime: int, accepted: bool) -> None:
+        """Trust the odometry's turns again after a clean stretch of RTK fixed fixes
+        (``fusion.rtk_heading.RtkRetrust``)."""
+        if not self.rtk_retrust.on_fix(t, regime, accepted, self.odometry_turn_distrusted):
+            return
+        if not self.wheels.ok:
+            return
+        self.odometry_turn_distrusted = False
+        self.stats["odometry_turn_retrusted"] += 1
+        self._heading_event(
+            f"t={t:.1f} odometry turns trusted again: "
+            f"{self.rtk_retrust.retrust_s:.0f} s of RTK fixed fixes"
+        )
         self.ekf.noise = self._noise_now()
 
     def _watch_lateral(self, t: float) -> None:

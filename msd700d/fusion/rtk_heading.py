@@ -22,7 +22,14 @@ from __future__ import annotations
 from .augmented import IK, N
 from .history import Event
 
-__all__ = ["K_LEARNT_SIGMA", "STANDING_MPS", "fix_corrects_heading", "scales_learnt", "standing"]
+__all__ = [
+    "K_LEARNT_SIGMA",
+    "STANDING_MPS",
+    "RtkRetrust",
+    "fix_corrects_heading",
+    "scales_learnt",
+    "standing",
+]
 
 # Both wheels slower than this: standing (encoders at rest count no pulses).
 STANDING_MPS = 1e-3
@@ -61,3 +68,48 @@ def fix_corrects_heading(
     if regime == 4 and yaw_var < max_var and learnt:
         return True
     return default
+
+
+class RtkRetrust:
+    """When distrusted odometry turns are trusted again on RTK fixed fixes.
+
+    A reset of a known heading (its course rejected or one-sided) distrusts the
+    odometry's turns for the run: the before-calibration noise set (0.1 m/s + 20 % a
+    wheel) stays in use. With a consumer receiver that is the safe side; with RTK it
+    loses the heading it was meant to protect. Its heading sigma stays at 10-30 deg,
+    above ``heading_aiding.rtk_fix_heading_max_sigma_deg``, so the centimetre fixes
+    stop steering the heading and teaching the scales, and the next float spell
+    dead-reckons on wheels believed to 20 %: on the simulated F9P a distrusting reset
+    at the first minute left the heading 2-12 deg RMSE over the run and the track
+    decimetres off, its heading NEES 0.01. RTK fixed fixes, five a second, check the
+    heading far better than the distrust can; after ``retrust_s`` of them, each one
+    accepted and no heading reset, the odometry is trusted again (a wheel that really
+    turns wrong soon trips the watch again, and the distrust returns).
+
+    Pure: time arrives with each call.
+    """
+
+    __slots__ = ("_since", "retrust_s")
+
+    def __init__(self, retrust_s: float) -> None:
+        self.retrust_s = retrust_s
+        self._since: float | None = None
+
+    def clear(self) -> None:
+        """Start the stretch afresh (a heading reset, a distrust)."""
+        self._since = None
+
+    def on_fix(self, t: float, regime: int, accepted: bool, distrusted: bool) -> bool:
+        """A fix of ``regime`` at ``t`` (s), ``accepted`` or refused, while the
+        odometry's turns are ``distrusted`` or not; True when they are to be trusted
+        again now."""
+        if not distrusted or self.retrust_s <= 0.0 or regime != 4 or not accepted:
+            self._since = None
+            return False
+        if self._since is None:
+            self._since = t
+            return False
+        if t - self._since < self.retrust_s:
+            return False
+        self._since = None
+        return True
