@@ -607,7 +607,7 @@ class HeadingWatchConfig:
         _positive,
     )
     rtk_retrust_s: float = _key(
-        20.0,
+        5.0,
         "Distrusted odometry turns are trusted again after this long of RTK fixed fixes "
         "(GGA quality 4), every one accepted, with no heading reset: five centimetre fixes "
         "a second watch the heading to a fraction of a degree and teach the yaw-rate scale "

@@ -266,7 +266,7 @@ def test_a_distrusting_heading_reset_does_not_lose_an_rtk_heading_for_the_run():
     the limit for the fixes to steer it, and a float spell then dead-reckoned on it
     (rtk seed 7004, the watch made to fire on white course noise as an honest sigma
     did, docs/rtk.md: heading 2.37° RMSE, NEES 0.01, 0.058 m). RTK fixed fixes trust
-    the odometry again after a clean stretch: 0.73°, 0.019 m."""
+    the odometry again after a clean stretch (5 s): 0.47°, 0.019 m."""
     from msd700d import config
     from msd700d.sim import evaluation, presets, simulate
 
