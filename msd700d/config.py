@@ -454,6 +454,17 @@ class HeadingAidingConfig:
         "m/s",
         _positive,
     )
+    rtk_float_course_sigma_mps: float = _key(
+        0.03,
+        "The velocity sigma (per axis) the course of an RTK float epoch (GGA quality 5) "
+        "is believed to (rtk_speed_sigma_mps for fixed ones and for the speed): in a "
+        "float spell the course alone holds the heading (the fixes wander by decimetres), "
+        "and the Doppler velocity does not float with the position. With [noise.rtk] in "
+        "the spells too: heading 0.537 -> 0.521 deg on the rtk preset (seeds 8000-8111), "
+        "either alone worse (docs/accuracy.md).",
+        "m/s",
+        _positive,
+    )
     rtk_fix_heading_max_sigma_deg: float = _key(
         10.0,
         "RTK fixed fixes (GGA quality 4) correct the heading, through its correlation "

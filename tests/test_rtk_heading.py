@@ -132,3 +132,19 @@ def test_the_course_of_a_steady_rtk_turn_is_used():
     err = math.remainder(rtk.ekf.yaw - 0.25 * 40.0, 2 * math.pi)
     assert abs(math.degrees(err)) < 0.5
     assert rtk.ekf.noise is rtk._noise_rtk and consumer.ekf.noise is consumer._noise_after
+
+
+@pytest.mark.parametrize(("quality", "sigma_mps"), [(4, 0.05), (5, 0.03)])
+def test_a_float_spells_course_has_its_own_sigma_and_the_rtk_noise_set(quality, sigma_mps):
+    """In a float spell the course alone holds the heading (the fixes wander by
+    decimetres): it is believed to ``rtk_float_course_sigma_mps`` (0.03 m/s) rather than
+    ``rtk_speed_sigma_mps`` (0.05), and the dead reckoning keeps the RTK noise set; on
+    the rtk preset either alone made things worse, both together took the heading
+    0.537° → 0.521° (seeds 8000-8111, docs/accuracy.md)."""
+    est = _drive(10.0, 0.0, quality=quality, seconds=10)
+    assert est.ekf.noise is est._noise_rtk
+    courses = [e for e in est.history.events_after(-1.0) if e.kind == "crs"]
+    assert courses
+    expected = math.atan2(sigma_mps, 0.7) ** 2
+    for e in courses:
+        assert e.data[1] == pytest.approx(expected, rel=0.05)

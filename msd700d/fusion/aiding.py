@@ -50,6 +50,8 @@ class AidingMixin(EstimatorState):
                 h.rtk_speed_sigma_mps,
                 h.rtk_max_yaw_rate_rad_s,
                 steady=True,
+                # In a float spell the course alone holds the heading (docs/accuracy.md).
+                course_sigma=h.rtk_float_course_sigma_mps if m.quality == 5 else None,
             )
         else:
             self._gps_motion(
@@ -64,6 +66,7 @@ class AidingMixin(EstimatorState):
         sigma: float,
         max_rate: float | None = None,
         steady: bool = False,
+        course_sigma: float | None = None,
     ) -> None:
         """Fuse the epoch's speed and course over ground when they mean something: the
         robot drives straight (|ω| ≤ ``max_yaw_rate_rad_s``) or turns at most
@@ -72,7 +75,8 @@ class AidingMixin(EstimatorState):
         of a degree, against which the lever arm's angle at a turn's change is a bias;
         a consumer course of 5-10° gained from the turns' changes too, random seeds
         8004 and 8015 4.3 / 4.6° against 6.0 / 5.3° without them).
-        ``sigma``: the velocity's, per axis (m/s)."""
+        ``sigma``: the velocity's, per axis (m/s); ``course_sigma``: the course's, if
+        not ``sigma``."""
         h = self.cfg.heading_aiding
         onset = h.max_yaw_rate_rad_s
         if max_rate is None:
@@ -102,7 +106,8 @@ class AidingMixin(EstimatorState):
         if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0 and self.wheels.ok:
             self._speed(speed, v, w, sigma)
         if course_deg is not None and math.isfinite(course_deg):
-            self._course(t, t_meas, speed, course_deg, v, w, sigma)
+            cs = sigma if course_sigma is None else course_sigma
+            self._course(t, t_meas, speed, course_deg, v, w, cs)
 
     def _mean_yaw_rate(self, t_meas: float, w: float) -> float:
         """The odometry's yaw rate averaged over :data:`_LEVER_RATE_SPAN_S` up to

@@ -508,9 +508,11 @@ class Estimator(
             return self._noise_before
         if not self.calibrated:
             return self._noise_before
-        # RTK fixed only: in a float spell the dead reckoning on the RTK set held the
-        # track to its own drift (float spells + 10 s: 25 -> 45 mm on seed 8105).
-        return self._noise_rtk if self._regime_q == 4 else self._noise_after
+        # RTK fixed and float: in a float spell the RTK set alone held the track to its
+        # own drift (float spells + 10 s: 25 -> 45 mm on seed 8105), but with the float
+        # course believed nearer the receiver's (heading_aiding.rtk_float_course_sigma_mps)
+        # both the heading and the track gained (docs/accuracy.md).
+        return self._noise_rtk if self._regime_q in (4, 5) else self._noise_after
 
     # -- the first fix ------------------------------------------------------------------
 
