@@ -60,6 +60,10 @@ def test_every_key_has_a_doc():
             {"heading_watch": {"rtk_retrust_s": -1.0}},
             "heading_watch.rtk_retrust_s = -1.0: expected a number >= 0",
         ),
+        (
+            {"heading_aiding": {"rtk_float_course_sigma_mps": 0.0}},
+            "heading_aiding.rtk_float_course_sigma_mps = 0.0: expected a number > 0",
+        ),
         ({"robot": {"wheel_base_m": "0.3"}}, 'robot.wheel_base_m = "0.3": expected a finite'),
         ({"output": {"udp": "127.0.0.1:9"}}, 'output.udp = "127.0.0.1:9": expected a list'),
         ({"output": {"udp": ["nohost"]}}, "bad item 'nohost'"),
