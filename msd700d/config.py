@@ -226,6 +226,17 @@ class FilterConfig:
         "",
         _positive,
     )
+    spin_turn_sigma_frac: float = _key(
+        0.2,
+        "1-sigma of a turn in place (a spin: the robot turns about a point between its "
+        "tracks) as a fraction of the turn, on top of the noise set's: a skid-steer's "
+        "tracks slide in a spin, and nothing observes the heading while it stands, so "
+        "the heading's sigma must say what the spin may have got wrong for the first "
+        "course after it to correct it at once rather than be gated out "
+        '(docs/accuracy.md, "Spins"). 0 = off.',
+        "",
+        _non_negative,
+    )
     learned_state_file: str = _key(
         "auto",
         "Where the daemon keeps what it learnt about the robot (the yaw-rate and speed "
@@ -436,6 +447,34 @@ class HeadingAidingConfig:
         "(docs/accuracy.md). Set it to max_yaw_rate_rad_s for straights only.",
         "rad/s",
         _positive,
+    )
+    spin_exit_course_ratio: float = _key(
+        1.5,
+        "A course outside min_speed_mps (by the odometry; the receiver's speed must "
+        "still reach it, the odometry's half of it) and the yaw-rate limits above, up to "
+        "spin_exit_max_yaw_rate_rad_s, is fused while the heading's sigma is at least "
+        "this many times the course's, its sigma widened by the turn (rate times "
+        "spin_exit_timing_s, and the yaw-rate scale's uncertainty over the turn since "
+        "the epoch and the lever arm's angle): a robot driving off from a spin whose "
+        "turn is not known yet is still turning and slow at the first epoch that sees "
+        "it move, and the next one comes a GPS period later (docs/accuracy.md, "
+        '"Spins"). 0 = never.',
+        "",
+        _non_negative,
+    )
+    spin_exit_max_yaw_rate_rad_s: float = _key(
+        1.5,
+        "Largest odometry yaw rate of a course fused by spin_exit_course_ratio.",
+        "rad/s",
+        _positive,
+    )
+    spin_exit_timing_s: float = _key(
+        0.1,
+        "1-sigma of when a course fused by spin_exit_course_ratio was measured (the "
+        "receiver's velocity filtering and the fix's stamp): its sigma grows by the "
+        "yaw rate times this.",
+        "s",
+        _non_negative,
     )
     speed_sigma_mps: float = _key(
         0.1,

@@ -60,14 +60,14 @@ def test_a_course_on_a_steady_arc_puts_a_spin_that_turned_wrong_right():
     """skid_2_0, seed 8022: spins before the skid is known turn the heading tens of
     degrees too far, and the robot drives off on arcs (0.2-0.3 rad/s). Courses on the
     straights only left the heading wrong along each arc; on steady turns too they set
-    it right within the arc."""
+    it right within the arc. (Without the spin exit's course, which takes the first
+    course after a spin on any turn: tests/test_fusion_spin.py.)"""
     run = simulate(presets.preset("skid_2_0", seed=8022, duration_s=300.0))
     t_from = evaluation.scoring_start(run)
     rmse = {}
     for rate in (0.15, 0.3):  # straights only (the old default), steady turns too
-        cfg = config.from_dict(
-            {"datum": run.datum_section(), "heading_aiding": {"turn_max_yaw_rate_rad_s": rate}}
-        )
+        aiding = {"turn_max_yaw_rate_rad_s": rate, "spin_exit_course_ratio": 0.0}
+        cfg = config.from_dict({"datum": run.datum_section(), "heading_aiding": aiding})
         res = replay_frames(run.frames, cfg, keep=True)
         rmse[rate] = evaluation.pose_errors("fused", run, res.poses, t_from).heading_rmse_deg
     assert rmse[0.15] > 12.0

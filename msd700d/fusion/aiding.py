@@ -16,9 +16,10 @@ from ..messages import GpsEpoch, Heading
 from ._generated import body_rates
 from .augmented import IASYM, IC, IK
 from .chord import Chord
-from .estimator_state import EstimatorState, gps_regime
+from .estimator_state import LOST_YAW_VAR, EstimatorState, gps_regime
 from .history import Event
 from .motion import heading_to_yaw, wrap_angle
+from .spin_turn import k_rel_var
 
 # How long the odometry's yaw rate is averaged for the antenna's sideways speed in the
 # course and speed over ground: ten 50 Hz samples, a 5 Hz receiver's period, short
@@ -90,15 +91,38 @@ class AidingMixin(EstimatorState):
             self.stats["course_late"] += 1
             return
         v, w = odo.data[0], odo.data[1]
+        spin_exit = False
         if abs(v) < h.min_speed_mps or abs(w) > max_rate:
-            return
+            # Slow or turning: only as the first course after a spin (spin_exit_var).
+            spin_exit = (
+                h.spin_exit_course_ratio > 0.0
+                and abs(w) <= h.spin_exit_max_yaw_rate_rad_s
+                and not steady
+                and (
+                    (self.spin.pending and abs(v) >= 0.5 * h.min_speed_mps)
+                    or self._fallback_heading_lost()
+                )
+            )
+            if not spin_exit:
+                return
+            if abs(v) < 0.5 * h.min_speed_mps:
+                # The fallback's speed is the fixes' velocity along the lost heading:
+                # the receiver's own says how fast the robot goes (forward: a robot
+                # reversing is turned round by the fallback's own test).
+                v = speed
         if self.cfg.robot.gps_offset_m:
             since = self._mean_yaw_rate_since(t_meas)
             w = self._mean_yaw_rate(t_meas, w)
             # A turn starting at the epoch (or, on a steady turn, changing): its lever-arm
             # angle is not known yet.
-            if abs(since) > max_rate or (steady and max_rate > onset and abs(since - w) > onset):
+            if not spin_exit and (
+                abs(since) > max_rate or (steady and max_rate > onset and abs(since - w) > onset)
+            ):
                 return
+        if spin_exit:
+            if course_deg is not None and math.isfinite(course_deg):
+                self._course(t, t_meas, speed, course_deg, v, w, sigma, spin_exit=True)
+            return
         if h.speed_enabled and self.cfg.filter.speed_scale_sigma > 0 and self.wheels.ok:
             self._speed(speed, v, w, sigma)
         if course_deg is not None and math.isfinite(course_deg):
@@ -156,8 +180,10 @@ class AidingMixin(EstimatorState):
         v: float,
         w: float,
         speed_sigma: float,
+        spin_exit: bool = False,
     ) -> None:
-        """Fuse the epoch's course over ground as a heading measurement."""
+        """Fuse the epoch's course over ground as a heading measurement (``spin_exit``:
+        one outside the speed and turn limits, see :meth:`_spin_exit_var`)."""
         h = self.cfg.heading_aiding
         sigma = max(math.atan2(speed_sigma, speed), math.radians(h.sigma_floor_deg))
         # The course is ~one GPS period old when its epoch closes. Rather than rewinding a
@@ -171,14 +197,29 @@ class AidingMixin(EstimatorState):
             if e.kind == "odo":
                 turn += e.turn  # k·(ω − asym·v/L2)·dt by the state before the step
         z = wrap_angle(heading_to_yaw(course_deg) + turn)
+        var = sigma * sigma
+        if spin_exit:
+            widened = self._spin_exit_var(var, v, w, turn)
+            if widened is None:
+                return
+            var = widened
         if w != 0.0 and self.cfg.robot.gps_offset_m:
             z, w = self._course_at_axle(z, v, w)
         t_now = self._last_odo_t if self._last_odo_t is not None else t
-        ok = self._fuse_at(t_now, "crs", (z, sigma * sigma, v, w, h.gate_nis), "course")
+        if spin_exit:
+            # The heading itself (a reversing robot's course is its heading's opposite),
+            # fused with the position kept: see update_yaw_consider.
+            yaw = wrap_angle(z + math.pi) if v < 0.0 else z
+            ok = self._fuse_at(t_now, "yawc", (yaw, var, h.gate_nis), "course")
+            if ok:
+                self.stats["course_spin_exit"] += 1
+        else:
+            ok = self._fuse_at(t_now, "crs", (z, var, v, w, h.gate_nis), "course")
         if ok is None:
             return
         if ok:
             self._last_course_t = t
+            self.spin.pending = False  # the heading is observed again
         reason = self._watch("course", ok, t_meas)
         if reason is not None:
             hp, _row = self.ekf.course_prediction(v, w)
@@ -186,6 +227,45 @@ class AidingMixin(EstimatorState):
             # been set wrong by hand, or a spin with an unlearnt yaw-rate scale).
             yaw = self.ekf.yaw + wrap_angle(z - hp)
             self._reset_heading(t_now, "course", reason, yaw, sigma * sigma)
+
+    def _fallback_heading_lost(self) -> bool:
+        """A side of the odometry is implausible and the heading is lost: the fallback
+        then moves the robot at the fixes' velocity along that heading, so the
+        odometry's speed at a course is near zero however fast the robot goes, and the
+        courses that would find the heading were refused as too slow (broken_encoder,
+        seed 5002: 110° for 2 s more after driving off at 0.4 m/s)."""
+        return not self.wheels.ok and self.ekf.cov3()[8] > LOST_YAW_VAR
+
+    def _spin_exit_var(self, var: float, v: float, w: float, turn: float) -> float | None:
+        """The variance of a course outside the speed and turn limits, or None if the
+        heading is known well enough without it (its sigma below
+        ``spin_exit_course_ratio`` times the course's).
+
+        After a spin whose turn is not known (the skid not learnt yet, a slide) the robot
+        drives off still turning, slower by the odometry than min_speed_mps at the first
+        epoch that sees it move; the next epoch is a GPS period later and is itself
+        processed a period after it (the epoch closes with the next one), so waiting
+        holds a heading 50-100° off for two seconds more (skid_2_0, seeds 7000 and
+        7009). Such a course is worth having while the heading is that uncertain, with
+        what the turn adds to its error: the rate times the epoch's timing, the yaw-rate
+        scale's relative sigma times the turn it is carried forward by, and times the
+        lever arm's angle taken out at that scale."""
+        h = self.cfg.heading_aiding
+        ekf = self.ekf
+        k = ekf.s[IK]
+        wt = k * w * h.spin_exit_timing_s
+        rel = k_rel_var(ekf)
+        var += wt * wt + rel * turn * turn
+        l1 = self.cfg.robot.gps_offset_m
+        if l1:
+            s = ekf.s
+            vb, wb = body_rates(s[IK], s[IC], s[IASYM], v, w, self._l2)
+            lever = math.atan2(wb * l1, vb) - math.atan2(0.0, vb)
+            var += rel * lever * lever
+        ratio = h.spin_exit_course_ratio
+        if ekf.cov3()[8] < ratio * ratio * var:
+            return None
+        return var
 
     def _course_at_axle(self, z: float, v: float, w: float) -> tuple[float, float]:
         """(the course less the lever arm's sideways angle, 0): the course as the axle's.

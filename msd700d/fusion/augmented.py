@@ -524,6 +524,33 @@ class _Filter:
         self.P = 0.5 * (P + P.T)
         return True
 
+    def update_yaw_consider(self, yaw: float, r_var: float, gate: float) -> bool:
+        """Fuse a direct heading measurement (rad, variance r_var) with the position and
+        the wander kept where they are (a Schmidt "consider" update, Joseph form): for a
+        correction of tens of degrees, where the linearised correlation between heading
+        and position would move the position by a straight-line guess of the drive
+        under the wrong heading (skid_2_0, seed 7000: 0.8 m). The heading, the scales
+        and the asymmetry take their share; refused beyond ``gate``."""
+        P = self.P
+        s = np.asarray(self.s, dtype=float)
+        y = wrap_angle(yaw - s[IYAW])
+        var = float(P[IYAW, IYAW]) + r_var
+        if not (var > 0.0 and y * y <= gate * var):
+            return False
+        k = P[:, IYAW] / var
+        k[[IX, IY, IBX, IBY]] = 0.0
+        s = s + k * y
+        s[IK] = min(max(s[IK], self.k_range[0]), self.k_range[1])
+        s[IC] = min(max(s[IC], self.c_range[0]), self.c_range[1])
+        s[IASYM] = min(max(s[IASYM], self.asym_range[0]), self.asym_range[1])
+        s[IYAW] = wrap_angle(s[IYAW])
+        ikh = np.eye(N)
+        ikh[:, IYAW] -= k
+        self.s = s.tolist()
+        P = ikh @ P @ ikh.T + r_var * np.outer(k, k)
+        self.P = 0.5 * (P + P.T)
+        return True
+
     def restart_wander(self, bias_var: float) -> None:
         """The receiver's error changed kind (RTK float ↔ fixed): its new wander owes
         nothing to the old one. The wander restarts from zero with its own variance and
@@ -537,6 +564,13 @@ class _Filter:
             P[i, :] = 0.0
             P[:, i] = 0.0
         P[IBX, IBX] = P[IBY, IBY] = bias_var
+        self.P = P
+
+    def add_yaw_variance(self, q: float) -> None:
+        """Widen the heading by ``q`` (rad²), its correlations kept: process noise the
+        odometry's own model does not have (a spin's slide, ``fusion.spin_turn``)."""
+        P = self.P
+        P[IYAW, IYAW] += q
         self.P = P
 
     def set_yaw(self, yaw: float, var_yaw: float) -> None:

@@ -61,6 +61,7 @@ from .odometry_check import StandstillTurn
 from .position_trust import PositionTrustMixin
 from .receiver_model import ReceiverModel
 from .scale_regressor import ScaleRegressor, sharpened
+from .spin_turn import SpinTurn, k_rel_var
 from .track_fit import FitParams, TrackFit
 from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import GsfParams, MotionYaw
@@ -245,6 +246,10 @@ class Estimator(
         self.pivot = Pivot(wh.min_speed_mps)
         self._held_turn = 0.0
         self.scale_regressor = ScaleRegressor()
+        self.spin = SpinTurn(cfg.filter.spin_turn_sigma_frac, r.wheel_base_m)
+        self._spin_watched = bool(
+            cfg.filter.spin_turn_sigma_frac or cfg.heading_aiding.spin_exit_course_ratio
+        )
         self._wheels_were_ok = True
         self._heading_lost = False
         self._noise_fallback = AugmentedNoise(
@@ -318,6 +323,11 @@ class Estimator(
         if kind == "wdr":
             ekf.restart_wander(d)
             return True
+        if kind == "yawc":
+            return ekf.update_yaw_consider(d[0], d[1], d[2])
+        if kind == "yvar":
+            ekf.add_yaw_variance(d)
+            return None
         return None  # pragma: no cover
 
     # -- odometry -------------------------------------------------------------------------
@@ -408,6 +418,17 @@ class Estimator(
                     self.track_fit.on_odometry(t, v, w, dt)
             step.turn = ekf.predict_averaged(v, w, dt, vl, vr, w_avg, w_var)
             self.stats["odometry_integrated"] += 1
+            if self._spin_watched:
+                q = self.spin.on_step(v, w, step.turn, self._k_rel_var)
+                # A spin's slide: the heading widened, as an event a rewind repeats. Only
+                # with a course to correct it (GGA only, the fixes would take the widened
+                # heading's correction from the wander: random, seed 5010, 11.3 -> 14.9°),
+                # and not on RTK fixes (fixed or float), which see the heading themselves
+                # while it is narrow (rtk +3.9 % on 7000-7005 widened).
+                if q and self._regime_q not in (4, 5) and self._course_recent(t):
+                    self.history.append(ekf, t, "yvar", q)
+                    ekf.add_yaw_variance(q)
+                    self.stats["spin_widened_steps"] += 1
             if self.standstill.on_wheels(vl, vr, dt, l2):
                 self._standstill_turn(t)
             if self.cal.state is not _CAL_IDLE:
@@ -416,6 +437,9 @@ class Estimator(
         if self.auto.active:
             self.auto.on_odometry(t, v_left, v_right)
         return self._pose(t)
+
+    def _k_rel_var(self) -> float:
+        return k_rel_var(self.ekf)
 
     def _wheels_switch(self, ok: bool) -> None:
         """A side became implausible, or plausible again: switch the noise set."""

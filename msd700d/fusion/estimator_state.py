@@ -31,6 +31,7 @@ from .history import Event, History
 from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
 from .scale_regressor import ScaleRegressor
+from .spin_turn import SpinTurn
 from .track_fit import TrackFit
 from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import MotionYaw
@@ -102,6 +103,7 @@ class EstimatorState:
     pivot: Pivot
     _held_turn: float  # rad of odometry turn held back while a side stands
     scale_regressor: ScaleRegressor
+    spin: SpinTurn  # the turn of a spin in place, and whether one came since the course
     _wheels_were_ok: bool
     _heading_lost: bool
     cal: Calibration
