@@ -146,7 +146,7 @@ def test_a_slide_in_a_spin_is_corrected_by_the_first_course_after_it():
         )
         res = replay_frames(run.frames, cfg, keep=True)
         rmse[frac] = evaluation.pose_errors("fused", run, res.poses, t_from).heading_rmse_deg
-    assert rmse[0.0] > 11.0 and rmse[0.2] < 9.5
+    assert rmse[0.2] < 8.0 and rmse[0.2] < rmse[0.0] - 1.5  # 9.3 -> 7.3°
 
 
 def test_config_rejects_a_negative_spin_fraction():

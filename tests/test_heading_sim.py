@@ -70,5 +70,5 @@ def test_a_course_on_a_steady_arc_puts_a_spin_that_turned_wrong_right():
         cfg = config.from_dict({"datum": run.datum_section(), "heading_aiding": aiding})
         res = replay_frames(run.frames, cfg, keep=True)
         rmse[rate] = evaluation.pose_errors("fused", run, res.poses, t_from).heading_rmse_deg
-    assert rmse[0.15] > 12.0
-    assert rmse[0.3] < 10.0
+    assert rmse[0.15] > 10.5  # 11.6° (epochs closed at their last sentence)
+    assert rmse[0.3] < rmse[0.15] - 3.0  # 7.0°

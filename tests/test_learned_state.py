@@ -118,8 +118,9 @@ def test_a_restart_from_the_learnt_skid_keeps_the_first_spin_right():
     cold, _ = _run(run)
     warm, est = _run(run, learned)
     assert est.stats["started_from_learned"] == 1
-    assert cold.heading_rmse_deg > 5.0
-    assert warm.heading_rmse_deg < 3.0
+    # Cold 4.5° since the first course after a spin is taken at once (7° before).
+    assert cold.heading_rmse_deg > 4.0
+    assert warm.heading_rmse_deg < 3.0 and warm.heading_rmse_deg < cold.heading_rmse_deg - 2.0
 
 
 def test_nothing_is_learnt_before_the_scale_is_known():

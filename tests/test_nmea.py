@@ -341,6 +341,58 @@ def test_fix_is_emitted_at_the_first_position_and_only_once() -> None:
     assert dec.flush(2.0) == []
 
 
+def _at(body: str, tod: str) -> bytes:
+    return ck(body.replace("123519.00", tod))
+
+
+def test_an_epoch_holding_the_last_cycles_sentences_closes_at_once() -> None:
+    """Once an epoch closed by the next one's time has shown the receiver's cycle (here
+    GGA + RMC), the next epoch is closed by its last sentence, not a period later by the
+    next epoch's first: its course reaches the estimator a receiver period sooner."""
+    dec = NmeaDecoder()
+    assert [type(m) for m in dec.decode(0.0, _at(GGA, "123519.00"))] == [GpsFix]
+    assert dec.decode(0.1, _at(RMC, "123519.00")) == []  # no cycle known yet
+    assert [type(m) for m in dec.decode(1.0, _at(GGA, "123520.00"))] == [GpsEpoch, GpsFix]
+    (ep,) = dec.decode(1.1, _at(RMC, "123520.00"))  # the cycle is complete: closed now
+    assert isinstance(ep, GpsEpoch) and ep.utc == 45320.0 and ep.t == 1.0
+    assert ep.sentences == ("GGA", "RMC") and ep.course_deg == 84.4
+    assert [type(m) for m in dec.decode(2.0, _at(GGA, "123521.00"))] == [GpsFix]
+    (last,) = dec.flush(3.0)  # the open epoch of 12:35:21, GGA only so far
+    assert isinstance(last, GpsEpoch) and last.sentences == ("GGA",)
+    assert dec.tally == {"used": 5}
+
+
+def test_a_sentence_for_an_epoch_closed_early_is_kept_without_a_second_fix() -> None:
+    """A receiver whose cycle grew (a GST every few epochs): the GST of an epoch already
+    closed by its GGA + RMC gets an epoch of its own with that time, no second GpsFix,
+    and early closing waits until an epoch closed by the next one's time shows the
+    cycle again."""
+    gst = "GPGST,123519.00,1.2,0.9,0.8,45.0,0.9,0.8,1.6"
+
+    def cycle(tod: str, *bodies: str) -> list[bytes]:
+        return [_at(b, tod) for b in bodies]
+
+    lines = [
+        *cycle("123519.00", GGA, RMC),
+        *cycle("123520.00", GGA, RMC, gst),
+        *cycle("123521.00", GGA, RMC, gst),
+        *cycle("123522.00", GGA, RMC, gst),
+    ]
+    out = run(lines, flush=True)
+    assert len(fixes(out)) == 4  # one an epoch, the late GST adds none
+    eps = epochs(out)
+    assert [e.utc for e in eps] == [45319.0, 45320.0, 45320.0, 45321.0, 45322.0]
+    assert eps[2].sentences == ("GST",) and eps[2].sigma_lat == 0.9
+    # 12:35:21 waited for the next epoch's time (cycle unknown again) and taught the
+    # cycle GGA + RMC + GST; 12:35:22 closed at its GST (before the flush).
+    assert eps[3].sentences == ("GGA", "RMC", "GST")
+    assert eps[4].sentences == ("GGA", "RMC", "GST")
+    dec = NmeaDecoder()
+    both = [*cycle("123519.00", GGA, RMC, gst), *cycle("123520.00", GGA, RMC, gst)]
+    msgs = [dec.decode(float(i), line) for i, line in enumerate(both)]
+    assert [type(m) for m in msgs[-1]] == [GpsEpoch]  # closed by its own GST
+
+
 def test_last_position_of_an_epoch_wins_in_the_epoch() -> None:
     # ac12: GGA with 5 decimals, then RMC of the same time with 4 (gpsd reports the RMC).
     out = run(

@@ -131,7 +131,9 @@ def test_a_log_missing_a_sensor_is_refused_in_one_line(
 
 
 def test_a_short_log_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    run = simulate(presets.nominal(seed=3, duration_s=40.0))
+    # 25 s: the courses (fused as soon as their epoch is complete) calibrate the heading
+    # by its sigma ~19 s in, and 40 s left enough fixes after it to tune on.
+    run = simulate(presets.nominal(seed=3, duration_s=25.0))
     log = tmp_path / "short.log"
     write_log(run, log)
     rc, _ = _tune(tmp_path, log)

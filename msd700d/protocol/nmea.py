@@ -179,6 +179,7 @@ class _Epoch:
 
     fix_sent = False
     own_date = False
+    late = False  # sentences of an epoch already closed early (see NmeaDecoder._cycle)
     lat: float | None = None
     lon: float | None = None
     alt: float | None = None
@@ -286,6 +287,15 @@ class NmeaDecoder:
         self.require_checksum = require_checksum
         self.tally = Tally()
         self._ep: _Epoch | None = None
+        # The sentence types of the last epoch closed by the next one's time (sorted):
+        # an epoch holding them all is closed at once, not a receiver period later when
+        # the next epoch's first sentence arrives. Its course is then fused that much
+        # sooner: after a spin whose turn is not known, the heading stays 50-100° off
+        # until it is (docs/accuracy.md, "Spins"). None until learnt, and after a
+        # sentence came for an epoch closed early (the receiver's cycle grew).
+        self._cycle: list[str] | None = None
+        self._early_key: int | None = None  # the time key of the epoch closed early
+        self._early_utc: float | None = None  # and its time of day
         self._date: tuple[int, int, int] | None = None  # last known date
         self._date_utc: float | None = None  # time of day of the epoch that date is for
         self._last_ddmmyy = b""
@@ -312,6 +322,18 @@ class NmeaDecoder:
         """Decode one line (no terminator) received at ``t``; never raises on input."""
         out: list[Message] = []
         self.tally[self._line(t, line, out)] += 1
+        ep = self._ep
+        cycle = self._cycle
+        if (
+            ep is not None
+            and cycle is not None
+            and len(ep.sentences) == len(cycle)
+            and ep.key is not None
+            and sorted(ep.sentences) == cycle
+        ):
+            self._early_key = ep.key
+            self._early_utc = ep.utc
+            self._close(out)
         return out
 
     def flush(self, t: float) -> list[Message]:
@@ -398,6 +420,9 @@ class NmeaDecoder:
         ep = self._ep
         if tod is None:
             if ep is None:
+                if self._early_key is not None:
+                    # After an epoch closed early, before the next one's time: its own.
+                    return self._late_epoch(t)
                 ep = self._ep = _Epoch(t, None, None, self._date)
             return ep
         key = round(tod * 1000.0)
@@ -410,8 +435,24 @@ class NmeaDecoder:
                 if not ep.own_date:
                     ep.date = self._carry_date(tod)
                 return ep
+            if not ep.late:
+                self._cycle = sorted(ep.sentences)
             self._close(out)
+        elif key == self._early_key:
+            return self._late_epoch(t)
+        self._early_key = None
         ep = self._ep = _Epoch(t, tod, key, self._carry_date(tod))
+        return ep
+
+    def _late_epoch(self, t: float) -> _Epoch:
+        """A sentence of the epoch closed early: the receiver sends more than the cycle
+        learnt. It goes into an epoch of its own with that time, whose position is not
+        sent as a second GpsFix; early closing stops until an epoch closed by the next
+        one's time has shown the cycle again."""
+        self._cycle = None
+        ep = self._ep = _Epoch(t, self._early_utc, self._early_key, self._date)
+        ep.fix_sent = True
+        ep.late = True
         return ep
 
     def _carry_date(self, tod: float) -> tuple[int, int, int] | None:
