@@ -243,9 +243,8 @@ class AidingMixin(EstimatorState):
 
         After a spin whose turn is not known (the skid not learnt yet, a slide) the robot
         drives off still turning, slower by the odometry than min_speed_mps at the first
-        epoch that sees it move; the next epoch is a GPS period later and is itself
-        processed a period after it (the epoch closes with the next one), so waiting
-        holds a heading 50-100° off for two seconds more (skid_2_0, seeds 7000 and
+        epoch that sees it move; the next epoch is a GPS period later, so waiting
+        holds a heading 50-100° off for a second more (skid_2_0, seeds 7000 and
         7009). Such a course is worth having while the heading is that uncertain, with
         what the turn adds to its error: the rate times the epoch's timing, the yaw-rate
         scale's relative sigma times the turn it is carried forward by, and times the

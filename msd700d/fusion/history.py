@@ -1,7 +1,8 @@
 """A short history of filter inputs, so a late measurement is fused at its own time.
 
 A fix arrives ``gps.delay_s`` after its epoch, and its course only when the epoch closes
-(a GPS period later). Fusing either "now" puts it where the robot was, not where it is:
+(with its last sentence once the decoder knows the receiver's cycle, else a GPS period
+later). Fusing either "now" puts it where the robot was, not where it is:
 at 1 m/s a 0.35 s delay is a 0.35 m bias along the track, and in a turn a heading error.
 So every odometry step and measurement is kept for ``history_s`` seconds as an event
 with the filter state before it; a late measurement restores the state at its time, is

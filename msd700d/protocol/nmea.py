@@ -30,12 +30,17 @@ If that candidate fails its checksum, earlier ``$`` positions are tried, so a co
 sentence followed by a torn one is not lost. One line yields at most one sentence.
 
 Epochs: sentences with the same UTC time of day (to the millisecond) form one epoch,
-and a sentence with another time closes it. Sentences without a time (GSA, VTG, or a
+and a sentence with another time closes it — or, once an epoch closed that way has
+shown the receiver's cycle (its sentence types), the epoch's own last sentence of that
+cycle closes it, a receiver period sooner (its course reaches the estimator when it is
+complete). A sentence that comes for an epoch already closed that way (the cycle grew:
+a GST every few epochs) gets an epoch of its own with that time, without a second
+:class:`GpsFix`, and the cycle is learnt again. Sentences without a time (GSA, VTG, or a
 timed type with an empty time field) join the current epoch. The
 first valid position of an epoch is emitted at once as a :class:`GpsFix` carrying what
 the epoch knows so far, so the estimator never waits for the epoch to close; later
-positions of the same epoch only refine the :class:`GpsEpoch` emitted when a sentence
-with another time arrives, or on :meth:`NmeaDecoder.flush`. Within an epoch the last
+positions of the same epoch only refine the :class:`GpsEpoch` emitted when the epoch
+closes, or on :meth:`NmeaDecoder.flush`. Within an epoch the last
 valid position wins, like gpsd's last report of a cycle.
 
 Dates come from RMC (``ddmmyy``; ``yy`` < 80 is 20yy, else 19yy: gpsd's century 2000
