@@ -645,6 +645,15 @@ class HeadingWatchConfig:
         "",
         _positive,
     )
+    lateral_enabled: bool = _key(
+        False,
+        "Watch the fixes' innovations across the track while a course is fused (below). "
+        "Off: until session 7 the test saw 2 of ~300 fixes a run (the epoch's course, "
+        "fused after each fix's epoch, overwrote the innovation it reads), so no result "
+        "in docs/accuracy.md had it; seeing every fix, it distrusted a healthy robot's "
+        "odometry on 9 of 12 slow_wander runs (a 2.5 m wander of 120 s leans the fixes "
+        "for longer than its window) and changed no other preset on 7000-7005.",
+    )
     lateral_window: int = _key(
         50,
         "Fixes (while driving, after calibration) whose innovation across the track is "

@@ -167,11 +167,14 @@ def test_the_estimator_fuses_track_fits_without_a_course_only():
     assert "track_fit_used" not in res_rmc.estimator["counters"]
 
 
-@pytest.mark.parametrize("course", [True, False])
-def test_without_a_course_the_fixes_lean_does_not_distrust_the_odometry(course, monkeypatch):
+@pytest.mark.parametrize(("course", "enabled"), [(True, True), (False, True), (True, False)])
+def test_without_a_course_the_fixes_lean_does_not_distrust_the_odometry(
+    course, enabled, monkeypatch
+):
     """The lean test counts 50 fixes as independent; the wander (τ ~30 s) makes them one
-    or two samples, so without a course it would fire on chance."""
-    est = Estimator(make_cfg())
+    or two samples, so without a course it would fire on chance; with one, only when
+    heading_watch.lateral_enabled (off by default: a 120 s wander fires it, docs/config)."""
+    est = Estimator(make_cfg(heading_watch={"lateral_enabled": enabled}))
     est.on_fix(make_fix(0.0))
     for i in range(1, 20):
         est.on_wheels(WheelSpeeds(0.02 * i, 0.7, 0.7, 0.02))
@@ -180,7 +183,7 @@ def test_without_a_course_the_fixes_lean_does_not_distrust_the_odometry(course, 
     est.ekf.update_position(0.3, 0.5, 1.0)  # an innovation across the track
     monkeypatch.setattr(HeadingWatch, "on_lateral", lambda self, y: True)  # always leaning
     est._watch_lateral(0.3)
-    assert est.odometry_turn_distrusted is course
+    assert est.odometry_turn_distrusted is (course and enabled)
 
 
 @pytest.mark.parametrize(("a", "opened"), [(0.03, True), (0.004, False)])

@@ -76,6 +76,8 @@ class HeadingTrustMixin(EstimatorState):
         on the after-calibration noise set (the fixes keep the before set's honest)."""
         if not self.calibrated or self.odometry_turn_distrusted:
             return
+        if not self.cfg.heading_watch.lateral_enabled:
+            return  # its samples are not independent under a slow wander: see the key
         if not self._course_recent(t):
             # Without a course the lean is mostly the receiver's wander: its time constant
             # (~30 s) spans the whole window, so the window holds one or two independent
