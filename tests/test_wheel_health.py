@@ -96,6 +96,23 @@ def test_a_spin_seen_late_makes_good_the_turn_it_missed():
     assert p.onset(1.62, 0.3, True) == 0.0
 
 
+def test_a_drive_that_becomes_a_spin_the_same_way_makes_good_only_the_spin():
+    """broken_encoder, seed 8003: the good wheel drives at 0.6 m/s, then spins the same
+    way at 0.3; the epoch that last saw the drive was half a second before the spin, and
+    the drive's travel since then was made good as a spin too (143° against 98°)."""
+    p = Pivot(min_speed_mps=0.1, ratio=0.3)
+    driving = (0.5, 0.6, 0.0)
+    for k in range(80):  # driving at 0.6 until 1 s, then the good wheel spins at 0.3
+        t = 0.02 * k
+        v = 0.6 if t < 0.99 else 0.3
+        p.on_good(t, v)
+        sog = driving if t >= 0.5 else None
+        assert p.onset(t, v, p.spinning(t, v, sog, 0.0)) == 0.0
+    p.on_good(1.6, 0.3)
+    standing = (1.5, 0.02, -0.01)
+    assert p.onset(1.6, 0.3, p.spinning(1.6, 0.3, standing, 0.0)) == pytest.approx(0.18)
+
+
 def _fix(t, x, y):
     return make_fix(t, x, y)
 

@@ -282,8 +282,11 @@ class Pivot:
         good wheel's travel (m, signed) since the spin began, which no turn was made for
         (the verdict comes at the first epoch inside the spin, up to a receiver period
         and its latency late: at 1 Hz most of a one-second spin); 0 otherwise. The spin
-        began where the good wheel's run of motion in this direction began, and not
-        before the latest epoch that saw the robot drive."""
+        began where the good wheel's run of motion in this direction at about this
+        speed began (a drive that becomes a spin the same way is not part of it:
+        broken_encoder, seed 8003, 15.3° -> 34.6° once the epochs closed at once put the
+        last drive epoch half a second before the spin), and not before the latest
+        epoch that saw the robot drive."""
         was, self._was = self._was, spinning
         if not spinning or was:
             return 0.0
@@ -292,6 +295,8 @@ class Pivot:
         for ts, v in reversed(self._samples):
             if ts <= self._drive_t or v * v_good <= 0.0 or abs(v) < self.min_speed_mps:
                 break
+            if abs(v - v_good) > 0.5 * abs(v_good) + self.min_speed_mps:
+                break  # another manoeuvre: a drive that became a spin the same way
             travel += v * (later - ts)
             later = ts
         return travel
