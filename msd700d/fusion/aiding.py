@@ -26,6 +26,10 @@ from .spin_turn import k_rel_var
 # against a turn's onset (0.1 s, 0.5 s and 1 s did worse on the rtk, latency and
 # random presets, docs/rtk.md).
 _LEVER_RATE_SPAN_S = 0.2
+# The largest lever-arm angle of a spin exit's course: beyond it the antenna's sideways
+# speed, still turning and slow, is most of the course (latency, seed 7002: 1.5 -> 2.0°
+# with them; the timing of a 5 Hz receiver 0.35 s late is not known to that).
+_SPIN_EXIT_MAX_LEVER_RAD = math.radians(10.0)
 # A track fit whose wheel asymmetry is this many of its sigmas from zero has seen one.
 _ASYM_SEEN_Z = 3.0
 
@@ -260,6 +264,8 @@ class AidingMixin(EstimatorState):
             s = ekf.s
             vb, wb = body_rates(s[IK], s[IC], s[IASYM], v, w, self._l2)
             lever = math.atan2(wb * l1, vb) - math.atan2(0.0, vb)
+            if abs(lever) > _SPIN_EXIT_MAX_LEVER_RAD:
+                return None
             var += rel * lever * lever
         ratio = h.spin_exit_course_ratio
         if ekf.cov3()[8] < ratio * ratio * var:
