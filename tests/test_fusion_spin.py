@@ -154,3 +154,23 @@ def test_config_rejects_a_negative_spin_fraction():
         config.from_dict({"filter": {"spin_turn_sigma_frac": -0.1}})
     with pytest.raises(config.ConfigError, match="spin_exit_max_yaw_rate_rad_s"):
         config.from_dict({"heading_aiding": {"spin_exit_max_yaw_rate_rad_s": 0.0}})
+
+
+def test_a_lost_heading_on_a_dead_encoder_is_found_by_the_course_at_the_receivers_speed():
+    """broken_encoder, seed 5002: a spin while the left side reads zero, a stop, and the
+    heading lost (sigma > 300°) when the robot drives off at 0.4 m/s; the fallback's
+    speed is the fixes' velocity along that lost heading (0.05-0.09 m/s), so the courses
+    were refused as too slow until one happened to line up."""
+    run = simulate(presets.preset("broken_encoder", seed=5002, duration_s=300.0))
+    t_from = evaluation.scoring_start(run)
+    rmse, exits = {}, {}
+    for ratio in (0.0, 1.5):
+        cfg = config.from_dict(
+            {"datum": run.datum_section(), "heading_aiding": {"spin_exit_course_ratio": ratio}}
+        )
+        res = replay_frames(run.frames, cfg, keep=True)
+        rmse[ratio] = evaluation.pose_errors("fused", run, res.poses, t_from).heading_rmse_deg
+        est = res.pipeline.estimator
+        exits[ratio] = (est.stats["course_spin_exit"], est.stats["course_at_receiver_speed"])
+    assert exits[0.0] == (0, 0) and min(exits[1.5]) >= 1
+    assert rmse[1.5] < rmse[0.0] - 0.3  # 14.6 -> 14.2°: two seconds of 110° fewer

@@ -114,6 +114,7 @@ class AidingMixin(EstimatorState):
                 # the receiver's own says how fast the robot goes (forward: a robot
                 # reversing is turned round by the fallback's own test).
                 v = speed
+                self.stats["course_at_receiver_speed"] += 1
         if self.cfg.robot.gps_offset_m:
             since = self._mean_yaw_rate_since(t_meas)
             w = self._mean_yaw_rate(t_meas, w)
