@@ -65,3 +65,12 @@ def test_bench_rawlog_and_rosserial_run():
 def test_bench_rtcm3_runs():
     out = _run("bench_rtcm3.py", "--mb", "0.05", "--repeat", "1")
     assert re.search(r"msd700d Rtcm3Framer\s+[\d.]+ ms", out), out
+
+
+def test_heading_episodes_finds_the_first_spin_of_a_skid_run():
+    out = _run("heading_episodes.py", "skid_2_0", "7000", "--duration", "120")
+    head, *episodes = out.splitlines()
+    assert head.startswith("skid_2_0 7000: heading RMSE") and "0.500" in head
+    # The first spin after the calibration, before the skid is known: most of the error.
+    first = episodes[0]
+    assert "spin" in first and _numbers(first.split("share")[1])[0] > 50
