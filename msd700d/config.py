@@ -226,6 +226,17 @@ class FilterConfig:
         "",
         _positive,
     )
+    spin_turn_sigma_frac: float = _key(
+        0.2,
+        "1-sigma of a turn in place (a spin: the robot turns about a point between its "
+        "tracks) as a fraction of the turn, on top of the noise set's: a skid-steer's "
+        "tracks slide in a spin, and nothing observes the heading while it stands, so "
+        "the heading's sigma must say what the spin may have got wrong for the first "
+        "course after it to correct it at once rather than be gated out "
+        '(docs/accuracy.md, "Spins"). 0 = off.',
+        "",
+        _non_negative,
+    )
     learned_state_file: str = _key(
         "auto",
         "Where the daemon keeps what it learnt about the robot (the yaw-rate and speed "
@@ -437,6 +448,34 @@ class HeadingAidingConfig:
         "rad/s",
         _positive,
     )
+    spin_exit_course_ratio: float = _key(
+        1.5,
+        "A course outside min_speed_mps (by the odometry; the receiver's speed must "
+        "still reach it, the odometry's half of it) and the yaw-rate limits above, up to "
+        "spin_exit_max_yaw_rate_rad_s, is fused while the heading's sigma is at least "
+        "this many times the course's, its sigma widened by the turn (rate times "
+        "spin_exit_timing_s, and the yaw-rate scale's uncertainty over the turn since "
+        "the epoch and the lever arm's angle): a robot driving off from a spin whose "
+        "turn is not known yet is still turning and slow at the first epoch that sees "
+        "it move, and the next one comes a GPS period later (docs/accuracy.md, "
+        '"Spins"). 0 = never.',
+        "",
+        _non_negative,
+    )
+    spin_exit_max_yaw_rate_rad_s: float = _key(
+        1.5,
+        "Largest odometry yaw rate of a course fused by spin_exit_course_ratio.",
+        "rad/s",
+        _positive,
+    )
+    spin_exit_timing_s: float = _key(
+        0.1,
+        "1-sigma of when a course fused by spin_exit_course_ratio was measured (the "
+        "receiver's velocity filtering and the fix's stamp): its sigma grows by the "
+        "yaw rate times this.",
+        "s",
+        _non_negative,
+    )
     speed_sigma_mps: float = _key(
         0.1,
         "1-sigma of the receiver's velocity per axis; the course sigma is "
@@ -626,6 +665,15 @@ class HeadingWatchConfig:
         "wander by tens of degrees through the next float spell. 0: never.",
         "s",
         _non_negative,
+    )
+    lateral_enabled: bool = _key(
+        False,
+        "Watch the fixes' innovations across the track while a course is fused (below). "
+        "Off: until session 7 the test saw 2 of ~300 fixes a run (the epoch's course, "
+        "fused after each fix's epoch, overwrote the innovation it reads), so no result "
+        "in docs/accuracy.md had it; seeing every fix, it distrusted a healthy robot's "
+        "odometry on 9 of 12 slow_wander runs (a 2.5 m wander of 120 s leans the fixes "
+        "for longer than its window) and changed no other preset on 7000-7005.",
     )
     lateral_window: int = _key(
         50,

@@ -264,13 +264,15 @@ def test_a_distrusting_heading_reset_does_not_lose_an_rtk_heading_for_the_run():
     """A reset of a known heading distrusts the odometry's turns: the before noise set
     (0.1 m/s + 20 % a wheel) kept for the run held the heading sigma at 10-30°, above
     the limit for the fixes to steer it, and a float spell then dead-reckoned on it
-    (rtk seed 7004, the watch made to fire on white course noise as an honest sigma
-    did, docs/rtk.md: heading 2.37° RMSE, NEES 0.01, 0.058 m). RTK fixed fixes trust
-    the odometry again after a clean stretch (5 s): 0.47°, 0.019 m."""
+    (the watch made to fire on white course noise as an honest sigma did, docs/rtk.md;
+    rtk seed 7004: heading 2.37° RMSE, NEES 0.01, 0.058 m). RTK fixed fixes trust the
+    odometry again after a clean stretch (5 s): 0.47°, 0.019 m. Since epochs close with
+    their last sentence, seed 7004 no longer resets; seed 7002 does: 1.67° without the
+    retrust, 0.78° with it."""
     from msd700d import config
     from msd700d.sim import evaluation, presets, simulate
 
-    run = simulate(presets.preset("rtk", seed=7004, duration_s=300.0))
+    run = simulate(presets.preset("rtk", seed=7002, duration_s=300.0))
     cfg = config.from_dict(
         {
             "datum": run.datum_section(),

@@ -34,7 +34,7 @@ static PyObject *s_initialised, *s_wheels, *s_bad, *s_last, *s_changed, *s_hold,
     *s_yaw_rate_var, *s_scale_regressor, *s_mean, *s_history, *s_times, *s_events,
     *s_span_s, *s_copy_state, *s_odo, *s_chords_wanted, *s_last_course_t,
     *s_course_recent_s, *s_chords_were_live, *s_chords_live, *s_chords_odometry,
-    *s_predict_averaged, *s_turn, *s_stats, *s_odometry_integrated, *s_standstill, *s_st_t,
+    *s_predict_averaged, *s_turn, *s_stats, *s_odometry_integrated, *s_spin_watched, *s_spin, *s_spin_step, *s_standstill, *s_st_t,
     *s_st_dl, *s_st_dr, *s_windows, *s_last_yaw_rate, *s_standstill_turn, *s_cal, *s_state,
     *s_on_motion, *s_last_odo_t, *s_auto, *s_on_odometry, *s_frame, *s_ref, *s_to_geodetic,
     *s_x, *s_y, *s_yaw, *s_cov3, *s_last_fix_t, *s_calibrated, *s_last_pose,
@@ -44,7 +44,7 @@ static PyObject *s_initialised, *s_wheels, *s_bad, *s_last, *s_changed, *s_hold,
 /* From the Python modules, so nothing is written twice: the scale regressor's time
  * constant, the standstill window's thresholds, the geodetic reference's reach, the
  * calibration's and auto-calibration's idle states, the history's Event, the Pose. */
-static double TAU_S, SAMPLE_MAX_MPS, WINDOW_S, STANDSTILL_WHEEL_MPS, TURN_DIFF_MPS,
+static double SPIN_MIN_RATE, TAU_S, SAMPLE_MAX_MPS, WINDOW_S, STANDSTILL_WHEEL_MPS, TURN_DIFF_MPS,
     RELINEARISE_M;
 static PyObject *CAL_IDLE, *AUTO_OFF, *AUTO_DONE, *EventType, *PoseType, *bisect_right, *zero;
 
@@ -687,6 +687,28 @@ static int wheel_sample(PyObject *est, PyObject *t_obj, double t, PyObject *vl_o
     if ((tmp = GET(est, s_stats)) == NULL || count_one(tmp, s_odometry_integrated) < 0)
         goto done;
     Py_CLEAR(tmp);
+    /* The spin watch (Estimator._spin_step) in Python, but only where SpinTurn.on_step
+       could do anything: a turn at a spin's rate, or a spin under way to end. */
+    int watched = attr_is(est, s_spin_watched, Py_True);
+    if (watched < 0)
+        goto done;
+    if (watched) {
+        int call = (w >= 0.0 ? w : -w) >= SPIN_MIN_RATE;
+        if (!call) {
+            double spun;
+            if ((tmp = GET(est, s_spin)) == NULL || get_double(tmp, s_turn, &spun) < 0)
+                goto done;
+            Py_CLEAR(tmp);
+            call = spun != 0.0;
+        }
+        if (call) {
+            PyObject *sargs[5] = {est, t_obj, PyTuple_GET_ITEM(data, 0), PyTuple_GET_ITEM(data, 1), turn};
+            tmp = PyObject_VectorcallMethod(s_spin_step, sargs, 5 | PY_VECTORCALL_ARGUMENTS_OFFSET, NULL);
+            if (tmp == NULL)
+                goto done;
+            Py_CLEAR(tmp);
+        }
+    }
     if ((tmp = GET(est, s_standstill)) == NULL)
         goto done;
     int turned = standstill_step(tmp, vl, vr, dt, p->l2);
@@ -885,6 +907,9 @@ PyMODINIT_FUNC PyInit__odofast(void)
     INTERN(s_turn, "turn");
     INTERN(s_stats, "stats");
     INTERN(s_odometry_integrated, "odometry_integrated");
+    INTERN(s_spin_watched, "_spin_watched");
+    INTERN(s_spin, "spin");
+    INTERN(s_spin_step, "_spin_step");
     INTERN(s_standstill, "standstill");
     INTERN(s_st_t, "_t");
     INTERN(s_st_dl, "_dl");
@@ -920,7 +945,8 @@ PyMODINIT_FUNC PyInit__odofast(void)
         get_const("msd700d.fusion.odometry_check", "WINDOW_S", &WINDOW_S) < 0 ||
         get_const("msd700d.fusion.odometry_check", "STANDSTILL_WHEEL_MPS", &STANDSTILL_WHEEL_MPS) < 0 ||
         get_const("msd700d.fusion.odometry_check", "TURN_DIFF_MPS", &TURN_DIFF_MPS) < 0 ||
-        get_const("msd700d.fusion.geodesy", "_RELINEARISE_M", &RELINEARISE_M) < 0)
+        get_const("msd700d.fusion.geodesy", "_RELINEARISE_M", &RELINEARISE_M) < 0 ||
+        get_const("msd700d.fusion.spin_turn", "_MIN_RATE_RAD_S", &SPIN_MIN_RATE) < 0)
         return NULL;
     if ((CAL_IDLE = from_module("msd700d.fusion.estimator", "_CAL_IDLE")) == NULL ||
         (AUTO_OFF = from_module("msd700d.fusion.autocal", "_OFF")) == NULL ||

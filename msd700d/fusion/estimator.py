@@ -62,6 +62,7 @@ from .position_trust import PositionTrustMixin
 from .receiver_model import ReceiverModel
 from .rtk_heading import RtkRetrust
 from .scale_regressor import ScaleRegressor, sharpened
+from .spin_turn import SpinTurn, k_rel_var
 from .track_fit import FitParams, TrackFit
 from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import GsfParams, MotionYaw
@@ -247,6 +248,10 @@ class Estimator(
         self.pivot = Pivot(wh.min_speed_mps)
         self._held_turn = 0.0
         self.scale_regressor = ScaleRegressor()
+        self.spin = SpinTurn(cfg.filter.spin_turn_sigma_frac, r.wheel_base_m)
+        self._spin_watched = bool(
+            cfg.filter.spin_turn_sigma_frac or cfg.heading_aiding.spin_exit_course_ratio
+        )
         self._wheels_were_ok = True
         self._heading_lost = False
         self._noise_fallback = AugmentedNoise(
@@ -320,6 +325,11 @@ class Estimator(
         if kind == "wdr":
             ekf.restart_wander(d)
             return True
+        if kind == "yawc":
+            return ekf.update_yaw_consider(d[0], d[1], d[2])
+        if kind == "yvar":
+            ekf.add_yaw_variance(d)
+            return None
         return None  # pragma: no cover
 
     # -- odometry -------------------------------------------------------------------------
@@ -407,6 +417,8 @@ class Estimator(
                 self._chords_odometry(t, v, w, dt, ok)
             step.turn = ekf.predict_averaged(v, w, dt, vl, vr, w_avg, w_var)
             self.stats["odometry_integrated"] += 1
+            if self._spin_watched:
+                self._spin_step(t, v, w, step.turn)
             if self.standstill.on_wheels(vl, vr, dt, l2):
                 self._standstill_turn(t)
             if self.cal.state is not _CAL_IDLE:
@@ -423,6 +435,26 @@ class Estimator(
         self.chords.on_odometry(t, *body_rates(s[IK], s[IC], s[IASYM], v, w, self._l2), dt)
         if self.track_fit is not None and ok:
             self.track_fit.on_odometry(t, v, w, dt)
+
+    def _spin_step(self, t: float, v: float, w: float, turn: float) -> None:
+        """The spin watch's step after the sample's predict (``turn``: its heading
+        change). Also called by ``fusion._odofast``, which skips it only where
+        :meth:`SpinTurn.on_step` would do nothing (|w| below a spin's rate, no spin under
+        way)."""
+        q = self.spin.on_step(v, w, turn, self._k_rel_var)
+        # A spin's slide: the heading widened, as an event a rewind repeats. Only with a
+        # course to correct it (GGA only, the fixes would take the widened heading's
+        # correction from the wander: random, seed 5010, 11.3 -> 14.9°), and not on RTK
+        # fixes (fixed or float), which see the heading themselves while it is narrow
+        # (rtk +3.9 % on 7000-7005 widened).
+        if q and self._regime_q not in (4, 5) and self._course_recent(t):
+            ekf = self.ekf
+            self.history.append(ekf, t, "yvar", q)
+            ekf.add_yaw_variance(q)
+            self.stats["spin_widened_steps"] += 1
+
+    def _k_rel_var(self) -> float:
+        return k_rel_var(self.ekf)
 
     def _wheels_switch(self, ok: bool) -> None:
         """A side became implausible, or plausible again: switch the noise set."""

@@ -32,6 +32,7 @@ from .odometry_check import StandstillTurn
 from .receiver_model import ReceiverModel
 from .rtk_heading import RtkRetrust
 from .scale_regressor import ScaleRegressor
+from .spin_turn import SpinTurn
 from .track_fit import TrackFit
 from .wheel_health import FixVelocity, Pivot, WheelHealth
 from .yaw_gsf import MotionYaw
@@ -104,6 +105,7 @@ class EstimatorState:
     pivot: Pivot
     _held_turn: float  # rad of odometry turn held back while a side stands
     scale_regressor: ScaleRegressor
+    spin: SpinTurn  # the turn of a spin in place, and whether one came since the course
     _wheels_were_ok: bool
     _heading_lost: bool
     cal: Calibration

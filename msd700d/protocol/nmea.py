@@ -30,12 +30,17 @@ If that candidate fails its checksum, earlier ``$`` positions are tried, so a co
 sentence followed by a torn one is not lost. One line yields at most one sentence.
 
 Epochs: sentences with the same UTC time of day (to the millisecond) form one epoch,
-and a sentence with another time closes it. Sentences without a time (GSA, VTG, or a
+and a sentence with another time closes it — or, once an epoch closed that way has
+shown the receiver's cycle (its sentence types), the epoch's own last sentence of that
+cycle closes it, a receiver period sooner (its course reaches the estimator when it is
+complete). A sentence that comes for an epoch already closed that way (the cycle grew:
+a GST every few epochs) gets an epoch of its own with that time, without a second
+:class:`GpsFix`, and the cycle is learnt again. Sentences without a time (GSA, VTG, or a
 timed type with an empty time field) join the current epoch. The
 first valid position of an epoch is emitted at once as a :class:`GpsFix` carrying what
 the epoch knows so far, so the estimator never waits for the epoch to close; later
-positions of the same epoch only refine the :class:`GpsEpoch` emitted when a sentence
-with another time arrives, or on :meth:`NmeaDecoder.flush`. Within an epoch the last
+positions of the same epoch only refine the :class:`GpsEpoch` emitted when the epoch
+closes, or on :meth:`NmeaDecoder.flush`. Within an epoch the last
 valid position wins, like gpsd's last report of a cycle.
 
 Dates come from RMC (``ddmmyy``; ``yy`` < 80 is 20yy, else 19yy: gpsd's century 2000
@@ -179,6 +184,7 @@ class _Epoch:
 
     fix_sent = False
     own_date = False
+    late = False  # sentences of an epoch already closed early (see NmeaDecoder._cycle)
     lat: float | None = None
     lon: float | None = None
     alt: float | None = None
@@ -286,6 +292,15 @@ class NmeaDecoder:
         self.require_checksum = require_checksum
         self.tally = Tally()
         self._ep: _Epoch | None = None
+        # The sentence types of the last epoch closed by the next one's time (sorted):
+        # an epoch holding them all is closed at once, not a receiver period later when
+        # the next epoch's first sentence arrives. Its course is then fused that much
+        # sooner: after a spin whose turn is not known, the heading stays 50-100° off
+        # until it is (docs/accuracy.md, "Spins"). None until learnt, and after a
+        # sentence came for an epoch closed early (the receiver's cycle grew).
+        self._cycle: list[str] | None = None
+        self._early_key: int | None = None  # the time key of the epoch closed early
+        self._early_utc: float | None = None  # and its time of day
         self._date: tuple[int, int, int] | None = None  # last known date
         self._date_utc: float | None = None  # time of day of the epoch that date is for
         self._last_ddmmyy = b""
@@ -312,6 +327,18 @@ class NmeaDecoder:
         """Decode one line (no terminator) received at ``t``; never raises on input."""
         out: list[Message] = []
         self.tally[self._line(t, line, out)] += 1
+        ep = self._ep
+        cycle = self._cycle
+        if (
+            ep is not None
+            and cycle is not None
+            and len(ep.sentences) == len(cycle)
+            and ep.key is not None
+            and sorted(ep.sentences) == cycle
+        ):
+            self._early_key = ep.key
+            self._early_utc = ep.utc
+            self._close(out)
         return out
 
     def flush(self, t: float) -> list[Message]:
@@ -398,6 +425,9 @@ class NmeaDecoder:
         ep = self._ep
         if tod is None:
             if ep is None:
+                if self._early_key is not None:
+                    # After an epoch closed early, before the next one's time: its own.
+                    return self._late_epoch(t)
                 ep = self._ep = _Epoch(t, None, None, self._date)
             return ep
         key = round(tod * 1000.0)
@@ -410,8 +440,24 @@ class NmeaDecoder:
                 if not ep.own_date:
                     ep.date = self._carry_date(tod)
                 return ep
+            if not ep.late:
+                self._cycle = sorted(ep.sentences)
             self._close(out)
+        elif key == self._early_key:
+            return self._late_epoch(t)
+        self._early_key = None
         ep = self._ep = _Epoch(t, tod, key, self._carry_date(tod))
+        return ep
+
+    def _late_epoch(self, t: float) -> _Epoch:
+        """A sentence of the epoch closed early: the receiver sends more than the cycle
+        learnt. It goes into an epoch of its own with that time, whose position is not
+        sent as a second GpsFix; early closing stops until an epoch closed by the next
+        one's time has shown the cycle again."""
+        self._cycle = None
+        ep = self._ep = _Epoch(t, self._early_utc, self._early_key, self._date)
+        ep.fix_sent = True
+        ep.late = True
         return ep
 
     def _carry_date(self, tod: float) -> tuple[int, int, int] | None:
