@@ -18,6 +18,24 @@ def _rtk(t, x, y, quality, sigma):
     return make_fix(t, x, y, quality=quality, hdop=0.6, sigma_lat=sigma, sigma_lon=sigma)
 
 
+def _rtk_preset_run(seed: int, duration_s: float, **sections):
+    """The rtk preset's run filtered with its operator's config (datum, lever arm, the
+    gps keys it configures) and ``sections`` on top: (run, FilterRun)."""
+    from msd700d import config
+    from msd700d.sim import evaluation, presets, simulate
+
+    run = simulate(presets.preset("rtk", seed=seed, duration_s=duration_s))
+    cfg = config.from_dict(
+        {
+            "datum": run.datum_section(),
+            "robot": {"gps_offset_m": run.scenario.robot.gps_offset_m},
+            "gps": dict((k, v) for s, k, v in run.scenario.operator if s == "gps"),
+            **sections,
+        }
+    )
+    return run, evaluation.run_filter(run.frames, cfg)
+
+
 def test_each_regime_has_its_floor():
     est = Estimator(make_cfg())
     assert est.fix_sigma(_rtk(0, 0, 0, 4, 0.012)) == (0.012, "gst")
@@ -79,19 +97,9 @@ def test_lever_arm_course_keeps_the_yaw_rate_scale_on_the_simulated_rtk_robot():
 
     import numpy as np
 
-    from msd700d import config
-    from msd700d.sim import evaluation, presets, simulate
+    from msd700d.sim import evaluation
 
-    run = simulate(presets.preset("rtk", seed=2, duration_s=200.0))
-    cfg = config.from_dict(
-        {
-            "datum": run.datum_section(),
-            "robot": {"gps_offset_m": run.scenario.robot.gps_offset_m},
-            "gps": dict((k, v) for s, k, v in run.scenario.operator if s == "gps"),
-            "heading_aiding": {"rtk_speed_sigma_mps": 0.02},
-        }
-    )
-    fr = evaluation.run_filter(run.frames, cfg)
+    run, fr = _rtk_preset_run(2, 200.0, heading_aiding={"rtk_speed_sigma_mps": 0.02})
     t_from = evaluation.scoring_start(run)
     err = evaluation.pose_errors("fused", run, fr.poses, t_from)
     assert err.heading_rmse_deg < 3.5
@@ -269,19 +277,9 @@ def test_a_distrusting_heading_reset_does_not_lose_an_rtk_heading_for_the_run():
     odometry again after a clean stretch (5 s): 0.47°, 0.019 m. Since epochs close with
     their last sentence, seed 7004 no longer resets; seed 7002 does: 1.67° without the
     retrust, 0.78° with it."""
-    from msd700d import config
-    from msd700d.sim import evaluation, presets, simulate
+    from msd700d.sim import evaluation
 
-    run = simulate(presets.preset("rtk", seed=7002, duration_s=300.0))
-    cfg = config.from_dict(
-        {
-            "datum": run.datum_section(),
-            "robot": {"gps_offset_m": run.scenario.robot.gps_offset_m},
-            "gps": dict((k, v) for s, k, v in run.scenario.operator if s == "gps"),
-            "heading_watch": {"one_sided_z": 1.5},
-        }
-    )
-    fr = evaluation.run_filter(run.frames, cfg)
+    run, fr = _rtk_preset_run(7002, 300.0, heading_watch={"one_sided_z": 1.5})
     counters = fr.status["counters"]
     assert counters["heading_resets:wrong"] >= 1  # the distrust happened
     assert counters["odometry_turn_retrusted"] >= 1

@@ -77,16 +77,23 @@ def test_fix_velocity_from_a_line_of_fixes_and_from_the_course():
     assert v.velocity(9.5) == (0.0, 0.0)  # the course is stale, the fixes too
 
 
-def test_a_spin_seen_late_makes_good_the_turn_it_missed():
+def _drive_then_spin(v_drive: float, drive_epoch_t: float) -> Pivot:
+    """The good wheel drives at ``v_drive`` until 1 s, then spins the same way at 0.3;
+    the receiver's last epoch that saw the drive is at ``drive_epoch_t``."""
     p = Pivot(min_speed_mps=0.1, ratio=0.3)
-    standing = (1.5, 0.02, -0.01)  # the receiver sees the robot stand at t = 1.5 s
-    driving = (0.98, 0.5, 0.0)  # ...and drive at 0.98 s
-    for k in range(80):  # driving at 0.5 until 1 s, then the good wheel spins at 0.3
+    driving = (drive_epoch_t, v_drive, 0.0)
+    for k in range(80):
         t = 0.02 * k
-        v = 0.5 if t < 0.99 else 0.3
+        v = v_drive if t < 0.99 else 0.3
         p.on_good(t, v)
-        sog = driving if t >= 0.98 else None
+        sog = driving if t >= drive_epoch_t else None
         assert p.onset(t, v, p.spinning(t, v, sog, 0.0)) == 0.0
+    return p
+
+
+def test_a_spin_seen_late_makes_good_the_turn_it_missed():
+    p = _drive_then_spin(0.5, 0.98)
+    standing = (1.5, 0.02, -0.01)  # the receiver sees the robot stand at t = 1.5 s
     # The spin shows at the next epoch: its travel since 1 s (the epoch at 0.98 s saw
     # the drive before it), made good once.
     p.on_good(1.6, 0.3)
@@ -100,14 +107,7 @@ def test_a_drive_that_becomes_a_spin_the_same_way_makes_good_only_the_spin():
     """broken_encoder, seed 8003: the good wheel drives at 0.6 m/s, then spins the same
     way at 0.3; the epoch that last saw the drive was half a second before the spin, and
     the drive's travel since then was made good as a spin too (143° against 98°)."""
-    p = Pivot(min_speed_mps=0.1, ratio=0.3)
-    driving = (0.5, 0.6, 0.0)
-    for k in range(80):  # driving at 0.6 until 1 s, then the good wheel spins at 0.3
-        t = 0.02 * k
-        v = 0.6 if t < 0.99 else 0.3
-        p.on_good(t, v)
-        sog = driving if t >= 0.5 else None
-        assert p.onset(t, v, p.spinning(t, v, sog, 0.0)) == 0.0
+    p = _drive_then_spin(0.6, 0.5)
     p.on_good(1.6, 0.3)
     standing = (1.5, 0.02, -0.01)
     assert p.onset(1.6, 0.3, p.spinning(1.6, 0.3, standing, 0.0)) == pytest.approx(0.18)

@@ -126,16 +126,22 @@ static int as_double(PyObject *v, double *out)
     return (*out == -1.0 && PyErr_Occurred()) ? -1 : 0;
 }
 
-/* counter[key] += 1 on a Counter (its __missing__ gives 0 for a new key). */
-static int count_one(PyObject *counter, PyObject *key)
+/* n + 1 for a Python int n, as a new reference; n's reference is taken. */
+static PyObject *plus_one(PyObject *n)
 {
-    PyObject *n = PyObject_GetItem(counter, key);
     if (n == NULL)
-        return -1;
+        return NULL;
     PyObject *one = PyLong_FromLong(1);
     PyObject *m = one ? PyNumber_Add(n, one) : NULL;
     Py_DECREF(n);
     Py_XDECREF(one);
+    return m;
+}
+
+/* counter[key] += 1 on a Counter (its __missing__ gives 0 for a new key). */
+static int count_one(PyObject *counter, PyObject *key)
+{
+    PyObject *m = plus_one(PyObject_GetItem(counter, key));
     if (m == NULL)
         return -1;
     int r = PyObject_SetItem(counter, key, m);
@@ -495,13 +501,7 @@ static int standstill_step(PyObject *st, double vl, double vr, double dt, double
         return -1;
     double big = fabs(mr) > fabs(ml) ? fabs(mr) : fabs(ml); /* max(): the first unless the second is larger */
     if (big < STANDSTILL_WHEEL_MPS && fabs(mr - ml) > TURN_DIFF_MPS) {
-        PyObject *w = GET(st, s_windows);
-        if (w == NULL)
-            return -1;
-        PyObject *one = PyLong_FromLong(1);
-        PyObject *w1 = one ? PyNumber_Add(w, one) : NULL;
-        Py_DECREF(w);
-        Py_XDECREF(one);
+        PyObject *w1 = plus_one(GET(st, s_windows));
         if (w1 == NULL)
             return -1;
         int r = PyObject_SetAttr(st, s_windows, w1);
