@@ -265,11 +265,8 @@ class AidingMixin(EstimatorState):
         wt = k * w * h.spin_exit_timing_s
         rel = k_rel_var(ekf)
         var += wt * wt + rel * turn * turn
-        l1 = self.cfg.robot.gps_offset_m
-        if l1:
-            s = ekf.s
-            vb, wb = body_rates(s[IK], s[IC], s[IASYM], v, w, self._l2)
-            lever = math.atan2(wb * l1, vb) - math.atan2(0.0, vb)
+        if self.cfg.robot.gps_offset_m:
+            lever = self._lever_angle(v, w)
             if abs(lever) > _SPIN_EXIT_MAX_LEVER_RAD:
                 return None
             var += rel * lever * lever
@@ -290,10 +287,15 @@ class AidingMixin(EstimatorState):
         the calibration. The angle is taken out here at the current k instead: the
         course then says nothing about k (it is driven straight, where its lever-arm
         term is a few degrees at most); the turns and the fixes learn k."""
+        return wrap_angle(z - self._lever_angle(v, w)), 0.0
+
+    def _lever_angle(self, v: float, w: float) -> float:
+        """The course's sideways angle from the antenna ``gps_offset_m`` ahead of the
+        axle, atan2(k·ω·L1, c·v) at the filter's scales and asymmetry (0 or π taken off
+        for a robot reversing)."""
         s = self.ekf.s
         vb, wb = body_rates(s[IK], s[IC], s[IASYM], v, w, self._l2)
-        lever = math.atan2(wb * self.cfg.robot.gps_offset_m, vb) - math.atan2(0.0, vb)
-        return wrap_angle(z - lever), 0.0
+        return math.atan2(wb * self.cfg.robot.gps_offset_m, vb) - math.atan2(0.0, vb)
 
     def _course_recent(self, t: float) -> bool:
         """Whether a course over ground was fused within ``course_recent_s`` before ``t``:

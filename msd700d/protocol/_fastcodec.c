@@ -183,16 +183,25 @@ static PyObject *canonical_odom(PyObject *module, PyObject *arg)
 
 /* ---- a raw-log line of a canonical $ODOM frame ------------------------------------ */
 
-/* The head of a raw-log line (bytes), "<t> ...\n" (or \r\n) with t \d{1,16}(\.\d*)?: 1
- * with *s its bytes, *end at the line end (before \r\n) and *ts_end after the timestamp,
- * 0 if it is not one, -1 with an exception set if it is not bytes. */
-static int log_head(PyObject *arg, char **sp, Py_ssize_t *end, Py_ssize_t *ts_end)
+/* The head of a raw-log line, "<t> <sss> <payload>\n" (or \r\n), t \d{1,16}(\.\d*)?
+ * and sss its stream's three bytes: what both fast paths below read before their
+ * payload. */
+typedef struct {
+    char *s;            /* the line's bytes */
+    Py_ssize_t end;     /* the line end (before \r\n) */
+    Py_ssize_t payload; /* where the payload starts, after "<t> <sss> " */
+    const char *stream; /* the stream name's three bytes */
+    double t;           /* the timestamp */
+} LogHead;
+
+/* 1 with *h filled, 0 if the line has no such head, -1 with an exception set if it is
+ * not bytes (or no memory). */
+static int log_head(PyObject *arg, LogHead *h)
 {
     char *s;
     Py_ssize_t n;
     if (PyBytes_AsStringAndSize(arg, &s, &n) < 0)
         return -1;
-    *sp = s;
     if (n < 1 || s[n - 1] != '\n')
         return 0;
     Py_ssize_t e = n - 1;
@@ -208,33 +217,37 @@ static int log_head(PyObject *arg, char **sp, Py_ssize_t *end, Py_ssize_t *ts_en
         while (i < e && s[i] >= '0' && s[i] <= '9')
             i++;
     }
-    *end = e;
-    *ts_end = i;
+    if (e - i < 5 || s[i] != ' ' || s[i + 4] != ' ')
+        return 0;
+    int ok = parse_double(s, 0, i, &h->t);
+    if (ok <= 0)
+        return ok;
+    h->s = s;
+    h->end = e;
+    h->stream = s + i + 1;
+    h->payload = i + 5;
     return 1;
 }
 
-/* "<t> odo <payload>\n" (or \r\n) as recording/rawlog.py's _LINE reads it, with t
- * \d{1,16}(\.\d*)? and a payload that is a canonical $ODOM line: the frame and its
- * decoded numbers in one call. Anything else (another stream, an escape, a torn line)
- * gives None and goes the general way. */
+/* ---- a raw-log line of a canonical $ODOM frame ------------------------------------ */
+
+/* "<t> odo <payload>\n" (or \r\n) as recording/rawlog.py's _LINE reads it, with a
+ * payload that is a canonical $ODOM line: the frame and its decoded numbers in one call.
+ * Anything else (another stream, an escape, a torn line) gives None and goes the
+ * general way. */
 static PyObject *odo_log_line(PyObject *module, PyObject *arg)
 {
     (void)module;
-    char *s;
-    Py_ssize_t end, ts_end;
-    int head = log_head(arg, &s, &end, &ts_end);
+    LogHead h;
+    int head = log_head(arg, &h);
     if (head <= 0)
         return head < 0 ? NULL : Py_NewRef(Py_None);
-    Py_ssize_t i = ts_end;
-    if (end - i < 5 || memcmp(s + i, " odo ", 5) != 0)
+    if (memcmp(h.stream, "odo", 3) != 0)
         Py_RETURN_NONE;
-    const char *payload = s + i + 5;
     unsigned long long t_ms;
-    double t, vl, vr;
+    double vl, vr;
     /* The canonical form admits only printable bytes and no backslash (no escapes). */
-    int ok = parse_odom(payload, end - (i + 5), &t_ms, &vl, &vr);
-    if (ok > 0)
-        ok = parse_double(s, 0, ts_end, &t);
+    int ok = parse_odom(h.s + h.payload, h.end - h.payload, &t_ms, &vl, &vr);
     if (ok < 0)
         return NULL;
     if (!ok)
@@ -242,7 +255,7 @@ static PyObject *odo_log_line(PyObject *module, PyObject *arg)
     PyObject *ms = PyLong_FromUnsignedLongLong(t_ms);
     if (!ms)
         return NULL;
-    return Py_BuildValue("(dNdd)", t, ms, vl, vr);
+    return Py_BuildValue("(dNdd)", h.t, ms, vl, vr);
 }
 
 /* ---- any raw-log line of a plain frame ------------------------------------------------ */
@@ -256,36 +269,25 @@ static PyObject *s_gps, *s_odo, *s_ctl;
 static PyObject *log_line(PyObject *module, PyObject *arg)
 {
     (void)module;
-    char *s;
-    Py_ssize_t end, ts_end;
-    int head = log_head(arg, &s, &end, &ts_end);
+    LogHead h;
+    int head = log_head(arg, &h);
     if (head <= 0)
         return head < 0 ? NULL : Py_NewRef(Py_None);
-    Py_ssize_t i = ts_end;
-    if (end - i < 5 || s[i] != ' ' || s[i + 4] != ' ')
-        Py_RETURN_NONE;
     PyObject *stream;
-    if (memcmp(s + i + 1, "gps", 3) == 0)
+    if (memcmp(h.stream, "gps", 3) == 0)
         stream = s_gps;
-    else if (memcmp(s + i + 1, "odo", 3) == 0)
+    else if (memcmp(h.stream, "odo", 3) == 0)
         stream = s_odo;
-    else if (memcmp(s + i + 1, "ctl", 3) == 0)
+    else if (memcmp(h.stream, "ctl", 3) == 0)
         stream = s_ctl;
     else
         Py_RETURN_NONE;
-    Py_ssize_t p0 = i + 5;
-    for (Py_ssize_t k = p0; k < end; k++) {
-        unsigned char c = (unsigned char)s[k];
+    for (Py_ssize_t k = h.payload; k < h.end; k++) {
+        unsigned char c = (unsigned char)h.s[k];
         if (c < 0x20 || c > 0x7e || c == '\\')
             Py_RETURN_NONE;
     }
-    double t;
-    int ok = parse_double(s, 0, ts_end, &t);
-    if (ok < 0)
-        return NULL;
-    if (!ok)
-        Py_RETURN_NONE;
-    return Py_BuildValue("(dOy#)", t, stream, s + p0, end - p0);
+    return Py_BuildValue("(dOy#)", h.t, stream, h.s + h.payload, h.end - h.payload);
 }
 
 /* ---- the pose object -------------------------------------------------------------- */
