@@ -267,6 +267,17 @@ static void release_plan(Plan *p)
 }
 
 /* 1 when ``o.name`` is ``want`` (by identity), 0 when not, -1 on an error. */
+/* Whether the attribute is true (Python's truth), -1 with an exception set. */
+static int attr_true(PyObject *o, PyObject *name)
+{
+    PyObject *v = GET(o, name);
+    if (v == NULL)
+        return -1;
+    int r = PyObject_IsTrue(v);
+    Py_DECREF(v);
+    return r;
+}
+
 static int attr_is(PyObject *o, PyObject *name, PyObject *want)
 {
     PyObject *v = GET(o, name);
@@ -359,11 +370,7 @@ static int make_plan(PyObject *est, double t, double vl, double vr, Plan *p)
     }
     Py_DECREF(bp);
     /* AidingMixin._chords_live, read only: switching on clears the tracker (Python). */
-    PyObject *wanted = GET(est, s_chords_wanted);
-    if (wanted == NULL)
-        return -1;
-    int want = PyObject_IsTrue(wanted);
-    Py_DECREF(wanted);
+    int want = attr_true(est, s_chords_wanted);
     if (want < 0)
         return -1;
     int live = 0;
@@ -384,11 +391,7 @@ static int make_plan(PyObject *est, double t, double vl, double vr, Plan *p)
         live = !recent;
     }
     if (live) {
-        PyObject *were = GET(est, s_chords_were_live);
-        if (were == NULL)
-            return -1;
-        int w = PyObject_IsTrue(were);
-        Py_DECREF(were);
+        int w = attr_true(est, s_chords_were_live);
         if (w < 0)
             return -1;
         p->chords_switch_on = !w;
