@@ -264,13 +264,19 @@ class Runner:
 
     # -- background tasks ---------------------------------------------------------------
 
+    # The background loops end on ``stop_play`` as well as on their cancel: on Python
+    # 3.11 ``asyncio.wait_for`` can lose a cancel that lands as its inner receive
+    # completes or times out (a known race of wait_for before 3.12), and a loop that only
+    # waited for the cancel then ran for ever (one CI run hung at the end of the short
+    # run, its event loop idle in select).
+
     async def watch_notify(self) -> None:
-        while True:
+        while not self.stop_play:
             self.daemon.poll_notify()
             await asyncio.sleep(0.02)
 
     async def receive_poses(self) -> None:
-        while True:
+        while not self.stop_play:
             with contextlib.suppress(TimeoutError):
                 await self.bench.poses.recv(0.5)
                 self.poses.append(time.monotonic())
